@@ -1,0 +1,110 @@
+"""The adaptive back-stepping sliding-mode controller, in the corrected form of the ERRATA.
+
+    z1 = x1 − xd,  ż1 = x2 − ẋd,  z̈1 = x3 − ẍd
+    z2 = ż1 + c1·z1,  ż2 = z̈1 + c1·ż1,  z3 = z̈1 + c1·ż1 + z1 + c2·z2,  σ = k1·z1 + k2·z2 + z3
+    u  = [a1·x2 + a2·x3 + x⃛d − F̂ − k1·ż1 − (k2 + c2)·ż2 − c1·z̈1 − ż1 − h·(σ + β·sat(σ/φ))] / b0
+    dF̂/dt = +γ·σ, projected onto |F̂| <= F_max and frozen while u saturates
+
+so that, unsaturated, σ' = F − F̂ − h·(σ + β·sat(σ/φ)).  The printed law differs in four places
+(a1, a2 signs; ẋd for ẍd in z3; ẍd for x⃛d and c2·z̈2 for c2·ż2 in u; the sign of dF̂/dt), each
+of which the tests show to matter.  b0 uses the measured PL and sgn(u) = sgn(numerator), since
+b0 > 0, so the law stays explicit in u.
+"""
+
+from __future__ import annotations
+
+from rig.control.base import ModelTerms
+
+
+class ABSMC:
+    """ABSMC with boundary layer φ, projection of F̂ and adaptation frozen under saturation."""
+
+    __slots__ = (
+        "F_hat",
+        "F_max",
+        "beta",
+        "c1",
+        "c2",
+        "gamma",
+        "h",
+        "k1",
+        "k2",
+        "model",
+        "name",
+        "phi",
+        "saturated",
+        "sigma",
+        "u_raw",
+    )
+
+    def __init__(self, model: ModelTerms, gains: dict[str, float]) -> None:
+        self.name = "absmc"
+        self.model = model
+        self.c1 = gains["c1"]
+        self.c2 = gains["c2"]
+        self.k1 = gains["k1"]
+        self.k2 = gains["k2"]
+        self.h = gains["h"]
+        self.beta = gains["beta"]
+        self.phi = gains["phi"]
+        self.gamma = gains["gamma"]
+        self.F_max = gains["F_max"]
+        self.reset()
+
+    def reset(self) -> None:
+        self.F_hat = 0.0
+        self.u_raw = 0.0
+        self.saturated = False
+        self.sigma = 0.0
+
+    def step(
+        self,
+        x1: float,
+        x2: float,
+        x3: float,
+        xd: float,
+        xd1: float,
+        xd2: float,
+        xd3: float,
+        PL: float,
+        dt: float,
+    ) -> float:
+        c1, c2, k1, k2, h = self.c1, self.c2, self.k1, self.k2, self.h
+        m = self.model
+        z1 = x1 - xd
+        dz1 = x2 - xd1
+        ddz1 = x3 - xd2
+        z2 = dz1 + c1 * z1
+        dz2 = ddz1 + c1 * dz1
+        z3 = dz2 + z1 + c2 * z2
+        sigma = k1 * z1 + k2 * z2 + z3
+        s = sigma / self.phi
+        sat = 1.0 if s > 1.0 else (-1.0 if s < -1.0 else s)
+        num = (
+            m.a1 * x2
+            + m.a2 * x3
+            + xd3
+            - self.F_hat
+            - k1 * dz1
+            - (k2 + c2) * dz2
+            - c1 * ddz1
+            - dz1
+            - h * (sigma + self.beta * sat)
+        )
+        sgn = 1.0 if num >= 0.0 else -1.0
+        u = num / m.b0(PL, sgn)
+        u_max = m.u_max
+        self.u_raw = u
+        self.sigma = sigma
+        if u > u_max:
+            u = u_max
+            self.saturated = True
+        elif u < -u_max:
+            u = -u_max
+            self.saturated = True
+        else:
+            self.saturated = False
+            f = self.F_hat + self.gamma * sigma * dt
+            f_max = self.F_max
+            self.F_hat = f_max if f > f_max else (-f_max if f < -f_max else f)
+        return u

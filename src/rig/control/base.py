@@ -1,0 +1,70 @@
+"""The one interface the scheduler sees for every position controller, and the model terms they
+share.
+
+Every controller takes the estimated state [x1, x2, x3] = [y, ẏ, ÿ], the reference with its first
+three derivatives and the measured load pressure PL, and returns the valve voltage already
+saturated at ±u_max: saturation is the last stage inside the controller so that its anti-windup
+(frozen adaptation, conditional integration) knows about it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol, runtime_checkable
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """A position controller stepped once per control period with plain floats."""
+
+    name: str
+    #: Diagnostics of the last step: the unsaturated voltage [V], whether it was clipped, the
+    #: sliding variable σ [m/s²] (0 for PID) and the uncertainty estimate F̂ [m/s³] (ABSMC only).
+    u_raw: float
+    saturated: bool
+    sigma: float
+    F_hat: float
+
+    def reset(self) -> None:
+        """Forget all history (integrators, F̂); called whenever the loop is enabled."""
+        ...
+
+    def step(
+        self,
+        x1: float,
+        x2: float,
+        x3: float,
+        xd: float,
+        xd1: float,
+        xd2: float,
+        xd3: float,
+        PL: float,
+        dt: float,
+    ) -> float:
+        """One period: state [m, m/s, m/s²], reference and derivatives, PL [Pa], dt [s] -> V."""
+        ...
+
+
+class ModelTerms:
+    """a1, a2 and the b0 law of the corrected model (ERRATA eq 5), precomputed for the hot path.
+
+    b0(PL, sgn u) = kb·sqrt(max(Ps − sgn(u)·PL, floor·Ps)); kb is taken from the plant model's
+    own b0 so controller and plant share one definition.
+    """
+
+    __slots__ = ("Ps", "a1", "a2", "floor_pa", "kb", "u_max")
+
+    def __init__(self, plant_model: object, b0_floor: float) -> None:
+        self.a1 = float(plant_model.a1())
+        self.a2 = float(plant_model.a2())
+        self.Ps = float(plant_model.Ps)
+        self.kb = float(plant_model.b0(0.0, 1.0, b0_floor)) / math.sqrt(self.Ps)
+        self.floor_pa = b0_floor * self.Ps
+        self.u_max = float(plant_model.u_max)
+
+    def b0(self, PL: float, sgn_u: float) -> float:
+        """Input gain [m/(s³·V)] at load pressure PL for input sign sgn_u (the plant's law)."""
+        drop = self.Ps - sgn_u * PL
+        if drop < self.floor_pa:
+            drop = self.floor_pa
+        return self.kb * math.sqrt(drop)
