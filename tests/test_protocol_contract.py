@@ -1,0 +1,159 @@
+"""The DBC itself: where it lives, what it declares, and how a broken one is refused.
+
+Broken DBCs are made in tmp_path from the real file's text with one edit each, so every case
+differs from the contract by exactly the fault under test.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import cantools
+import pytest
+
+from rig.protocol import REQUIRED, DbcError, default_dbc_path, load_database, load_protocol
+
+REPO_DBC = Path(__file__).resolve().parents[1] / "dbc" / "conditioner.dbc"
+TEXT = REPO_DBC.read_text()
+
+
+def _edit(old: str, new: str, count: int = 1) -> str:
+    assert TEXT.count(old) >= 1, f"fixture edit no longer applies: {old!r}"
+    return TEXT.replace(old, new, count)
+
+
+BROKEN = {
+    "missing message": (
+        _edit("BO_ 512 CONFIG_REQ:", "BO_ 512 CONFIG_REQUEST:"),
+        "message CONFIG_REQ is missing",
+    ),
+    "missing signal": (
+        _edit(" SG_ PressureB :", " SG_ PressureX :"),
+        "signal FEEDBACK.PressureB is missing",
+    ),
+    "missing CRC": (
+        _edit(' SG_ CRC : 24|8@1+ (1,0) [0|255] "" COND\n', ""),
+        "signal COMMAND.CRC is missing",
+    ),
+    "unparseable": (
+        _edit("BO_ 18 COMMAND: 4 HOST", "BO_ 18 COMMAND 4 HOST ((("),
+        "not a valid DBC: ",
+    ),
+    "counter not 4 bits": (
+        _edit(" SG_ Counter : 20|4@1+", " SG_ Counter : 20|3@1+"),
+        "signal COMMAND.Counter must be a 4-bit unsigned counter",
+    ),
+    "CRC not last": (
+        _edit(
+            ' SG_ Counter : 0|4@1+ (1,0) [0|15] "" COND\n SG_ CRC : 8|8@1+',
+            ' SG_ Counter : 8|4@1+ (1,0) [0|15] "" COND\n SG_ CRC : 0|8@1+',
+        ),
+        "signal SYNC.CRC must be the last byte of the frame",
+    ),
+    "big-endian signal": (
+        _edit(" SG_ LoadForce : 16|16@1-", " SG_ LoadForce : 23|16@0-"),
+        "signal AUX.LoadForce must be little-endian (Intel)",
+    ),
+    "extended identifier": (
+        _edit("BO_ 18 COMMAND:", "BO_ 2147483666 COMMAND:"),
+        "message COMMAND must use an 11-bit identifier",
+    ),
+    "range wider than the bits": (
+        _edit("(0.00075,0) [-24|24]", "(0.00075,0) [-25|25]"),
+        "signal COMMAND.ValveVoltage: range bound -25 does not fit 16 bits",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(BROKEN), ids=list(BROKEN))
+def test_broken_dbc_is_a_one_line_dbc_error_naming_file_and_item(tmp_path, case) -> None:
+    text, expected = BROKEN[case]
+    path = tmp_path / "broken.dbc"
+    path.write_text(text)
+    with pytest.raises(DbcError) as caught:
+        load_protocol(path)
+    message = str(caught.value)
+    assert message.startswith(f"{path}: ")
+    assert expected in message
+    assert "\n" not in message
+
+
+def test_empty_file_is_refused(tmp_path) -> None:
+    path = tmp_path / "empty.dbc"
+    path.write_text("")
+    with pytest.raises(DbcError, match="^" + re.escape(f"{path}: not a valid DBC: ")):
+        load_database(path)
+
+
+def test_nonexistent_path(tmp_path) -> None:
+    path = tmp_path / "nowhere" / "conditioner.dbc"
+    with pytest.raises(DbcError, match="no such file") as caught:
+        load_protocol(path)
+    assert str(caught.value) == f"{path}: no such file"
+
+
+def test_packaged_dbc_resolves_to_the_repository_file() -> None:
+    packaged = default_dbc_path()
+    assert packaged.is_file()
+    assert packaged.read_bytes() == REPO_DBC.read_bytes()
+    assert load_protocol().path == packaged
+
+
+def test_cantools_dump_accepts_the_file() -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "cantools", "dump", str(REPO_DBC)],
+        capture_output=True, text=True, timeout=60, check=False,
+    )
+    assert result.returncode == 0, result.stderr
+    for name in REQUIRED:
+        assert name in result.stdout
+
+
+def test_strict_load_and_required_content() -> None:
+    db, path = load_database(REPO_DBC)
+    assert path == REPO_DBC
+    plain = cantools.database.load_file(str(REPO_DBC), database_format="dbc", strict=True)
+    assert sorted(m.name for m in plain.messages) == sorted(m.name for m in db.messages)
+    for name, signals in REQUIRED.items():
+        assert {s.name for s in db.get_message_by_name(name).signals} >= set(signals)
+
+
+def test_bus_bitrate_and_protocol_version() -> None:
+    protocol = load_protocol(REPO_DBC)
+    assert protocol.bitrate == 1_000_000
+    assert protocol.version == 1
+
+
+def test_every_message_and_signal_has_a_comment() -> None:
+    db, _ = load_database(REPO_DBC)
+    assert db.dbc is not None
+    for message in db.messages:
+        assert message.comment, message.name
+        for signal in message.signals:
+            assert signal.comment, f"{message.name}.{signal.name}"
+    for node in db.nodes:
+        assert node.comment, node.name
+
+
+def test_crc_is_named_in_the_file_comment() -> None:
+    assert "CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, no reflection, xorout 0xFF, check 0x4B" in TEXT
+
+
+@pytest.mark.parametrize(
+    ("name", "period_ms"),
+    [("SYNC", 1), ("FEEDBACK", 1), ("COMMAND", 1), ("AUX", 10), ("STATUS", 100), ("DIAG", 100)],
+)
+def test_cycle_times(name: str, period_ms: int) -> None:
+    protocol = load_protocol(REPO_DBC)
+    assert protocol[name].cycle_time_ms == period_ms
+
+
+def test_per_cycle_frames_have_the_highest_priority() -> None:
+    protocol = load_protocol(REPO_DBC)
+    per_cycle = [protocol.sync.frame_id, protocol.feedback.frame_id, protocol.command.frame_id]
+    assert per_cycle == sorted(per_cycle)
+    others = [c.frame_id for c in protocol.codecs.values() if c.frame_id not in per_cycle]
+    assert max(per_cycle) < min(others)
