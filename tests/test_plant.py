@@ -16,6 +16,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
 from rig.plant import Plant, PlantParams, load_plant
+from rig.plant.delay import DelayLine
 
 PAPER = load_plant("paper")
 BENCH = load_plant("bench")
@@ -193,7 +194,7 @@ def test_friction_sticks_below_breakaway_and_slides_above():
 
 def test_friction_converges_with_step():
     """Stick-slip decided at step boundaries converges as the step shrinks (first order at the
-    transitions): dt = 0.1 ms is within 1e-3 of a 1 µs reference on a stick-slip sine."""
+    transitions): dt = 0.1 ms is within 5e-4 of a 1 µs reference on a stick-slip sine."""
     p = dataclasses.replace(BENCH, delay_s=0.0)
 
     def run(dt):
@@ -205,7 +206,7 @@ def test_friction_converges_with_step():
         return np.array(out)
 
     fine, coarse = run(1e-6), run(1e-4)
-    assert np.abs(coarse - fine).max() < 1e-3 * np.abs(fine).max()
+    assert np.abs(coarse - fine).max() < 5e-4 * np.abs(fine).max()
 
 
 @pytest.mark.parametrize("params", [PAPER, BENCH], ids=["paper", "bench"])
@@ -313,6 +314,16 @@ def test_reverse_flow_when_load_pressure_exceeds_supply():
     assert settled <= PAPER.Ps
     with pytest.raises(ValueError):
         math.sqrt((PAPER.Ps - 1.2 * PAPER.Ps) / PAPER.rho)
+
+
+def test_delay_ring_is_bounded_and_keeps_the_latest_input():
+    line = DelayLine(1e-3, capacity=4)
+    for k in range(10):  # ten changes within one delay: more than the ring holds
+        line.push(k * 1e-5, float(k))
+    assert len(line._times) == 4
+    seen = [line.at(t, 1e-12) for t in (0.5e-3, 1.0e-3, 1.015e-3, 1.025e-3, 1.2e-3)]
+    assert seen == [0.0, 0.0, 1.0, 2.0, 9.0]  # the first three kept, the newest gets the last
+    assert line.next_change() == math.inf
 
 
 def test_reset_and_initial_position():

@@ -109,7 +109,6 @@ class Plant:
         self.xv = 0.0
         self._xv_rate = 0.0
         self._f = 0.0
-        self._u_valve = 0.0
         self.time = 0.0
         if self._delay is not None:
             self._delay.reset(0.0)
@@ -150,18 +149,16 @@ class Plant:
         t_end = t + duration
         delay = self._delay
         if delay is None:
-            self._u_valve = u
             self._integrate(duration, u, f)
         else:
             delay.push(t, u)
             eps = self._teps
-            while t_end - t > eps:
-                self._u_valve = delay.at(t, eps)
+            while t_end - t > eps:  # split at the instants the delayed input changes
+                u_valve = delay.at(t, eps)
                 t_next = delay.next_change()
                 seg_end = t_next if t_next < t_end - eps else t_end
-                self._integrate(seg_end - t, self._u_valve, f)
+                self._integrate(seg_end - t, u_valve, f)
                 t = seg_end
-            self._u_valve = delay.at(t_end, eps)
         self.time = t_end
 
     def _integrate(self, span: float, u: float, f: float) -> None:

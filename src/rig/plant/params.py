@@ -49,8 +49,9 @@ class PlantParams:
     gradient; ksv [m/V] spool position per volt; rho [kg/m³] oil density; Ps [Pa] supply
     pressure (return at 0 Pa); stroke [m] total stroke, centred on y = 0; coulomb [N] Coulomb
     (= static) friction; valve_bw_hz [Hz] natural frequency of the second-order spool dynamics
-    (0 = ideal valve, xv = ksv·u); valve_zeta [-] its damping; delay_s [s] transport delay of
-    the valve input; u_max [V] valve input limit (also limits the spool to ksv·u_max).
+    (= its −3 dB bandwidth at ζ ≈ 0.7; 0 = ideal valve, xv = ksv·u); valve_zeta [-] its
+    damping; delay_s [s] transport delay of the valve input; u_max [V] valve input limit (also
+    limits the spool to ksv·u_max).
     """
 
     name: str
