@@ -118,7 +118,7 @@ class PrefilteredStep:
 
     xd = offset + A·[1 − e^(−ωτ)(1 + ωτ + (ωτ)²/2 + (ωτ)³/6)], τ = t − t_step, ω = 2π·f.
     Four real poles make xd … x⃛d continuous (the jerk starts from 0); a raw step would hand the
-    controller an infinite x⃛d.  The 2 % settling time of the command itself is 8.05/ω.
+    controller an infinite x⃛d.  The 2 % settling time of the command itself is 9.08/ω.
     """
 
     quantity = "position"
