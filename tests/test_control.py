@@ -17,6 +17,7 @@ from rig.control import (
     load_gain_set,
     make_controller,
 )
+from rig.errors import RigError
 from rig.plant import load_plant
 
 PAPER = load_plant("paper")
@@ -71,6 +72,7 @@ def test_overrides_apply_and_unknown_gains_are_named():
     with pytest.raises(ControlConfigError, match="gama") as info:
         make_controller("absmc", PAPER, {"gama": 2000})
     assert "\n" not in str(info.value)
+    assert isinstance(info.value, RigError)  # the CLI's one-line error path
     with pytest.raises(ControlConfigError, match="kp"):
         make_controller("pid", PAPER, {"kp": -1.0})
     with pytest.raises(ControlConfigError, match="phi"):

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from rig.errors import RigError
 from rig.trajectory import (
     KINDS,
     Reference,
@@ -153,3 +154,4 @@ def test_bad_parameters_name_the_key(kind, params, key):
     with pytest.raises(TrajectoryConfigError, match=key) as info:
         make_reference(kind, **params)
     assert "\n" not in str(info.value)
+    assert isinstance(info.value, RigError)

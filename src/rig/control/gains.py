@@ -12,13 +12,15 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from rig.errors import ConfigError
+
 try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 
-class ControlConfigError(ValueError):
+class ControlConfigError(ConfigError, ValueError):
     """A controller name, gain set or gain is bad; the message is one line naming it."""
 
 

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
+from rig.errors import ConfigError
+
 Sample = tuple[float, float, float, float]
 
 
-class TrajectoryConfigError(ValueError):
+class TrajectoryConfigError(ConfigError, ValueError):
     """A reference was asked for with a bad or unknown parameter; the message names the key."""
 
 
