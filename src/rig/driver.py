@@ -1,0 +1,251 @@
+"""The conditioner as the host sees it: sync, feedback, command, status, configuration, safe stop.
+
+One object owns the bus for the cycle. It reuses two preallocated frames for SYNC and COMMAND,
+waits for the cycle's FEEDBACK with a bounded timeout while draining everything else (AUX,
+STATUS, DIAG, CONFIG_REPLY) on the way, and keeps what it learnt in plain attributes. No
+Notifier thread: in the cycle's process every thread but the cycle must block, and the cycle
+itself reads the bus only when it is waiting for feedback anyway.
+
+Decode failures are counted by kind, never raised: a corrupted frame on a bench is an event to
+count and, past a limit, a reason to stop safely, not a traceback.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import can
+
+from rig.bus import Link
+from rig.protocol import (
+    COUNTER_MODULO,
+    CounterCheck,
+    CrcError,
+    DlcError,
+    EncodeRangeError,
+    Protocol,
+)
+
+STATE_NAMES = ("BOOT", "DISABLED", "ENABLED", "FAULT")
+SAFE_STOP_FRAMES = 3
+
+
+class Conditioner:
+    """Host-side view of the signal conditioner on one bus."""
+
+    def __init__(
+        self,
+        link: Link,
+        protocol: Protocol,
+        pump: Callable[[], int] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.link = link
+        self.protocol = protocol
+        # In a single-process lockstep run the emulator is served right after each send, so
+        # the whole stack is one deterministic thread; on a real bus `pump` is None.
+        self.pump = pump
+        self.clock = clock
+        p = protocol
+        self._sync_msg = can.Message(arbitration_id=p.sync.frame_id, is_extended_id=False,
+                                     data=bytes(p.sync.length))
+        self._cmd_msg = can.Message(arbitration_id=p.command.frame_id, is_extended_id=False,
+                                    data=bytes(p.command.length))
+        self._cfg_msg = can.Message(arbitration_id=p.config_req.frame_id, is_extended_id=False,
+                                    data=bytes(p.config_req.length))
+        self._encode_sync = p.sync.encode
+        self._encode_cmd = p.command.encode
+        self._fb_id = p.feedback.frame_id
+        self._decode_fb = p.feedback.decode
+        self._slow = {
+            p.aux.frame_id: self._on_aux,
+            p.status.frame_id: self._on_status,
+            p.diag.frame_id: self._on_diag,
+            p.config_reply.frame_id: self._on_config_reply,
+        }
+        self._slow_decode = {fid: p.codec_for(fid).decode for fid in self._slow}
+        self._checks = {fid: CounterCheck(p.codec_for(fid).name) for fid in self._slow}
+        # Latest feedback (SI units) and when it came.
+        self.position = 0.0
+        self.pressure_a = 0.0
+        self.pressure_b = 0.0
+        self.enabled = False
+        self.fault = False
+        self.watchdog_tripped = False
+        self.estop = False
+        self.feedback_time = 0.0
+        self.feedback_count = 0
+        # Slow frames.
+        self.supply_pressure = float("nan")
+        self.load_force = float("nan")
+        self.oil_temperature = float("nan")
+        self.state = 0
+        self.fault_code = 0
+        self.protocol_version = -1
+        self.firmware = (0, 0)
+        self.uptime_s = 0
+        self.watchdog_trips = 0
+        self.heartbeat_time = float("-inf")
+        self.heartbeats = 0
+        self.cond_crc_errors = 0
+        self.cond_counter_errors = 0
+        self.cond_late_commands = 0
+        self.config_reply: tuple[int, int, int, int] | None = None
+        # Counted receive problems.
+        self.crc_errors = 0
+        self.dlc_errors = 0
+        self.counter_errors = 0
+        self.unknown_ids = 0
+        self.stale_feedback = 0
+        self.encode_refused = 0
+        self._cfg_counter = 0
+        # When the last SYNC / COMMAND left, before any lockstep pump ran.
+        self.sync_sent_at = 0.0
+        self.command_sent_at = 0.0
+
+    # ----------------------------------------------------------------- per cycle
+    def send_sync(self, cycle: int) -> bool:
+        self._sync_msg.data = self._encode_sync(cycle % COUNTER_MODULO)
+        ok = self.link.send(self._sync_msg)
+        self.sync_sent_at = self.clock()
+        if self.pump is not None:
+            self.pump()
+        return ok
+
+    def send_command(self, cycle: int, voltage: float, enable: bool,
+                     fault_clear: bool = False) -> bool:
+        """Send the cycle's COMMAND; a value the DBC refuses is replaced by 0 V, disabled."""
+        try:
+            data = self._encode_cmd(voltage, enable, fault_clear, cycle % COUNTER_MODULO)
+        except EncodeRangeError:
+            self.encode_refused += 1
+            data = self._encode_cmd(0.0, 0, 0, cycle % COUNTER_MODULO)
+        self._cmd_msg.data = data
+        ok = self.link.send(self._cmd_msg)
+        self.command_sent_at = self.clock()
+        if self.pump is not None:
+            self.pump()
+        return ok
+
+    def wait_feedback(self, cycle: int, deadline: float) -> bool:
+        """Receive until FEEDBACK of `cycle` arrives (True) or `deadline` passes (False)."""
+        want = cycle % COUNTER_MODULO
+        recv = self.link.recv
+        clock = self.clock
+        while True:
+            remaining = deadline - clock()
+            message = recv(remaining if remaining > 0.0 else 0.0)
+            if message is None:
+                if remaining <= 0.0 or self.link.bus_down:
+                    return False
+                continue
+            if self._dispatch(message, want):
+                return True
+
+    def drain(self, timeout: float = 0.0) -> None:
+        """Process every frame already queued (and any arriving within `timeout`)."""
+        deadline = self.clock() + timeout
+        while True:
+            remaining = deadline - self.clock()
+            message = self.link.recv(remaining if remaining > 0.0 else 0.0)
+            if message is None:
+                if remaining <= 0.0 or self.link.bus_down:
+                    return
+                continue
+            self._dispatch(message, -1)
+
+    def _dispatch(self, message: can.Message, want: int) -> bool:
+        """Handle one received frame; True when it is the awaited feedback."""
+        fid = message.arbitration_id
+        if message.is_extended_id:
+            self.unknown_ids += 1
+            return False
+        if fid == self._fb_id:
+            try:
+                pos, pa, pb, counter, en, fault, wd, estop = self._decode_fb(message.data)
+            except CrcError:
+                self.crc_errors += 1
+                return False
+            except DlcError:
+                self.dlc_errors += 1
+                return False
+            if counter != want:
+                if want >= 0:
+                    self.stale_feedback += 1
+                    self.counter_errors += 1
+                return False
+            self.position = pos
+            self.pressure_a = pa
+            self.pressure_b = pb
+            self.enabled = en == 1
+            self.fault = fault == 1
+            self.watchdog_tripped = wd == 1
+            self.estop = estop == 1
+            self.feedback_time = self.clock()
+            self.feedback_count += 1
+            return True
+        handler = self._slow.get(fid)
+        if handler is None:
+            if fid not in (self._sync_msg.arbitration_id, self._cmd_msg.arbitration_id):
+                self.unknown_ids += 1
+            return False
+        try:
+            values = self._slow_decode[fid](message.data)
+        except CrcError:
+            self.crc_errors += 1
+            return False
+        except DlcError:
+            self.dlc_errors += 1
+            return False
+        if self._checks[fid].check(values[-1]):
+            self.counter_errors += 1
+        handler(values)
+        return False
+
+    # ----------------------------------------------------------------- slow frames
+    def _on_aux(self, values: tuple) -> None:
+        self.supply_pressure, self.load_force, self.oil_temperature, _ = values
+
+    def _on_status(self, values: tuple) -> None:
+        state, _, fault_code, proto, fw_major, fw_minor, uptime, wd_trips = values
+        self.state = state
+        self.fault_code = fault_code
+        self.protocol_version = proto
+        self.firmware = (fw_major, fw_minor)
+        self.uptime_s = uptime
+        self.watchdog_trips = wd_trips
+        self.heartbeat_time = self.clock()
+        self.heartbeats += 1
+
+    def _on_diag(self, values: tuple) -> None:
+        self.cond_crc_errors, self.cond_counter_errors, self.cond_late_commands, _ = values
+
+    def _on_config_reply(self, values: tuple) -> None:
+        status, param, value, counter = values
+        self.config_reply = (status, param, value, counter)
+
+    # ----------------------------------------------------------------- helpers
+    @property
+    def state_name(self) -> str:
+        return STATE_NAMES[self.state] if 0 <= self.state < len(STATE_NAMES) else str(self.state)
+
+    @property
+    def fault_name(self) -> str:
+        return self.protocol.status.choice("FaultCode", self.fault_code)
+
+    def send_config(self, op: int, param: int, value: int) -> int:
+        """Send a CONFIG_REQ; returns the counter the reply must carry."""
+        counter = self._cfg_counter
+        self._cfg_counter = (counter + 1) % COUNTER_MODULO
+        self.config_reply = None
+        self._cfg_msg.data = self.protocol.config_req.encode(op, param, value, counter)
+        self.link.send(self._cfg_msg)
+        if self.pump is not None:
+            self.pump()
+        return counter
+
+    def safe_stop(self, cycle: int) -> None:
+        """The last frames on the bus: 0 V with enable off, a few times to survive a lost frame."""
+        for i in range(SAFE_STOP_FRAMES):
+            self.send_command(cycle + i, 0.0, False)

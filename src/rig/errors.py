@@ -1,0 +1,15 @@
+"""The project's error base: anything the CLI turns into one line and a non-zero exit."""
+
+from __future__ import annotations
+
+
+class RigError(Exception):
+    """An error an operator can act on; its message is one line naming the file, key or frame."""
+
+
+class ConfigError(RigError):
+    """A TOML file (rig profile, experiment, calibration) is missing, malformed or invalid."""
+
+
+class BusError(RigError):
+    """The CAN bus cannot be opened or has failed."""

@@ -1,0 +1,470 @@
+"""`rig run`: one experiment from configuration to summary, with the safe stop on every path.
+
+Order matters and is the point of this module:
+1. everything is built and validated (profile, experiment, controller, reference, model) before
+   the bus is opened, so bad input sends nothing;
+2. the bus opens, the emulator starts when the rig is simulated, the recorder and dashboard
+   processes attach to the shared-memory rings;
+3. pre-roll: cycles with the output disabled until the conditioner is seen (heartbeat, protocol
+   and firmware versions, no latched fault, feedback answering syncs);
+4. enable: controller and estimator reset, reference ramped in from the current position;
+5. the enabled cycles;
+6. whatever ended them — duration, interlock, overrun policy, signal, exception — the safe stop:
+   0 V with enable off as the last frames, then the summary next to the recorded data.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import sys
+import time
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rig import __version__
+from rig.bus import Link, open_bus
+from rig.calibration import Calibration, load_calibration
+from rig.config import Experiment, RigProfile
+from rig.control import Observer, make_controller
+from rig.control.gains import ControlConfigError
+from rig.cycle import Cycle, RampedReference, Trace
+from rig.driver import Conditioner
+from rig.errors import ConfigError, RigError
+from rig.metrics import acceleration_indices, step_metrics, tracking_indices
+from rig.plant import PlantConfigError, load_plant
+from rig.protocol import load_protocol
+from rig.record import CYCLE_DTYPE, FRAME_DTYPE, Ring, RunControl, RunState
+from rig.safety import Interlocks
+from rig.scheduler import Scheduler, apply_realtime, restore_gc
+from rig.sim import EmbeddedRig
+from rig.trajectory import TrajectoryConfigError, check_feasibility, make_reference
+
+RING_SECONDS = 8.0
+FRAME_RING_FACTOR = 8
+RAMP_S = 0.5
+
+
+@dataclass
+class RunRequest:
+    """What the operator asked for, after the CLI has parsed it."""
+
+    rig: RigProfile
+    experiment: Experiment
+    lockstep: bool | None = None
+    controller: str | None = None
+    duration_s: float | None = None
+    out_dir: Path | None = None
+    dashboard: bool = False
+    record: bool = True
+    clear_fault: bool = False
+    quiet: bool = False
+    extra_meta: dict[str, Any] = field(default_factory=dict)
+
+
+def _default_out_dir(experiment: str, controller: str) -> Path:
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{stamp}-{experiment}-{controller}"
+
+
+class Run:
+    """One experiment on one rig; build (validates everything), then `execute()`."""
+
+    def __init__(self, request: RunRequest) -> None:
+        self.request = request
+        rig, exp = request.rig, request.experiment
+        self.controller_name = request.controller or exp.controller
+        self.duration_s = request.duration_s if request.duration_s is not None else exp.duration_s
+        if not self.duration_s > 0:
+            raise ConfigError(f"--duration: must be > 0 s, got {self.duration_s}")
+        lockstep = request.lockstep if request.lockstep is not None else exp.lockstep
+        if lockstep is None and rig.emulated:
+            lockstep = rig.emulator.get("mode", "realtime") == "lockstep"
+        self.lockstep = bool(lockstep)
+        where = str(exp.source or "<experiment>")
+        try:
+            self.model = load_plant(rig.model_plant)
+        except PlantConfigError as exc:
+            raise ConfigError(f"{rig.source or '<rig>'}: model.plant: {exc}") from None
+        try:
+            self.controller = make_controller(self.controller_name, self.model, exp.gains,
+                                              exp.gain_set)
+        except ControlConfigError as exc:
+            raise ConfigError(f"{where}: controller: {exc}") from None
+        traj = dict(exp.trajectory)
+        kind = traj.pop("kind")
+        try:
+            self.reference = make_reference(kind, **traj)
+        except TrajectoryConfigError as exc:
+            raise ConfigError(f"{where}: trajectory.{exc}") from None
+        period = rig.cycle.period_s
+        self.estimator = Observer(self.model, exp.observer_bandwidth_hz, period)
+        self.calibration: Calibration = load_calibration(rig.calibration_file)
+        self.embedded = EmbeddedRig.from_profile(rig, exp, self.lockstep) if rig.emulated else None
+        self.warnings = check_feasibility(self.reference, self.model, self.duration_s)
+        self.out_dir = request.out_dir or _default_out_dir(exp.name, self.controller_name)
+        self.n_cycles = round(self.duration_s / period)
+        self.summary: dict[str, Any] = {}
+        self._signal: str | None = None
+
+    # ------------------------------------------------------------------ helpers
+    def _on_signal(self, signum: int, _frame: object) -> None:
+        self._signal = signal.Signals(signum).name
+
+    def _say(self, text: str) -> None:
+        if not self.request.quiet:
+            print(text, file=sys.stderr, flush=True)
+
+    def _meta(self) -> dict[str, Any]:
+        rig, exp = self.request.rig, self.request.experiment
+        return {
+            "rig": rig.name,
+            "experiment": exp.name,
+            "controller": self.controller_name,
+            "gain_set": exp.gain_set,
+            "trajectory": exp.trajectory.get("kind"),
+            "duration_s": self.duration_s,
+            "plant": self.embedded.plant_name if self.embedded else None,
+            "model": self.model.name,
+            "bus": rig.bus.describe(),
+            "channel": rig.bus.channel,
+            "mode": "lockstep" if self.lockstep else "realtime",
+            "policy": rig.cycle.policy,
+            "period_s": rig.cycle.period_s,
+            **self.request.extra_meta,
+        }
+
+    # ------------------------------------------------------------------ run
+    def execute(self) -> dict[str, Any]:
+        """Run the experiment; always ends with the safe stop and summary.json in out_dir."""
+        rig = self.request.rig
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        protocol = load_protocol()
+        started = datetime.now(timezone.utc)
+        state: dict[str, Any] = {"phase": "open", "stop_reason": None, "exit": None}
+        with ExitStack() as stack:
+            bus = open_bus(rig.bus)
+            stack.callback(bus.shutdown)
+            ring_cycles = max(1024, int(RING_SECONDS / rig.cycle.period_s))
+            cycles_ring = Ring.create(CYCLE_DTYPE, ring_cycles)
+            stack.callback(cycles_ring.unlink)
+            stack.callback(cycles_ring.close)
+            frames_ring = Ring.create(FRAME_DTYPE, ring_cycles * FRAME_RING_FACTOR)
+            stack.callback(frames_ring.unlink)
+            stack.callback(frames_ring.close)
+            control = RunControl.create(host_pid=os.getpid())
+            stack.callback(control.unlink)
+            stack.callback(control.close)
+            control.write_meta(self._meta())
+            publish_frame = frames_ring.publish
+            now = time.time
+
+            def tap(message, is_rx: bool) -> None:
+                data = bytes(message.data)
+                publish_frame(message.timestamp if is_rx else now(), message.arbitration_id,
+                              message.dlc, 1 if is_rx else 0, 1 if message.is_error_frame else 0,
+                              data)
+
+            link = Link(bus, tap=tap)
+            pump = None
+            if self.embedded is not None:
+                pump = self.embedded.start(stack)
+            driver = Conditioner(link, protocol, pump=pump)
+            helpers = self._start_helpers(stack, cycles_ring, frames_ring, control)
+            previous = {s: signal.signal(s, self._on_signal)
+                        for s in (signal.SIGINT, signal.SIGTERM)}
+            stack.callback(lambda: [signal.signal(s, h) for s, h in previous.items()])
+            scheduler = Scheduler(
+                rig.cycle.period_s, rig.cycle.spin_s, rig.cycle.policy,
+                rig.cycle.max_consecutive_misses, rig.cycle.max_misses_per_s, self.lockstep,
+            )
+            interlocks = Interlocks(rig.limits, rig.cycle.period_s,
+                                    rig.conditioner.heartbeat_timeout_s)
+            lockstep_timeout = None
+            if self.lockstep:
+                lockstep_timeout = 0.0 if pump is not None else rig.cycle.lockstep_timeout_s
+
+            def stop_requested() -> bool:
+                return self._signal is not None or control.stop_requested
+
+            cycle = Cycle(driver, scheduler, self.controller, self.estimator, interlocks,
+                          cycles_ring.publish, stop_requested, rig.cycle.feedback_deadline_s,
+                          lockstep_timeout, rig.limits.u_max_v, self.calibration.apply)
+            trace = Trace(self.n_cycles + 1)
+            rt_report = None
+            try:
+                if rig.realtime.enabled:
+                    rt = rig.realtime
+                    rt_report = apply_realtime(rt.priority, rt.cpu, rt.lock_memory, rt.freeze_gc)
+                    for item in rt_report.refused:
+                        self._say(f"rig: real-time set-up refused: {item}")
+                scheduler.start()
+                control.state = RunState.STARTING
+                state["phase"] = "preroll"
+                reason = self._preroll(driver, scheduler, cycle, stop_requested)
+                if reason is None:
+                    state["phase"] = "enabled"
+                    control.state = RunState.RUNNING
+                    self.controller.reset()
+                    y0 = self.calibration.apply(driver.position, driver.pressure_a,
+                                                driver.pressure_b)
+                    self.estimator.reset(y0[0], y0[1] - y0[2])
+                    ramped = RampedReference(self.reference, y0[0], RAMP_S)
+                    if self.embedded is not None:
+                        self.embedded.on_enable()
+                    result = cycle.run(ramped, scheduler.cycle, self.n_cycles, trace,
+                                       rig.cycle.command_deadline_s)
+                    reason = result.stop_reason
+                if reason is None:
+                    state["exit"] = "completed"
+                else:
+                    if self._signal is not None and reason == "stop requested":
+                        reason = f"{self._signal} received"
+                    elif control.stop_requested and reason == "stop requested":
+                        reason = f"stop requested ({control.stop_source.name.lower()})"
+                    state["stop_reason"] = reason
+                    state["exit"] = f"stopped: {reason}"
+            except BaseException as exc:  # the safe stop below must happen whatever this was
+                reason = f"{type(exc).__name__} in the cycle: {exc}"
+                state["stop_reason"] = reason
+                state["exit"] = f"stopped: {reason}"
+                if not isinstance(exc, Exception):
+                    raise
+                self._exception = exc
+            finally:
+                control.state = RunState.STOPPING
+                driver.safe_stop(scheduler.cycle + 1)
+                driver.drain(0.0)
+                if rt_report is not None and rig.realtime.freeze_gc:
+                    restore_gc()
+                control.update_meta(stop_reason=state["stop_reason"], exit=state["exit"],
+                                    last_trip=interlocks.trips[-1].describe()
+                                    if interlocks.trips else None)
+                control.state = RunState.DONE
+                recording = self._finish_helpers(helpers, control)
+                self.summary = self._summary(state, started, scheduler, cycle, interlocks,
+                                             driver, trace, recording)
+                self._write_json("summary.json", self.summary)
+                self._write_json("config.json", self._resolved_config())
+        return self.summary
+
+    def _preroll(self, driver: Conditioner, scheduler: Scheduler, cycle: Cycle,
+                 stop_requested) -> str | None:
+        """Disabled cycles until the conditioner is seen, checked and fault-free."""
+        rig = self.request.rig
+        period = rig.cycle.period_s
+        n = max(int(rig.cycle.preroll_s / period), int(0.25 / period))
+        lockstep = self.lockstep
+        timeout = (0.0 if driver.pump is not None else rig.cycle.lockstep_timeout_s)
+        cleared = False
+        for _ in range(3 * n):
+            scheduler.wait()
+            k = scheduler.cycle
+            driver.send_sync(k)
+            deadline = (time.monotonic() + timeout) if lockstep else (
+                scheduler.tick_time(k) + rig.cycle.feedback_deadline_s)
+            got = driver.wait_feedback(k, deadline)
+            if got and driver.heartbeats:
+                cycle.heartbeat_cycle = k
+            clear = (self.request.clear_fault and driver.fault and driver.heartbeats > 0
+                     and not cleared)
+            driver.send_command(k, 0.0, False, fault_clear=clear)
+            cleared = cleared or clear
+            scheduler.cycle = k + 1
+            if stop_requested():
+                return "stop requested"
+            if driver.link.bus_down:
+                return f"bus down: {driver.link.last_error}"
+            if k + 1 >= n and driver.heartbeats > 0 and driver.feedback_count > 0 and (
+                    not driver.fault or not self.request.clear_fault or cleared) and (
+                    not driver.fault or k + 1 >= 2 * n):
+                break
+        return self._conditioner_problem(driver)
+
+    def _conditioner_problem(self, driver: Conditioner) -> str | None:
+        rig = self.request.rig
+        bus = rig.bus.describe()
+        if driver.heartbeats == 0:
+            return f"no conditioner heartbeat (STATUS) on {bus}"
+        if driver.feedback_count == 0:
+            return f"no FEEDBACK answering SYNC on {bus}"
+        want = rig.conditioner.protocol_version
+        if driver.protocol_version != want:
+            return f"conditioner speaks protocol {driver.protocol_version}, rig needs {want}"
+        if driver.firmware < rig.conditioner.firmware_min:
+            fw = ".".join(map(str, driver.firmware))
+            need = ".".join(map(str, rig.conditioner.firmware_min))
+            return f"conditioner firmware {fw} is older than {need}"
+        if driver.estop:
+            return "conditioner e-stop is open"
+        if driver.fault or driver.state == 3:
+            hint = "" if self.request.clear_fault else " (check the bench, then --clear-fault)"
+            return f"conditioner fault {driver.fault_name} latched{hint}"
+        return None
+
+    # ------------------------------------------------------------------ helpers
+    def _start_helpers(self, stack: ExitStack, cycles: Ring, frames: Ring,
+                       control: RunControl) -> dict[str, Any]:
+        helpers: dict[str, Any] = {}
+        if self.request.record:
+            from rig.record.recorder import start_recorder
+
+            helpers["recorder"] = start_recorder(self.out_dir, cycles.name, frames.name,
+                                                 control.name)
+            deadline = time.monotonic() + 10.0
+            while control.recorder_heartbeat == 0 and time.monotonic() < deadline:
+                if not helpers["recorder"].is_alive():
+                    break
+                time.sleep(0.01)
+        if self.request.dashboard:
+            from rig.dashboard import start_dashboard
+
+            helpers["dashboard"] = start_dashboard(cycles.name, control.name)
+        return helpers
+
+    def _finish_helpers(self, helpers: dict[str, Any], control: RunControl) -> dict[str, Any]:
+        recording: dict[str, Any] = {}
+        dashboard = helpers.get("dashboard")
+        if dashboard is not None:
+            dashboard.join(timeout=3.0)
+            if dashboard.is_alive():
+                dashboard.terminate()
+            recording["dashboard_exit"] = dashboard.exitcode
+        recorder = helpers.get("recorder")
+        if recorder is not None:
+            recorder.join(timeout=30.0)
+            if recorder.is_alive():
+                recorder.terminate()
+                recorder.join(timeout=5.0)
+            info_path = self.out_dir / "recording.json"
+            if info_path.exists():
+                try:
+                    recording.update(json.loads(info_path.read_text()))
+                except (OSError, ValueError):
+                    recording["error"] = "recording.json unreadable"
+            else:
+                recording.update(control.recorder_info)
+            recording["recorder_exit"] = recorder.exitcode
+        return recording
+
+    def _summary(self, state: dict, started: datetime, scheduler: Scheduler, cycle: Cycle,
+                 interlocks: Interlocks, driver: Conditioner, trace: Trace,
+                 recording: dict) -> dict[str, Any]:
+        n = trace.n
+        t = np.frombuffer(trace.t, count=n)
+        xd = np.frombuffer(trace.xd, count=n)
+        y = np.frombuffer(trace.y, count=n)
+        sat = np.frombuffer(trace.sat, count=n)
+        exp = self.request.experiment
+        metrics: dict[str, Any] = {}
+        if n:
+            start = min(exp.metrics_start_s, float(t[-1]))
+            window = (start, float(t[-1]))
+            metrics = tracking_indices(t, xd, y, window=window)
+            metrics["window_s"] = list(metrics["window_s"])
+            if getattr(self.reference, "quantity", "position") == "acceleration":
+                acc = acceleration_indices(t, np.frombuffer(trace.xd2, count=n),
+                                           np.frombuffer(trace.x3, count=n), window=window)
+                acc["window_s"] = list(acc["window_s"])
+                metrics["acceleration"] = acc
+            if exp.trajectory.get("kind") == "step":
+                target = float(exp.trajectory.get("amplitude_m", xd[-1]))
+                metrics["step"] = step_metrics(t, y, y_initial=float(y[0]), target=target)
+        mon = scheduler.monitor
+        timing = mon.summary()
+        timing["feedback_missing"] = cycle.feedback_missing
+        timing["late_commands"] = cycle.late_commands
+        return _clean({
+            "rig_version": __version__,
+            "experiment": exp.name,
+            "controller": self.controller_name,
+            "gain_set": exp.gain_set,
+            "trajectory": exp.trajectory.get("kind"),
+            "plant": self.embedded.plant_name if self.embedded else None,
+            "model": self.model.name,
+            "bus": self.request.rig.bus.describe(),
+            "mode": "lockstep" if self.lockstep else "realtime",
+            "started": started.isoformat(),
+            "duration_s": round(n * scheduler.period, 6),
+            "requested_duration_s": self.duration_s,
+            "cycles": n,
+            "metrics": metrics,
+            "saturation": {"cycles": int(sat.sum()) if n else 0,
+                           "fraction": float(sat.mean()) if n else 0.0},
+            "timing": timing,
+            "bus_counters": {
+                "tx_frames": driver.link.tx_frames, "rx_frames": driver.link.rx_frames,
+                "tx_errors": driver.link.tx_errors, "tx_buffer_full": driver.link.tx_buffer_full,
+                "error_frames": driver.link.error_frames, "crc_errors": driver.crc_errors,
+                "counter_errors": driver.counter_errors, "dlc_errors": driver.dlc_errors,
+                "unknown_ids": driver.unknown_ids, "stale_feedback": driver.stale_feedback,
+                "encode_refused": driver.encode_refused,
+            },
+            "conditioner": {
+                "state": driver.state_name, "fault": driver.fault_name,
+                "protocol_version": driver.protocol_version,
+                "firmware": ".".join(map(str, driver.firmware)),
+                "watchdog_trips": driver.watchdog_trips, "heartbeats": driver.heartbeats,
+                "crc_errors_seen": driver.cond_crc_errors,
+                "counter_errors_seen": driver.cond_counter_errors,
+                "late_commands_seen": driver.cond_late_commands,
+            },
+            "safety": {"stop_reason": state["stop_reason"], "trips": interlocks.summary()},
+            "warnings": self.warnings,
+            "recording": recording,
+            "last_command": {"voltage_V": 0.0, "enable": False},
+            "exit": state["exit"],
+        })
+
+    def _resolved_config(self) -> dict[str, Any]:
+        from dataclasses import asdict
+
+        rig = asdict(self.request.rig)
+        exp = asdict(self.request.experiment)
+        return _clean({"rig": rig, "experiment": exp, "lockstep": self.lockstep,
+                       "controller": self.controller_name, "duration_s": self.duration_s,
+                       "calibration": self.calibration.as_dict()})
+
+    def _write_json(self, name: str, doc: dict[str, Any]) -> None:
+        path = self.out_dir / name
+        tmp = path.with_suffix(".tmp")
+        try:
+            tmp.write_text(json.dumps(doc, indent=2, default=str) + "\n")
+            os.replace(tmp, path)
+        except OSError as exc:
+            self._say(f"rig: cannot write {path}: {exc}")
+
+
+def _clean(value: Any) -> Any:
+    """JSON-safe: NaN and infinities become null, numpy scalars plain numbers, paths text."""
+    if isinstance(value, dict):
+        return {str(k): _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        v = float(value)
+        return v if math.isfinite(v) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def run_experiment(request: RunRequest) -> dict[str, Any]:
+    """Build and execute; configuration errors are raised before anything touches the bus."""
+    run = Run(request)
+    for warning in run.warnings:
+        run._say(f"rig: warning: {warning}")
+    summary = run.execute()
+    exc = getattr(run, "_exception", None)
+    if exc is not None and not isinstance(exc, RigError):
+        summary["exception"] = f"{type(exc).__name__}: {exc}"
+    return summary

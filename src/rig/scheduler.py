@@ -1,0 +1,245 @@
+"""The 1 ms cycle's clock and its deadline monitor.
+
+Deadlines are absolute, t_k = t_0 + k·T, so lateness never accumulates. The wait sleeps to
+`spin_s` before the deadline and spins the rest: time.sleep already uses clock_nanosleep on an
+absolute monotonic deadline here, but wakes ~75–100 µs late; the spin takes that to ~0.2 µs. The
+spin is never longer than `spin_s` (a fraction of the period), because a pure spin under
+SCHED_FIFO is throttled by the kernel's real-time cap into ~50 ms stalls.
+
+Everything measured per cycle goes into fixed-size histograms (preallocated lists of ints), so
+the monitor allocates nothing that lives past the cycle and the collector never wakes.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+
+class Histogram:
+    """Counts in fixed bins of `resolution` seconds up to `limit`, plus an overflow bin."""
+
+    def __init__(self, resolution: float = 1e-6, limit: float = 0.02) -> None:
+        self.resolution = resolution
+        self.bins = round(limit / resolution)
+        self.counts = [0] * (self.bins + 1)
+        self.count = 0
+        self.max = 0.0
+        self.total = 0.0
+
+    def add(self, value: float) -> None:
+        index = int(value / self.resolution) if value > 0.0 else 0
+        if index > self.bins:
+            index = self.bins
+        self.counts[index] += 1
+        self.count += 1
+        self.total += value
+        if value > self.max:
+            self.max = value
+
+    def percentile(self, q: float) -> float:
+        """The upper edge of the bin holding the q-th percentile (0 < q <= 100), in seconds."""
+        if self.count == 0:
+            return math.nan
+        rank = q / 100.0 * self.count
+        seen = 0
+        for index, n in enumerate(self.counts):
+            seen += n
+            if seen >= rank and n:
+                if index == self.bins:
+                    return self.max
+                return min((index + 1) * self.resolution, self.max)
+        return self.max
+
+    def summary_us(self) -> dict[str, float]:
+        """p50/p99/p99.9/max and mean in microseconds (NaN when nothing was measured)."""
+        def us(x: float) -> float:
+            return round(x * 1e6, 2) if math.isfinite(x) else math.nan
+
+        return {
+            "p50": us(self.percentile(50)),
+            "p99": us(self.percentile(99)),
+            "p999": us(self.percentile(99.9)),
+            "max": us(self.max if self.count else math.nan),
+            "mean": us(self.total / self.count if self.count else math.nan),
+        }
+
+
+class DeadlineMonitor:
+    """Per-cycle timing: lateness, sync→feedback latency, compute time, command offset, misses."""
+
+    def __init__(self, period: float) -> None:
+        self.period = period
+        self.lateness = Histogram()
+        self.feedback_latency = Histogram()
+        self.compute = Histogram()
+        self.command_offset = Histogram()
+        self.cycles = 0
+        self.misses = 0
+        self.streak = 0
+        self.longest_streak = 0
+        self.skipped = 0
+        self.window_misses = 0
+        self._window_start = 0
+        self._cycles_per_s = max(1, round(1.0 / period))
+
+    def record(self, cycle: int, lateness: float, fb_latency: float, compute: float,
+               cmd_offset: float, missed: bool) -> None:
+        self.cycles += 1
+        self.lateness.add(lateness)
+        if fb_latency >= 0.0:
+            self.feedback_latency.add(fb_latency)
+        self.compute.add(compute)
+        self.command_offset.add(cmd_offset)
+        if cycle - self._window_start >= self._cycles_per_s:
+            self._window_start = cycle - cycle % self._cycles_per_s
+            self.window_misses = 0
+        if missed:
+            self.misses += 1
+            self.window_misses += 1
+            self.streak += 1
+            if self.streak > self.longest_streak:
+                self.longest_streak = self.streak
+        else:
+            self.streak = 0
+
+    def summary(self) -> dict:
+        return {
+            "lateness_us": self.lateness.summary_us(),
+            "feedback_latency_us": self.feedback_latency.summary_us(),
+            "compute_us": self.compute.summary_us(),
+            "command_offset_us": self.command_offset.summary_us(),
+            "deadline_misses": self.misses,
+            "miss_fraction": self.misses / self.cycles if self.cycles else 0.0,
+            "longest_miss_streak": self.longest_streak,
+            "skipped_periods": self.skipped,
+        }
+
+
+class Scheduler:
+    """Absolute-deadline pacing with an overrun policy.
+
+    policy "skip": after a miss, resume at the next grid point still ahead (the default: the
+    reference stays on wall time). "catch-up": run the missed periods back to back. "stop": stop
+    at the first miss. Whatever the policy, more than `max_consecutive` misses in a row or more
+    than `max_per_s` in one second stops the run safely (a deadline-miss storm).
+    In lockstep there is no waiting and no miss: time is the cycle count.
+    """
+
+    def __init__(self, period: float, spin_s: float, policy: str, max_consecutive: int,
+                 max_per_s: int, lockstep: bool,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.period = period
+        self.spin_s = spin_s
+        self.policy = policy
+        self.max_consecutive = max_consecutive
+        self.max_per_s = max_per_s
+        self.lockstep = lockstep
+        self.clock = clock
+        self.monitor = DeadlineMonitor(period)
+        self.cycle = 0
+        self.t0 = 0.0
+
+    def start(self, first_offset: float = 1e-3) -> None:
+        self.t0 = self.clock() + first_offset
+        self.cycle = 0
+
+    def tick_time(self, cycle: int) -> float:
+        return self.t0 + cycle * self.period
+
+    def wait(self) -> float:
+        """Wait for the current cycle's tick; returns how late the wake-up was (s)."""
+        if self.lockstep:
+            return 0.0
+        target = self.t0 + self.cycle * self.period
+        clock = self.clock
+        now = clock()
+        ahead = target - now - self.spin_s
+        if ahead > 0.0:
+            time.sleep(ahead)
+        now = clock()
+        while now < target:
+            now = clock()
+        return now - target
+
+    def finish(self, lateness: float, fb_latency: float, compute: float,
+               cmd_offset: float) -> str | None:
+        """Close the cycle, choose the next one; returns a stop reason or None."""
+        cycle = self.cycle
+        if self.lockstep:
+            self.monitor.record(cycle, 0.0, fb_latency, compute, cmd_offset, False)
+            self.cycle = cycle + 1
+            return None
+        end = self.clock()
+        next_tick = self.t0 + (cycle + 1) * self.period
+        missed = end > next_tick
+        monitor = self.monitor
+        monitor.record(cycle, lateness, fb_latency, compute, cmd_offset, missed)
+        if not missed:
+            self.cycle = cycle + 1
+            return None
+        if self.policy == "stop":
+            return "deadline miss (policy stop)"
+        if monitor.streak > self.max_consecutive:
+            return f"deadline misses: {monitor.streak} consecutive (limit {self.max_consecutive})"
+        if monitor.window_misses > self.max_per_s:
+            return (
+                f"deadline misses: {monitor.window_misses} in one second "
+                f"(limit {self.max_per_s})"
+            )
+        if self.policy == "catch-up":
+            self.cycle = cycle + 1
+        else:
+            ahead = int((end - self.t0) / self.period) + 1
+            monitor.skipped += ahead - cycle - 1
+            self.cycle = ahead
+        return None
+
+
+@dataclass
+class RealtimeReport:
+    applied: list[str]
+    refused: list[str]
+
+
+def apply_realtime(priority: int, cpu: int, lock_memory: bool, freeze_gc: bool) -> RealtimeReport:
+    """Best-effort real-time set-up of this process; every refusal is reported, none raises."""
+    report = RealtimeReport([], [])
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        report.applied.append(f"SCHED_FIFO priority {priority}")
+    except (OSError, AttributeError) as exc:
+        report.refused.append(f"SCHED_FIFO priority {priority}: {exc}")
+    if cpu >= 0:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            report.applied.append(f"CPU affinity {cpu}")
+        except (OSError, AttributeError, ValueError) as exc:
+            report.refused.append(f"CPU affinity {cpu}: {exc}")
+    if lock_memory:
+        libc_name = ctypes.util.find_library("c")
+        libc = ctypes.CDLL(libc_name, use_errno=True) if libc_name else None
+        mcl_current, mcl_future = 1, 2
+        if libc is not None and libc.mlockall(mcl_current | mcl_future) == 0:
+            report.applied.append("memory locked (mlockall)")
+        else:
+            err = ctypes.get_errno() if libc is not None else 0
+            report.refused.append(f"mlockall: {os.strerror(err) if err else 'no libc'}")
+    if freeze_gc:
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        report.applied.append("garbage collector frozen and disabled")
+    return report
+
+
+def restore_gc() -> None:
+    """Undo the collector freeze after the run."""
+    gc.unfreeze()
+    gc.enable()

@@ -1,0 +1,143 @@
+"""Small, strict readers for the project's TOML tables.
+
+Operators edit the rig profiles and experiments by hand; a misspelt key must not be silently
+ignored (a misspelt `position_max_m` would mean a limit that is not there). Every reader here
+refuses unknown keys and wrong types with one line naming the file and the dotted key.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from rig.errors import ConfigError
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+_MISSING = object()
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """Parse a TOML file; missing or malformed files are a one-line ConfigError."""
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{p}: is a directory, expected a TOML file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: malformed TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{p}: cannot read: {exc}") from None
+
+
+class Table:
+    """A view of one TOML table that remembers where it came from and which keys were read."""
+
+    def __init__(self, data: Any, source: str, prefix: str = "") -> None:
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{source}: {prefix or 'top level'}: expected a table")
+        self.data = data
+        self.source = source
+        self.prefix = prefix
+        self._seen: set[str] = set()
+
+    def where(self, key: str) -> str:
+        return f"{self.source}: {self.prefix}{'.' if self.prefix else ''}{key}"
+
+    def error(self, key: str, reason: str) -> ConfigError:
+        return ConfigError(f"{self.where(key)}: {reason}")
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def _get(self, key: str, default: Any) -> Any:
+        self._seen.add(key)
+        if key not in self.data:
+            if default is _MISSING:
+                raise self.error(key, "missing")
+            return default
+        return self.data[key]
+
+    def str(self, key: str, default: Any = _MISSING, choices: tuple[str, ...] = ()) -> Any:
+        value = self._get(key, default)
+        if value is default and key not in self.data:
+            return value
+        if not isinstance(value, str):
+            raise self.error(key, f"expected a string, got {value!r}")
+        if choices and value not in choices:
+            raise self.error(key, f"{value!r} is not one of {', '.join(choices)}")
+        return value
+
+    def float(
+        self,
+        key: str,
+        default: Any = _MISSING,
+        minimum: float | None = None,
+        maximum: float | None = None,
+        positive: bool = False,
+    ) -> Any:
+        value = self._get(key, default)
+        if value is default and key not in self.data:
+            return value
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.error(key, f"expected a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise self.error(key, f"must be finite, got {value!r}")
+        if positive and value <= 0:
+            raise self.error(key, f"must be > 0, got {value!r}")
+        if minimum is not None and value < minimum:
+            raise self.error(key, f"must be >= {minimum}, got {value!r}")
+        if maximum is not None and value > maximum:
+            raise self.error(key, f"must be <= {maximum}, got {value!r}")
+        return value
+
+    def int(
+        self, key: str, default: Any = _MISSING, minimum: int | None = None,
+        maximum: int | None = None,
+    ) -> Any:
+        value = self._get(key, default)
+        if value is default and key not in self.data:
+            return value
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.error(key, f"expected an integer, got {value!r}")
+        if minimum is not None and value < minimum:
+            raise self.error(key, f"must be >= {minimum}, got {value!r}")
+        if maximum is not None and value > maximum:
+            raise self.error(key, f"must be <= {maximum}, got {value!r}")
+        return value
+
+    def bool(self, key: str, default: Any = _MISSING) -> Any:
+        value = self._get(key, default)
+        if value is default and key not in self.data:
+            return value
+        if not isinstance(value, bool):
+            raise self.error(key, f"expected true or false, got {value!r}")
+        return value
+
+    def table(self, key: str, required: bool = False) -> Table | None:
+        if key not in self.data:
+            self._seen.add(key)
+            if required:
+                raise self.error(key, "missing table")
+            return None
+        value = self._get(key, _MISSING)
+        return Table(value, self.source, f"{self.prefix}.{key}" if self.prefix else key)
+
+    def raw(self, key: str, default: Any = None) -> Any:
+        """A value handed unparsed to another module's reader (it does its own checks)."""
+        return self._get(key, default)
+
+    def done(self) -> None:
+        """Refuse every key that no reader asked for."""
+        unknown = sorted(set(self.data) - self._seen)
+        if unknown:
+            raise self.error(unknown[0], "unknown key")
