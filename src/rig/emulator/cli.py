@@ -1,0 +1,182 @@
+"""`rig emulate`: the emulator as its own process on a CAN bus (vcan0 by default).
+
+The emulator thread blocks in bus.recv; the main thread only waits on an event (waking every
+0.1 s) to print a line per second or on a change of state, and turns Ctrl-C / SIGTERM into a
+clean stop with a final tally. Every error it can foresee (arguments, the rig profile, the
+plant, a bus that cannot be opened) is one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+import can
+
+from rig.emulator.conditioner import Emulator
+from rig.emulator.config import EmulatorConfig, emulator_config_from_table
+from rig.emulator.faults import EmulatorConfigError
+from rig.plant import PlantConfigError, load_plant
+
+PROG = "rig emulate"
+
+
+class UsageError(Exception):
+    """A bad command line or rig profile; the message is the one line to print."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UsageError(message)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog=PROG, description="Emulate the signal conditioner and the hydraulic "
+                     "actuator as a CAN node (frames of dbc/conditioner.dbc).")
+    parser.add_argument("--interface", help="python-can interface (default socketcan)")
+    parser.add_argument("--channel", help="bus channel (default vcan0)")
+    parser.add_argument("--bitrate", type=int, help="bit/s (default: the bus's own)")
+    parser.add_argument("--rig", type=Path, help="rig profile TOML ([bus] and [emulator])")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="plant time advanced by the frames (deterministic), not real time")
+    parser.add_argument("--seed", type=int, help="sensor-noise seed")
+    parser.add_argument("--plant", help="plant: 'paper', 'bench' or a TOML path")
+    parser.add_argument("--duration", type=float, help="stop after this many seconds")
+    return parser
+
+
+def read_rig(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The [bus] (interface, channel, bitrate) and [emulator] tables of a rig profile.
+
+    Other tables and other [bus] keys belong to the host's configuration and are left alone.
+    """
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise UsageError(f"{path}: invalid TOML: {exc}".replace("\n", " ")) from None
+    bus = doc.get("bus", {})
+    emulator = doc.get("emulator", {})
+    if not isinstance(bus, dict) or not isinstance(emulator, dict):
+        raise UsageError(f"{path}: [bus] and [emulator] must be tables")
+    kept: dict[str, Any] = {}
+    for key, kind in (("interface", str), ("channel", str), ("bitrate", int)):
+        if key in bus:
+            value = bus[key]
+            if isinstance(value, bool) or not isinstance(value, kind):
+                raise UsageError(f"{path}: [bus] {key}: must be a {kind.__name__}")
+            kept[key] = value
+    return kept, emulator
+
+
+def _settings(args: argparse.Namespace) -> tuple[dict[str, Any], EmulatorConfig]:
+    bus: dict[str, Any] = {"interface": "socketcan", "channel": "vcan0"}
+    config = EmulatorConfig()
+    if args.rig is not None:
+        rig_bus, table = read_rig(args.rig)
+        bus.update(rig_bus)
+        config = emulator_config_from_table(table, str(args.rig))
+    for key in ("interface", "channel", "bitrate"):
+        if getattr(args, key) is not None:
+            bus[key] = getattr(args, key)
+    changes: dict[str, Any] = {}
+    if args.lockstep:
+        changes["mode"] = "lockstep"
+    if args.seed is not None:
+        changes["seed"] = args.seed
+    if args.plant is not None:
+        changes["plant"] = args.plant
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError("--duration: must be > 0 seconds")
+    return bus, dataclasses.replace(config, **changes)
+
+
+def _line(emu: Emulator) -> str:
+    y_mm = emu.plant.y * 1e3
+    return (f"t {emu.time:8.1f} s  {emu.state_name:<8} fault {emu.fault_name:<14} "
+            f"y {y_mm:+8.3f} mm  u {emu.valve_voltage:+7.3f} V  rx {emu.rx_frames} "
+            f"tx {emu.tx_frames}  wd {emu.watchdog_trips} crc {emu.crc_errors} "
+            f"cnt {emu.counter_errors} late {emu.late_commands}")
+
+
+def _tally(emu: Emulator, elapsed: float) -> str:
+    faults = ", ".join(f"{name}@{t:.3f}s" for t, name in emu.fault_history) or "none"
+    return (f"{PROG}: stopped after {elapsed:.1f} s: rx {emu.rx_frames} tx {emu.tx_frames} "
+            f"syncs {emu.syncs} commands {emu.commands} watchdog trips {emu.watchdog_trips} "
+            f"crc errors {emu.crc_errors} counter errors {emu.counter_errors} "
+            f"late commands {emu.late_commands} dlc errors {emu.dlc_errors} "
+            f"unknown ids {emu.unknown_ids} tx errors {emu.tx_errors}; faults: {faults}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Body of `rig emulate`; returns the exit status (0 on Ctrl-C/SIGTERM/--duration)."""
+    try:
+        args = _parser().parse_args(argv)
+        bus_args, config = _settings(args)
+        params = load_plant(config.plant)
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+    except (UsageError, EmulatorConfigError, PlantConfigError) as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    where = f"{bus_args['interface']}:{bus_args['channel']}"
+    try:
+        bus = can.Bus(**bus_args)
+    except Exception as exc:  # python-can raises many types for a missing interface or device
+        reason = " ".join(str(exc).split()) or type(exc).__name__
+        print(f"{PROG}: error: cannot open bus {where}: {reason}", file=sys.stderr)
+        return 2
+    try:
+        emu = Emulator(bus, config, plant_params=params)
+    except ValueError as exc:  # e.g. y0 outside the plant's stroke
+        bus.shutdown()
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    previous = _on_sigterm(stop)
+    rate = f" @ {bus_args['bitrate']} bit/s" if "bitrate" in bus_args else ""
+    print(f"{PROG}: bus {where}{rate}, plant {params.name}, mode {config.mode}, "
+          f"seed {config.seed}, watchdog {config.watchdog_s * 1e3:g} ms, "
+          f"{len(config.faults)} scheduled faults", flush=True)
+    start = time.monotonic()
+    emu.start_thread()
+    try:
+        last_print, last_state = start, None
+        while not stop.wait(0.1):
+            now = time.monotonic()
+            state = (emu.state, emu.fault_code)
+            if state != last_state or now - last_print >= 1.0:
+                print(_line(emu), flush=True)
+                last_print, last_state = now, state
+            if args.duration is not None and now - start >= args.duration:
+                break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emu.stop()
+        bus.shutdown()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+    print(_tally(emu, time.monotonic() - start), flush=True)
+    return 0
+
+
+def _on_sigterm(stop: threading.Event) -> Any:
+    """SIGTERM sets `stop` (main thread only; elsewhere the caller handles termination)."""
+    try:
+        return signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    except ValueError:  # not the main thread
+        return None
