@@ -340,6 +340,8 @@ class Emulator:
         if not self.lockstep:
             self._advance_to(self._clock() - self._t0)
             self._flush_deferred()
+        if self._next_fault_time <= self.plant.time + _EPS:  # e.g. at_s = 0, before any advance
+            self._update_faults(self.plant.time)
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
             self.ignored_frames += 1
             return
@@ -648,6 +650,9 @@ class Emulator:
 
     def _send_aux(self) -> None:
         self._check_supply()
+        load = self._active.get("load_force")
+        if load is not None:  # the load cell reads f(now), not the last segment's mid-value
+            self.load_force = load_force_at(load.params, load.start, self.plant.time)
         lo, hi = self._force_lim
         force = min(hi, max(lo, self.load_force))
         tlo, thi = self._temp_lim

@@ -193,6 +193,6 @@ def load_force_at(params: dict[str, Any], start: float, t: float) -> float:
     if profile == "sine":
         return params["offset_N"] + params["amplitude_N"] * math.sin(
             2.0 * math.pi * params["frequency_hz"] * tau)
-    if profile == "step" and tau < params["step_s"]:
+    if profile == "step" and tau < params["step_s"] - 1e-9:  # 1 ns: float sums of periods
         return params["offset_N"]
     return params["offset_N"] + params["force_N"]

@@ -1,0 +1,70 @@
+"""`rig emulate` (rig.emulator.main): start-up line, status lines, tally; one-line errors."""
+
+from __future__ import annotations
+
+import can
+
+from rig.emulator import main
+from rig.protocol import load_protocol
+
+
+def test_runs_for_a_duration_and_prints_a_tally(capsys):
+    assert main(["--interface", "virtual", "--channel", "cli-a", "--duration", "0.3",
+                 "--plant", "paper", "--seed", "4"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("rig emulate: bus virtual:cli-a, plant paper, mode realtime, seed 4")
+    assert any(" DISABLED " in line and "fault NONE" in line for line in out[1:-1])
+    assert out[-1].startswith("rig emulate: stopped after") and "faults: none" in out[-1]
+
+
+def test_answers_a_host_while_running(tmp_path, capsys):
+    """The emulator thread serves SYNCs from another bus end while main() runs."""
+    import threading
+
+    p = load_protocol()
+    rig = tmp_path / "rig.toml"
+    rig.write_text('[bus]\ninterface = "virtual"\nchannel = "cli-b"\n[emulator]\n'
+                   'mode = "lockstep"\nseed = 2\n[[emulator.faults]]\nkind = "estop"\n',
+                   encoding="utf-8")
+    codes = []
+    worker = threading.Thread(target=lambda: codes.append(main(["--rig", str(rig),
+                                                                 "--duration", "0.5"])))
+    worker.start()
+    host = can.Bus(interface="virtual", channel="cli-b", receive_own_messages=False)
+    try:
+        got = None
+        for _ in range(200):
+            host.send(can.Message(arbitration_id=p.sync.frame_id, data=p.sync.encode(3),
+                                  is_extended_id=False))
+            msg = host.recv(0.05)
+            while msg is not None and msg.arbitration_id != p.feedback.frame_id:
+                msg = host.recv(0.05)
+            if msg is not None:
+                got = p.feedback.decode_dict(msg.data)
+                break
+    finally:
+        worker.join(5)
+        host.shutdown()
+    assert codes == [0]
+    assert got is not None and got["Counter"] == 3 and got["EStop"] == 1 and got["Fault"] == 1
+    out = capsys.readouterr().out
+    assert "mode lockstep, seed 2" in out and "ESTOP@0.000s" in out
+
+
+def test_errors_are_one_line_with_status_2(tmp_path, capsys):
+    cases = [
+        ["--bogus"],
+        ["--interface", "no-such-interface", "--channel", "x"],
+        ["--interface", "virtual", "--plant", "nosuch"],
+        ["--rig", str(tmp_path / "missing.toml")],
+        ["--interface", "virtual", "--duration", "-1"],
+    ]
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[emulator]\nwatchdog = 1\n", encoding="utf-8")
+    cases.append(["--rig", str(bad)])
+    for argv in cases:
+        assert main(argv) == 2, argv
+        captured = capsys.readouterr()
+        lines = captured.err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("rig emulate: error: "), (argv, lines)
+        assert "Traceback" not in captured.err
