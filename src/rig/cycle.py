@@ -112,6 +112,7 @@ class Cycle:
         lockstep_timeout = self.lockstep_timeout
         sample = reference.sample
         link = drv.link
+        fault_name = drv.fault_name_now
         last_hb = drv.heartbeats
         u = self.last_u
         end_cycle = first_cycle + n_cycles
@@ -122,12 +123,12 @@ class Cycle:
             tick = sch.tick_time(k) if lockstep_timeout is None else clock()
             crc0 = drv.crc_errors
             cnt0 = drv.counter_errors
-            drv.send_sync(k)
+            drv.send_sync()
             sent = drv.sync_sent_at
             if lockstep_timeout is None:
-                got = drv.wait_feedback(k, tick + fb_deadline)
+                got = drv.wait_feedback(tick + fb_deadline)
             else:
-                got = drv.wait_feedback(k, sent + lockstep_timeout)
+                got = drv.wait_feedback(sent + lockstep_timeout)
             t_fb = clock()
             t0 = t_fb
             flags = 0
@@ -155,13 +156,13 @@ class Cycle:
                 flags |= SATURATED
             reason = ilk.check(
                 k, t, y, pa, pb, xd - y, got, sat, drv.supply_pressure,
-                (k - self.heartbeat_cycle) * period, drv.fault, drv.estop,
+                (k - self.heartbeat_cycle) * period, drv.fault, drv.estop, fault_name,
             )
             if reason is not None or stop_requested():
                 u = 0.0
                 flags |= INTERLOCK
                 stop_reason = reason or "stop requested"
-            drv.send_command(k, u, stop_reason is None)
+            drv.send_command(u, stop_reason is None)
             t_cmd = drv.command_sent_at
             cmd_offset = t_cmd - tick
             if cmd_offset > command_deadline and lockstep_timeout is None:

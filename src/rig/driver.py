@@ -100,27 +100,32 @@ class Conditioner:
         self.stale_feedback = 0
         self.encode_refused = 0
         self._cfg_counter = 0
+        # Counter of the SYNC last sent: +1 per SYNC, whatever grid points the scheduler skipped,
+        # so the conditioner sees an unbroken sequence (the contract's counter rule).
+        self.sequence = -1
         # When the last SYNC / COMMAND left, before any lockstep pump ran.
         self.sync_sent_at = 0.0
         self.command_sent_at = 0.0
 
     # ----------------------------------------------------------------- per cycle
-    def send_sync(self, cycle: int) -> bool:
-        self._sync_msg.data = self._encode_sync(cycle % COUNTER_MODULO)
+    def send_sync(self) -> bool:
+        """Start a cycle: the next counter value, sampled by the conditioner on arrival."""
+        self.sequence = sequence = (self.sequence + 1) % COUNTER_MODULO
+        self._sync_msg.data = self._encode_sync(sequence)
         ok = self.link.send(self._sync_msg)
         self.sync_sent_at = self.clock()
         if self.pump is not None:
             self.pump()
         return ok
 
-    def send_command(self, cycle: int, voltage: float, enable: bool,
-                     fault_clear: bool = False) -> bool:
+    def send_command(self, voltage: float, enable: bool, fault_clear: bool = False) -> bool:
         """Send the cycle's COMMAND; a value the DBC refuses is replaced by 0 V, disabled."""
+        counter = self.sequence if self.sequence >= 0 else 0
         try:
-            data = self._encode_cmd(voltage, enable, fault_clear, cycle % COUNTER_MODULO)
+            data = self._encode_cmd(voltage, enable, fault_clear, counter)
         except EncodeRangeError:
             self.encode_refused += 1
-            data = self._encode_cmd(0.0, 0, 0, cycle % COUNTER_MODULO)
+            data = self._encode_cmd(0.0, 0, 0, counter)
         self._cmd_msg.data = data
         ok = self.link.send(self._cmd_msg)
         self.command_sent_at = self.clock()
@@ -128,9 +133,9 @@ class Conditioner:
             self.pump()
         return ok
 
-    def wait_feedback(self, cycle: int, deadline: float) -> bool:
-        """Receive until FEEDBACK of `cycle` arrives (True) or `deadline` passes (False)."""
-        want = cycle % COUNTER_MODULO
+    def wait_feedback(self, deadline: float) -> bool:
+        """Receive until FEEDBACK of the last SYNC arrives (True) or `deadline` passes (False)."""
+        want = self.sequence
         recv = self.link.recv
         clock = self.clock
         while True:
@@ -171,9 +176,8 @@ class Conditioner:
                 self.dlc_errors += 1
                 return False
             if counter != want:
-                if want >= 0:
-                    self.stale_feedback += 1
-                    self.counter_errors += 1
+                # An answer to an earlier SYNC that came after its deadline: late, not corrupt.
+                self.stale_feedback += 1
                 return False
             self.position = pos
             self.pressure_a = pa
@@ -234,6 +238,12 @@ class Conditioner:
     def fault_name(self) -> str:
         return self.protocol.status.choice("FaultCode", self.fault_code)
 
+    def fault_name_now(self) -> str:
+        """The latched fault's name, or why it is not known yet (no STATUS since it latched)."""
+        if self.fault_code:
+            return self.fault_name
+        return "(cause not yet reported in STATUS)" if self.fault else "NONE"
+
     def send_config(self, op: int, param: int, value: int) -> int:
         """Send a CONFIG_REQ; returns the counter the reply must carry."""
         counter = self._cfg_counter
@@ -245,7 +255,10 @@ class Conditioner:
             self.pump()
         return counter
 
-    def safe_stop(self, cycle: int) -> None:
-        """The last frames on the bus: 0 V with enable off, a few times to survive a lost frame."""
-        for i in range(SAFE_STOP_FRAMES):
-            self.send_command(cycle + i, 0.0, False)
+    def safe_stop(self) -> None:
+        """The last frames on the bus: 0 V with enable off, a few cycles' worth to survive a
+        lost frame, each after a SYNC so the conditioner's counter and late-command checks stay
+        clean."""
+        for _ in range(SAFE_STOP_FRAMES):
+            self.send_sync()
+            self.send_command(0.0, False)

@@ -33,7 +33,7 @@ from rig import __version__
 from rig.bus import Link, open_bus
 from rig.calibration import Calibration, load_calibration
 from rig.config import Experiment, RigProfile
-from rig.control import Observer, make_controller
+from rig.control import IdealState, Observer, make_controller
 from rig.control.gains import ControlConfigError
 from rig.cycle import Cycle, RampedReference, Trace
 from rig.driver import Conditioner
@@ -105,10 +105,13 @@ class Run:
         except TrajectoryConfigError as exc:
             raise ConfigError(f"{where}: trajectory.{exc}") from None
         period = rig.cycle.period_s
+        if exp.observer == "ideal" and not rig.emulated:
+            raise ConfigError(f"{where}: observer.kind: 'ideal' needs the embedded emulator "
+                              "(the true plant state exists only in simulation)")
         self.estimator = Observer(self.model, exp.observer_bandwidth_hz, period)
         self.calibration: Calibration = load_calibration(rig.calibration_file)
         self.embedded = EmbeddedRig.from_profile(rig, exp, self.lockstep) if rig.emulated else None
-        self.warnings = check_feasibility(self.reference, self.model, self.duration_s)
+        self.warnings = check_feasibility(self.reference, self.model, self.duration_s, dt=period)
         self.out_dir = request.out_dir or _default_out_dir(exp.name, self.controller_name)
         self.n_cycles = round(self.duration_s / period)
         self.summary: dict[str, Any] = {}
@@ -177,6 +180,8 @@ class Run:
             if self.embedded is not None:
                 pump = self.embedded.start(stack)
             driver = Conditioner(link, protocol, pump=pump)
+            if self.request.experiment.observer == "ideal" and self.embedded is not None:
+                self.estimator = IdealState(self.embedded.emulator.plant)
             helpers = self._start_helpers(stack, cycles_ring, frames_ring, control)
             previous = {s: signal.signal(s, self._on_signal)
                         for s in (signal.SIGINT, signal.SIGTERM)}
@@ -240,8 +245,17 @@ class Run:
                 self._exception = exc
             finally:
                 control.state = RunState.STOPPING
-                driver.safe_stop(scheduler.cycle + 1)
-                driver.drain(0.0)
+                driver.safe_stop()
+                # Real time: listen a little longer, for the STATUS that names a fault's cause.
+                driver.drain(0.0 if self.lockstep else 0.15)
+                if driver.fault_code:
+                    for trip in interlocks.trips:
+                        if trip.name == "conditioner fault":
+                            old = trip.describe()
+                            trip.detail = f"{driver.fault_name} latched"
+                            if state["stop_reason"] == old:
+                                state["stop_reason"] = trip.describe()
+                                state["exit"] = f"stopped: {trip.describe()}"
                 if rt_report is not None and rig.realtime.freeze_gc:
                     restore_gc()
                 control.update_meta(stop_reason=state["stop_reason"], exit=state["exit"],
@@ -267,15 +281,15 @@ class Run:
         for _ in range(3 * n):
             scheduler.wait()
             k = scheduler.cycle
-            driver.send_sync(k)
+            driver.send_sync()
             deadline = (time.monotonic() + timeout) if lockstep else (
                 scheduler.tick_time(k) + rig.cycle.feedback_deadline_s)
-            got = driver.wait_feedback(k, deadline)
+            got = driver.wait_feedback(deadline)
             if got and driver.heartbeats:
                 cycle.heartbeat_cycle = k
             clear = (self.request.clear_fault and driver.fault and driver.heartbeats > 0
                      and not cleared)
-            driver.send_command(k, 0.0, False, fault_clear=clear)
+            driver.send_command(0.0, False, fault_clear=clear)
             cleared = cleared or clear
             scheduler.cycle = k + 1
             if stop_requested():
@@ -375,8 +389,12 @@ class Run:
                 acc["window_s"] = list(acc["window_s"])
                 metrics["acceleration"] = acc
             if exp.trajectory.get("kind") == "step":
-                target = float(exp.trajectory.get("amplitude_m", xd[-1]))
-                metrics["step"] = step_metrics(t, y, y_initial=float(y[0]), target=target)
+                t_step = float(exp.trajectory.get("t_step_s", 0.0))
+                i_step = min(int(np.searchsorted(t, t_step)), n - 1)
+                step = step_metrics(t, y, y_initial=float(xd[i_step]), y_final=float(xd[-1]),
+                                    t_step=t_step)
+                step["window_s"] = list(step["window_s"])
+                metrics["step"] = step
         mon = scheduler.monitor
         timing = mon.summary()
         timing["feedback_missing"] = cycle.feedback_missing
@@ -420,6 +438,7 @@ class Run:
             "warnings": self.warnings,
             "recording": recording,
             "last_command": {"voltage_V": 0.0, "enable": False},
+            "run_dir": str(self.out_dir),
             "exit": state["exit"],
         })
 

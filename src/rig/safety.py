@@ -8,6 +8,7 @@ an operator can act on (position beyond a soft limit, a tracking error, pressure
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from rig.config import LimitSettings
@@ -22,7 +23,12 @@ class Trip:
     limit: float
     action: str
 
+    detail: str = ""
+
     def describe(self) -> str:
+        if self.value != self.value:  # an event, not a measured value beyond a limit
+            what = f"{self.name} {self.detail}".rstrip()
+            return f"{what} at t={self.time_s:.3f} s"
         return f"{self.name}: {self.value:.6g} beyond {self.limit:.6g} at t={self.time_s:.3f} s"
 
 
@@ -39,21 +45,27 @@ class Interlocks:
     saturated_run: int = 0
 
     def _trip(self, name: str, cycle: int, t: float, value: float, limit: float,
-              action: str) -> str | None:
+              action: str, detail: str = "") -> str | None:
         if name not in self.tripped:
             self.tripped.add(name)
-            self.trips.append(Trip(name, cycle, t, value, limit, action))
+            self.trips.append(Trip(name, cycle, t, value, limit, action, detail))
         return self.trips[-1].describe() if action == "stop" else None
 
     def check(self, cycle: int, t: float, position: float, pressure_a: float,
               pressure_b: float, error: float, feedback_ok: bool, saturated: bool,
-              supply: float, heartbeat_age: float, cond_fault: bool, estop: bool) -> str | None:
-        """All interlocks for one cycle; each indicates once per run, stops at once."""
+              supply: float, heartbeat_age: float, cond_fault: bool, estop: bool,
+              fault_name: Callable[[], str] = str) -> str | None:
+        """All interlocks for one cycle; each indicates once per run, stops at once.
+
+        `fault_name` names the conditioner's latched fault; it is called only on a trip.
+        """
         lim = self.limits
+        nan = float("nan")
         if estop:
-            return self._trip("conditioner e-stop", cycle, t, 1.0, 0.0, "stop")
+            return self._trip("conditioner e-stop", cycle, t, nan, nan, "stop", "open")
         if cond_fault:
-            return self._trip("conditioner fault", cycle, t, 1.0, 0.0, "stop")
+            return self._trip("conditioner fault", cycle, t, nan, nan, "stop",
+                              f"{fault_name()} latched")
         if heartbeat_age > self.heartbeat_timeout_s:
             return self._trip("conditioner heartbeat lost", cycle, t, heartbeat_age,
                               self.heartbeat_timeout_s, "stop")
@@ -93,6 +105,7 @@ class Interlocks:
     def summary(self) -> list[dict]:
         return [
             {"name": tr.name, "cycle": tr.cycle, "time_s": round(tr.time_s, 6),
-             "value": tr.value, "limit": tr.limit, "action": tr.action}
+             "value": tr.value, "limit": tr.limit, "action": tr.action,
+             "cause": tr.describe()}
             for tr in self.trips
         ]
