@@ -6,6 +6,25 @@ duration_s has passed, or until its `count` frames have been affected, or for ev
 is given. The same event type comes from a test (`Emulator.inject`) and from a rig profile's
 `[[emulator.faults]]` tables, so both are validated here, once, with one-line messages that name
 the source and the key: a misspelt fault in a TOML file must not silently inject nothing.
+
+Kinds (every one takes at_s and duration_s; "counted" ones also take count = frames affected):
+  drop_feedback (counted)        FEEDBACK not sent.
+  delay_feedback (counted)       delay_s (0.5 ms): real time, sent delay_s later; lockstep,
+                                 sent after the cycle's COMMAND (or before the next FEEDBACK).
+  corrupt_crc (counted)          frames (["FEEDBACK"]; any of TX_FRAMES) sent with a bad CRC.
+  freeze_sensor                  sensor (position | pressure_a | pressure_b) holds its reading.
+  sensor_out_of_range            sensor reads value (default: the A/D's upper rail).
+  load_force                     profile constant | step | sine, see load_force_at.
+  silent                         bus-off: nothing is sent (frames are still received).
+  supply_loss                    pressure_Pa (0): the plant's supply Ps drops, restored at end.
+  estop                          e-stop input open: EStop bit, 0 V, ESTOP latched.
+  wrong_protocol_version         STATUS reports version (default the DBC's + 1).
+  no_heartbeat (counted)         STATUS not sent.
+  duplicate_feedback (counted)   each FEEDBACK sent twice.
+  reorder_feedback (counted)     FEEDBACK k held back and sent after FEEDBACK k+1.
+  disable_watchdog               the command watchdog does not trip (it does at the end if due).
+  slow_feedback (counted)        latency_s (0.5 ms): the A/D samples latency_s after the SYNC
+                                 and FEEDBACK goes out then (real time: the node sleeps).
 """
 
 from __future__ import annotations
