@@ -113,13 +113,15 @@ def test_sensor_out_of_range_reads_the_rail_and_latches(make_host):
     assert host.cycle()["Position"] == POS.minimum
 
 
-@pytest.mark.parametrize("profile", ["constant", "step", "sine"])
+@pytest.mark.parametrize("profile", ["constant", "step", "sine", "combined"])
 def test_load_force_profiles_reach_aux_and_the_plant(make_host, profile):
     host = make_host(plant="paper", position_noise_m=0.0)
     params = {
         "constant": {"force_N": 2000.0},
         "step": {"force_N": 2000.0, "step_s": 0.05},
         "sine": {"amplitude_N": 1000.0, "frequency_hz": 5.0, "offset_N": 500.0},
+        "combined": {"amplitude_N": 1000.0, "frequency_hz": 5.0, "offset_N": 500.0,
+                     "force_N": 2000.0, "step_s": 0.05},
     }[profile]
     host.emu.inject("load_force", profile=profile, **params)
     frames = []
@@ -135,6 +137,8 @@ def test_load_force_profiles_reach_aux_and_the_plant(make_host, profile):
     else:
         for t, f in zip(times, forces, strict=True):
             expected = 500.0 + 1000.0 * math.sin(2 * math.pi * 5.0 * t)
+            if profile == "combined" and t >= 0.05 - 1e-9:
+                expected += 2000.0
             assert f == pytest.approx(expected, abs=1000.0 * 2 * math.pi * 5 * T)
     assert host.emu.plant.y < -POS.scale * 3  # a force opposing extension pushes the rod in
 

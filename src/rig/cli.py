@@ -101,8 +101,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from rig.config import load_rig
     from rig.replay_cli import replay_run
 
-    return replay_run(Path(args.run_dir), load_rig(args.rig), speed=args.speed,
-                      channel=args.channel, interface=args.interface)
+    rig = load_rig(args.rig) if args.rig else None
+    return replay_run(Path(args.run_dir), rig, speed=args.speed, channel=args.channel,
+                      interface=args.interface)
 
 
 def _cmd_report(args: argparse.Namespace) -> int:

@@ -599,7 +599,8 @@ class Emulator:
                 end = self._next_fault_time
             load = self._active.get("load_force")
             if load is not None:
-                if load.params["profile"] == "sine" and end - t > _MAX_LOAD_SEGMENT_S:
+                if (load.params["profile"] in ("sine", "combined")
+                        and end - t > _MAX_LOAD_SEGMENT_S):
                     end = t + _MAX_LOAD_SEGMENT_S
                 self.load_force = load_force_at(load.params, load.start, 0.5 * (t + end))
             if end - t > _EPS:
@@ -817,7 +818,8 @@ class Emulator:
         nxt = pending[0].at_s if pending else math.inf
         for active in self._active.values():
             nxt = min(nxt, active.end)
-            if active.event.kind == "load_force" and active.params["profile"] == "step":
+            if (active.event.kind == "load_force"
+                    and active.params["profile"] in ("step", "combined")):
                 onset = active.start + active.params["step_s"]
                 if onset > now + _EPS:
                     nxt = min(nxt, onset)

@@ -14,7 +14,7 @@ Kinds (every one takes at_s and duration_s; "counted" ones also take count = fra
   corrupt_crc (counted)          frames (["FEEDBACK"]; any of TX_FRAMES) sent with a bad CRC.
   freeze_sensor                  sensor (position | pressure_a | pressure_b) holds its reading.
   sensor_out_of_range            sensor reads value (default: the A/D's upper rail).
-  load_force                     profile constant | step | sine, see load_force_at.
+  load_force                     profile constant | step | sine | combined, see load_force_at.
   silent                         bus-off: nothing is sent (frames are still received).
   supply_loss                    pressure_Pa (0): the plant's supply Ps drops, restored at end.
   estop                          e-stop input open: EStop bit, 0 V, ESTOP latched.
@@ -168,9 +168,10 @@ def _check_params(kind: str, params: dict[str, Any], where: str) -> None:
                 f"{where}: frames: {frame!r} is not sent by the conditioner "
                 f"(known: {', '.join(TX_FRAMES)})")
     profile = params.get("profile")
-    if profile is not None and profile not in ("constant", "step", "sine"):
+    if profile is not None and profile not in ("constant", "step", "sine", "combined"):
         raise EmulatorConfigError(
-            f"{where}: profile: unknown profile {profile!r} (known: constant, step, sine)")
+            f"{where}: profile: unknown profile {profile!r} "
+            "(known: constant, step, sine, combined)")
     for key in ("delay_s", "latency_s", "pressure_Pa", "step_s", "frequency_hz"):
         if key in params and params[key] < 0.0:
             raise EmulatorConfigError(f"{where}: {key}: must be >= 0, got {params[key]!r}")
@@ -205,13 +206,16 @@ def load_force_at(params: dict[str, Any], start: float, t: float) -> float:
     """The load force profile f(t) [N] of a load_force fault that started at `start`.
 
     constant: force_N + offset_N; step: offset_N before start + step_s, then offset_N + force_N;
-    sine: offset_N + amplitude_N·sin(2π·frequency_hz·(t − start)).
+    sine: offset_N + amplitude_N·sin(2π·frequency_hz·(t − start));
+    combined: the sine plus the step (the paper's Fig. 7 disturbance).
     """
     profile = params["profile"]
     tau = t - start
-    if profile == "sine":
-        return params["offset_N"] + params["amplitude_N"] * math.sin(
-            2.0 * math.pi * params["frequency_hz"] * tau)
-    if profile == "step" and tau < params["step_s"] - 1e-9:  # 1 ns: float sums of periods
-        return params["offset_N"]
-    return params["offset_N"] + params["force_N"]
+    force = params["offset_N"]
+    if profile in ("sine", "combined"):
+        force += params["amplitude_N"] * math.sin(2.0 * math.pi * params["frequency_hz"] * tau)
+        if profile == "sine":
+            return force
+    if profile in ("step", "combined") and tau < params["step_s"] - 1e-9:  # float sums of T
+        return force
+    return force + params["force_N"]
