@@ -21,12 +21,14 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+import can
 import numpy as np
 
 from rig import __version__
@@ -67,6 +69,23 @@ class RunRequest:
     clear_fault: bool = False
     quiet: bool = False
     extra_meta: dict[str, Any] = field(default_factory=dict)
+
+
+def frame_tap(publish_frame: Callable[..., None]) -> Callable[[can.Message, bool], None]:
+    """The Link tap that publishes every frame sent and received to the frame ring (raw log).
+
+    A received frame keeps the time python-can stamped on it; a sent one gets the wall time
+    now. A module-level factory, so tools/bench times the very tap `rig run` uses.
+    """
+    now = time.time
+
+    def tap(message: can.Message, is_rx: bool) -> None:
+        data = bytes(message.data)
+        publish_frame(message.timestamp if is_rx else now(), message.arbitration_id,
+                      message.dlc, 1 if is_rx else 0, 1 if message.is_error_frame else 0,
+                      data)
+
+    return tap
 
 
 def _default_out_dir(experiment: str, controller: str) -> Path:
@@ -166,16 +185,7 @@ class Run:
             stack.callback(control.unlink)
             stack.callback(control.close)
             control.write_meta(self._meta())
-            publish_frame = frames_ring.publish
-            now = time.time
-
-            def tap(message, is_rx: bool) -> None:
-                data = bytes(message.data)
-                publish_frame(message.timestamp if is_rx else now(), message.arbitration_id,
-                              message.dlc, 1 if is_rx else 0, 1 if message.is_error_frame else 0,
-                              data)
-
-            link = Link(bus, tap=tap)
+            link = Link(bus, tap=frame_tap(frames_ring.publish))
             pump = None
             if self.embedded is not None:
                 pump = self.embedded.start(stack)
