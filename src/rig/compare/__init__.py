@@ -1,0 +1,121 @@
+"""`rig compare`: the paper's comparative study (section 4) through the full stack.
+
+Every reference × PID/SMC/ABSMC × plant/gain pair runs as `rig run --lockstep` would — host cycle
+and emulator on the in-process virtual bus, seeded — and the results are laid out like the
+paper's Tables 2–5 and Figs 7, 8 and 16 beside its published values (compare.md, compare.json,
+and the same tables on the terminal).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+
+from rig import __version__
+from rig.compare.findings import all_findings
+from rig.compare.paper import load_paper_results
+from rig.compare.render import markdown, print_tables, progress_printer
+from rig.compare.runner import execute_all
+from rig.compare.study import (
+    ACCEL_CAP_S,
+    SEED,
+    build_tasks,
+    combined_profile_available,
+)
+from rig.compare.tables import (
+    POSITION_TABLES,
+    Section,
+    disturbance_sections,
+    fig8_section,
+    fig16_section,
+    gains_section,
+    position_section,
+    step_section,
+    timing_section,
+)
+from rig.errors import RigError
+
+__all__ = ["main"]
+
+FALLBACK_NOTE = ("the emulator has no 'combined' load profile yet: the 'sine' profile was "
+                 "used, so the load step is missing from this run")
+
+
+def build_sections(results: dict[str, dict[str, Any]], paper: dict[str, Any], wall_s: float,
+                   jobs: int, fallback_note: str | None) -> list[Section]:
+    sections = [position_section(*spec, results, paper) for spec in POSITION_TABLES]
+    sections += [step_section(results, paper), fig16_section(results, paper),
+                 fig8_section(results, paper),
+                 *disturbance_sections(results, paper, fallback_note),
+                 gains_section(results), timing_section(results, wall_s, jobs)]
+    return sections
+
+
+def main(out_dir: Path, quick: bool, jobs: int) -> int:
+    """Run the study into out_dir (compare.md, compare.json, runs/<name>/); 0 when written."""
+    out_dir = Path(out_dir)
+    jobs = jobs if jobs and jobs > 0 else (os.cpu_count() or 1)
+    console = Console(stderr=True)
+    paper = load_paper_results()
+    tasks = build_tasks(quick)
+    fallback = None if combined_profile_available() else FALLBACK_NOTE
+    try:
+        (out_dir / "runs").mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RigError(f"--out {out_dir}: cannot create ({exc.strerror})") from None
+    started = datetime.now(timezone.utc)
+    t0 = time.perf_counter()
+    results = execute_all(tasks, out_dir / "runs", jobs, progress_printer(console))
+    wall = time.perf_counter() - t0
+    findings = all_findings(results, paper)
+    sections = build_sections(results, paper, wall, jobs, fallback)
+    preamble = [
+        f"rig {__version__}, {started.isoformat(timespec='seconds')}: {len(tasks)} runs "
+        f"{'(quick subset, short durations) ' if quick else ''}in {wall:.1f} s with "
+        f"{jobs} job(s).",
+        "Every run is the full stack: host cycle + emulator on the in-process virtual bus, "
+        f"lockstep, emulator seed {SEED}, the controllers' model the 'paper' parameter set; "
+        f"acceleration records capped at {ACCEL_CAP_S:g} s. Paper values are transcribed in "
+        "src/rig/data/paper_results.toml; per-run summaries are in runs/<name>/summary.json.",
+    ]
+    if fallback:
+        preamble.append(f"Note: {fallback}.")
+    tasks_by_name = {t.name: t for t in tasks}
+    doc = {
+        "rig_version": __version__,
+        "started": started.isoformat(),
+        "quick": quick,
+        "jobs": jobs,
+        "wall_s": wall,
+        "disturbance_profile": "sine" if fallback else "combined",
+        "findings": findings,
+        "paper": paper,
+        "runs": {
+            name: {
+                "group": tasks_by_name[name].group,
+                "reference": tasks_by_name[name].reference,
+                "controller": tasks_by_name[name].controller,
+                "plant": tasks_by_name[name].config.plant,
+                "gain_set": tasks_by_name[name].config.gain_set,
+                "trajectory": tasks_by_name[name].trajectory,
+                "disturbance": tasks_by_name[name].disturbance,
+                "point": tasks_by_name[name].point,
+                **result,
+            }
+            for name, result in sorted(results.items())
+        },
+    }
+    (out_dir / "compare.json").write_text(json.dumps(doc, indent=2, default=str) + "\n")
+    (out_dir / "compare.md").write_text(
+        markdown("rig compare — the paper's comparative study on the emulated rig", preamble,
+                 sections, findings) + "\n")
+    print_tables(sections, findings, Console())
+    console.print(f"rig compare: {len(results)} runs in {wall:.1f} s ({jobs} job(s)); wrote "
+                  f"{out_dir / 'compare.md'} and {out_dir / 'compare.json'}", highlight=False)
+    return 0
