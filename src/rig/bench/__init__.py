@@ -1,0 +1,253 @@
+"""Operating the physical bench: rig check, goto, center, calibrate and config.
+
+Each command works on any rig profile: the physical bench (hil/rigs/bench.toml), a vcan pair, or
+the embedded simulated rig when no --rig is given. The work is done by plain functions that take
+a RigProfile and return structured results (check.run_check, motion.goto, calibrate.measure,
+configure.read_all / write_params); the handlers here only parse, print and choose the exit
+status. Millimetres, bar and milliseconds exist only here, at the edge; everything below is SI.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+EXIT_OK, EXIT_FAIL, EXIT_REFUSED = 0, 1, 2
+
+
+def _number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = _number(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    value = _number(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return value
+
+
+def _console():
+    from rich.console import Console
+
+    return Console()
+
+
+# ---------------------------------------------------------------------- check
+def _cmd_check(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from rig.bench.check import FAIL, PASS, run_check
+    from rig.config import load_rig
+
+    rig = load_rig(args.rig)
+    report = run_check(rig, seconds=args.seconds)
+    table = Table(title=f"rig check: {report.rig} on {report.bus}")
+    for column in ("item", "measured", "limit", "result"):
+        table.add_column(column)
+    style = {PASS: "green", FAIL: "bold red"}
+    for row in report.rows:
+        table.add_row(row.item, row.value, row.limit,
+                      f"[{style.get(row.status, 'dim')}]{row.status}[/]")
+    console = _console()
+    console.print(table)
+    for row in report.rows:
+        if row.status == FAIL:
+            console.print(f"[red]{row.item}[/]: {row.hint}", highlight=False)
+    return EXIT_OK if report.ok else EXIT_FAIL
+
+
+# ---------------------------------------------------------------------- goto / center
+def _cmd_goto(args: argparse.Namespace) -> int:
+    from rig.bench.motion import center, goto
+    from rig.config import load_rig
+
+    rig = load_rig(args.rig)
+    kwargs = dict(speed=args.speed * 1e-3, accel=args.accel * 1e-3, hold_s=args.hold,
+                  release=args.release, controller=args.controller,
+                  lockstep=True if args.lockstep else None,
+                  out_dir=Path(args.out) if args.out else None, clear_fault=args.clear_fault)
+    if args.command == "center":
+        result = center(rig, **kwargs)
+    else:
+        result = goto(rig, args.position_mm * 1e-3, **kwargs)
+    _print_move(result)
+    return EXIT_OK if result.reached else EXIT_FAIL
+
+
+def _mm(value: float | None, digits: int = 3) -> str:
+    return "–" if value is None else f"{value * 1e3:.{digits}f}"
+
+
+def _print_move(result) -> None:
+    from rich.table import Table
+
+    from rig.bench.motion import TOLERANCE
+
+    table = Table(title="rig goto", show_header=False)
+    rows = [
+        ("start → target", f"{_mm(result.start_m)} → {_mm(result.target_m)} mm"),
+        ("final (error)", f"{_mm(result.final_m)} mm ({_mm(result.error_m)} mm, tolerance "
+                          f"{TOLERANCE * 1e3:g} mm)"),
+        ("overshoot", f"{_mm(result.overshoot_m)} mm"),
+        ("peak speed (reference)", f"{_mm(result.peak_speed_m_s, 1)} mm/s "
+                                   f"({_mm(result.peak_reference_speed_m_s, 1)} mm/s; limit "
+                                   f"{_mm(result.speed_limit_m_s, 1)} mm/s)"),
+        ("profile", f"{result.profile_s:.2f} s"),
+        ("exit", result.exit),
+        ("run folder", result.run_dir),
+    ]
+    if result.stop_reason:
+        rows.insert(-1, ("stop reason", result.stop_reason))
+    for key, value in rows:
+        table.add_row(key, value)
+    _console().print(table)
+
+
+# ---------------------------------------------------------------------- calibrate
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from rig.bench.calibrate import measure, write
+    from rig.config import load_rig
+
+    rig = load_rig(args.rig)
+    result = measure(rig, seconds=args.seconds, at_m=args.at_mm * 1e-3,
+                     pressures=args.pressures)
+    old, new = result.old, result.new
+    table = Table(title=f"rig calibrate: {result.path} ({result.samples} samples)")
+    for column in ("offset", "old", "new", "raw mean"):
+        table.add_column(column)
+    table.add_row("position [mm]", f"{old.position_offset_m * 1e3:.4f}",
+                  f"{new.position_offset_m * 1e3:.4f}", f"{result.means[0] * 1e3:.4f}")
+    for name, o, n, m in (("pressure A [bar]", old.pressure_a_offset_pa,
+                           new.pressure_a_offset_pa, result.means[1]),
+                          ("pressure B [bar]", old.pressure_b_offset_pa,
+                           new.pressure_b_offset_pa, result.means[2])):
+        kept = "" if result.pressures else " (kept)"
+        table.add_row(name, f"{o * 1e-5:.4f}", f"{n * 1e-5:.4f}{kept}", f"{m * 1e-5:.4f}")
+    console = _console()
+    console.print(table)
+    if not args.yes:
+        if not sys.stdin.isatty():
+            print("rig: calibration not written (confirm with --yes)", file=sys.stderr)
+            return EXIT_FAIL
+        if input(f"write {result.path}? [y/N] ").strip().lower() not in ("y", "yes"):
+            print("rig: calibration not written", file=sys.stderr)
+            return EXIT_FAIL
+    backup = write(result)
+    console.print(f"written {result.path}" + (f" (previous kept as {backup})" if backup else ""),
+                  highlight=False)
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------- config
+def _cmd_config(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from rig.bench.configure import DISPLAY, ConfigRequestError, read_all, write_params
+    from rig.bench.session import BenchSession
+    from rig.config import load_rig
+
+    rig = load_rig(args.rig)
+    values: dict[str, int] = {}
+    if args.watchdog_ms is not None:
+        values["WATCHDOG_TIMEOUT_US"] = round(args.watchdog_ms * 1e3)
+    if args.position_range is not None:
+        lo, hi = args.position_range
+        values["POSITION_MIN_UM"], values["POSITION_MAX_UM"] = round(lo * 1e3), round(hi * 1e3)
+    if args.pressure_max_bar is not None:
+        values["PRESSURE_MAX_PA"] = round(args.pressure_max_bar * 1e5)
+    if args.supply_min_bar is not None:
+        values["SUPPLY_MIN_PA"] = round(args.supply_min_bar * 1e5)
+    console = _console()
+    try:
+        with BenchSession(rig) as session:
+            if values:
+                changes = write_params(session, values)
+                table = Table(title=f"rig config: written on {rig.bus.describe()}")
+                for column in ("parameter", "old", "new"):
+                    table.add_column(column)
+                for old, new in changes:
+                    table.add_row(old.name, old.shown, new.shown)
+            else:
+                table = Table(title=f"rig config: conditioner on {rig.bus.describe()}")
+                for column in ("parameter", "value", "in the frame"):
+                    table.add_column(column)
+                for param in read_all(session):
+                    unit = DISPLAY.get(param.name, ("", "", 1.0))[0]
+                    table.add_row(param.name, param.shown, f"{param.value} {unit}")
+    except ConfigRequestError as exc:
+        print(f"rig: error: {exc}", file=sys.stderr)
+        return EXIT_FAIL
+    console.print(table)
+    if values and rig.emulated:
+        console.print("note: the embedded simulated rig lives only for this command; its "
+                      "parameters are back to defaults in the next one", highlight=False)
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------- registration
+def register(subparsers) -> None:
+    """Add check, goto, center, calibrate and config to the `rig` command's subparsers."""
+    rig_help = "rig profile TOML (default: the embedded simulated rig)"
+
+    check = subparsers.add_parser("check", help="bring-up checklist of the conditioner and bus")
+    check.add_argument("--rig", help=rig_help)
+    check.add_argument("--seconds", type=_positive, default=1.0,
+                       help="length of the disabled measurement window (default 1 s)")
+    check.set_defaults(func=_cmd_check)
+
+    for name, text in (("goto", "move the piston to a position, smoothly, interlocks on"),
+                       ("center", "move the piston to the middle of the soft limits")):
+        move = subparsers.add_parser(name, help=text)
+        if name == "goto":
+            move.add_argument("position_mm", type=_number, help="target position [mm]")
+        move.add_argument("--rig", help=rig_help)
+        move.add_argument("--speed", type=_positive, default=20.0, metavar="MM_S",
+                          help="speed limit [mm/s] (default 20)")
+        move.add_argument("--accel", type=_positive, default=200.0, metavar="MM_S2",
+                          help="acceleration limit [mm/s²] (default 200)")
+        move.add_argument("--hold", type=_non_negative, default=1.0, metavar="S",
+                          help="hold the target under control this long, then stop (default 1)")
+        move.add_argument("--release", action="store_true",
+                          help="safe stop as soon as the profile has ended")
+        move.add_argument("--controller", choices=("absmc", "pid"), default="absmc")
+        move.add_argument("--lockstep", action="store_true",
+                          help="simulated rig only: as fast as possible")
+        move.add_argument("--clear-fault", action="store_true",
+                          help="clear a latched conditioner fault during pre-roll")
+        move.add_argument("--out", help="run folder (default: runs/<time>-goto-<mm>)")
+        move.set_defaults(func=_cmd_goto)
+
+    cal = subparsers.add_parser("calibrate", help="measure sensor zero offsets at rest")
+    cal.add_argument("--rig", help=rig_help)
+    cal.add_argument("--seconds", type=_positive, default=2.0, help="capture length (default 2)")
+    cal.add_argument("--at-mm", type=_number, default=0.0,
+                     help="where the piston is now [mm] (default 0: mid-stroke)")
+    cal.add_argument("--pressures", action="store_true",
+                     help="the system is depressurised: zero both chamber pressures too")
+    cal.add_argument("--yes", action="store_true", help="write without asking")
+    cal.set_defaults(func=_cmd_calibrate)
+
+    cfg = subparsers.add_parser("config", help="read or set the conditioner's parameters")
+    cfg.add_argument("--rig", help=rig_help)
+    cfg.add_argument("--watchdog-ms", type=_positive, metavar="N")
+    cfg.add_argument("--position-range", type=_number, nargs=2, metavar=("MIN_MM", "MAX_MM"))
+    cfg.add_argument("--pressure-max-bar", type=_non_negative, metavar="X")
+    cfg.add_argument("--supply-min-bar", type=_non_negative, metavar="X")
+    cfg.set_defaults(func=_cmd_config)

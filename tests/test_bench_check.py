@@ -1,0 +1,101 @@
+"""`rig check` against the emulator in real time: a healthy rig passes, each fault fails its line.
+
+The checklist measures wall-time properties (latency, heartbeat), so these runs are real time
+with a short window. The machine is shared: the latency and heartbeat limits below are wider
+than the contract's (the CLI uses the contract's), wide enough that only the injected faults
+can break them; every assertion is on which lines fail, not on a measured time.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+
+import pytest
+
+from rig.bench.check import (
+    BUS,
+    CLEAR,
+    FAIL,
+    FRAMES,
+    HEARTBEAT,
+    ITEMS,
+    LATENCY,
+    PASS,
+    POSITION,
+    PROTOCOL,
+    SKIP,
+    WATCHDOG,
+    CheckLimits,
+    run_check,
+)
+from rig.config import parse_rig
+from test_bench_support import rig_toml, run_cli, sim_rig
+
+# Slow feedback is injected at 600 µs: always beyond 400 µs, whatever the machine does.
+LOOSE = CheckLimits(latency_p50_s=400e-6, latency_p99_s=0.02, answered_min=0.9,
+                    heartbeat_gap_s=0.3, watchdog_margin_s=0.1)
+WINDOW_S = 0.5
+FAULTS = {
+    "no-heartbeat": ({"kind": "no_heartbeat"}, {HEARTBEAT}),
+    "protocol": ({"kind": "wrong_protocol_version", "version": 2}, {PROTOCOL}),
+    "crc": ({"kind": "corrupt_crc", "at_s": 0.45, "count": 5}, {FRAMES}),
+    "slow-feedback": ({"kind": "slow_feedback", "latency_s": 0.0006}, {LATENCY}),
+    "frozen-sensor": ({"kind": "freeze_sensor", "sensor": "position"}, {POSITION}),
+    "no-watchdog": ({"kind": "disable_watchdog"}, {WATCHDOG}),
+}
+
+
+@functools.cache
+def checked(name: str):
+    """One check per injected fault, shared by the tests that look at it."""
+    channel = f"bench-check-{os.getpid()}-{name}"
+    return run_check(sim_rig(channel), faults=[FAULTS[name][0]], seconds=WINDOW_S,
+                     limits=LOOSE)
+
+
+def test_healthy_rig_passes_every_line(channel):
+    report = run_check(sim_rig(channel), seconds=WINDOW_S, limits=LOOSE)
+    assert [row.item for row in report.rows] == list(ITEMS)
+    assert report.failed == [], [r for r in report.rows if r.status != PASS]
+    assert report.ok
+    assert "WATCHDOG" in report.row(WATCHDOG).value  # STATUS named the cause
+    assert report.row(CLEAR).value.endswith("DISABLED, NONE")
+    assert report.figures["watchdog_trip_ms"] >= 19.0  # not before the 20 ms timeout
+    assert report.figures["answered_fraction"] >= 0.9
+
+
+@pytest.mark.parametrize("name", FAULTS)
+def test_each_fault_fails_exactly_its_line(name):
+    report = checked(name)
+    assert set(report.failed) == FAULTS[name][1], report.rows
+    for row in report.rows:
+        assert bool(row.hint) == (row.status == FAIL)  # each failure says what to look at
+
+
+def test_without_heartbeat_versions_come_from_config_replies():
+    report = checked("no-heartbeat")
+    assert report.row(PROTOCOL).value == "1 (CONFIG_REPLY)"
+    assert "no STATUS" in report.row(WATCHDOG).value  # the FEEDBACK bits were enough
+
+
+def test_disabled_watchdog_leaves_nothing_to_clear():
+    assert checked("no-watchdog").row(CLEAR).status == SKIP
+
+
+def test_a_bus_that_does_not_open_fails_the_first_line_and_measures_nothing():
+    rig = parse_rig({"name": "nowhere", "bus": {"interface": "socketcan",
+                                                "channel": "rig-no-such-can"}}, "<test>")
+    report = run_check(rig, seconds=WINDOW_S)
+    assert report.failed == [BUS]
+    assert all(row.status == SKIP for row in report.rows[1:])
+    assert len(report.rows) == len(ITEMS)
+
+
+def test_cli_prints_the_table_and_exits_1_on_a_failure(channel, tmp_path, capsys):
+    path = rig_toml(tmp_path / "rig.toml", channel,
+                    '[[emulator.faults]]\nkind = "disable_watchdog"\n')
+    assert run_cli(["check", "--rig", str(path), "--seconds", "0.3"]) == 1
+    out = capsys.readouterr().out
+    assert "watchdog trips" in out and "FAIL" in out
+    assert "the watchdog does not trip" in out  # the hint line
