@@ -23,9 +23,11 @@ from rig.compare.study import (
     table_name,
 )
 from rig.compare.tables import completed, metric, num, status, verdict
+from rig.emulator import EmulatorConfig
 from rig.plant import load_plant
 
 Results = dict[str, dict[str, Any]]
+NOISE_M = EmulatorConfig().position_noise_m  # the study's emulator keeps the default noise
 STILL_GAIN = 0.05  # F̂ with less than this least-squares gain on F has not adapted
 PAPER_ORDER = ("absmc", "smc", "pid")  # best first: the paper's claim for every test
 TABLE_OF = {"sine": "Table 2", "multisine": "Table 3", "quasi-sine": "Table 4 (as printed)",
@@ -66,8 +68,12 @@ def ranking_findings(results: Results) -> list[str]:
             order = _order(results, reference, config, "M_e_mm")
             if order is None:
                 continue
+            others = []
+            for key, name in (("mu_e_mm", "μ_e"), ("sigma_e_mm", "σ_e")):
+                o = _order(results, reference, config, key) or []
+                others.append(f"{name} {' < '.join(c.upper() for c, _, _ in o)}")
             out.append(f"{label}, {config.label}: M_e {_describe(order, ' mm')}; "
-                       f"{_verdict_on_order(order)}.")
+                       f"{_verdict_on_order(order)}; by {', by '.join(others)}.")
     return out
 
 
@@ -196,9 +202,11 @@ def sweep_findings(results: Results) -> list[str]:
             me = [metric(r, "M_e_mm") for r in runs]
             mu = [metric(r, "mu_e_mm") for r in runs]
             text = ", ".join(f"{p:g} {unit}: {num(v)}" for p, v in zip(points, me, strict=True))
+            spread_um = (max(me) - min(me)) * 1e3
             out.append(f"Fig. 8, {config.label}: ABSMC M_e {_monotone(me)} with {axis} "
-                       f"({text} mm) and μ_e {_monotone(mu)}; the paper reports both growing "
-                       f"with {axis}.")
+                       f"({text} mm; spread {spread_um:.1f} µm, the emulated position noise "
+                       f"is {NOISE_M * 1e6:g} µm rms) and μ_e {_monotone(mu)}; the paper "
+                       f"reports both growing with {axis}.")
     return out
 
 
