@@ -1,0 +1,1 @@
+"""The parts of tools/bench: each module measures one thing against a baseline in the same run."""

@@ -1,0 +1,156 @@
+"""Real time: `rig run` on the embedded simulated rig against a bare loop on the same Scheduler.
+
+A: `rig run` (real-time mode, emulator thread in-process, recorder process, dashboard process)
+under a pseudo-terminal, so the dashboard really renders (`rig run` shows it only when stdin
+and stdout are terminals); the bytes it drew are counted. B: a process that runs the same
+Scheduler with the same settings and does nothing in the cycle. They alternate (A B, B A, ...),
+each for the same number of seconds, and both report the Scheduler's own DeadlineMonitor
+figures, so the comparison is like for like. The machine's tail moves 10-100x between runs
+(DESIGN.md "Measured"), which is why only alternated pairs are compared.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import math
+import os
+import pty
+import struct
+import subprocess
+import sys
+import tempfile
+import termios
+import threading
+from pathlib import Path
+from typing import Any
+
+from benchlib.stats import budget, median, ratio
+
+TOOLS = Path(__file__).resolve().parents[1]
+BUDGET_MISS_RATIO = 1.5
+BUDGET_P99_DELTA_US = 50.0
+TERMINAL = (40, 120)  # rows, columns
+
+
+def bare_loop(seconds: float) -> dict[str, Any]:
+    """The Scheduler of the embedded rig's profile, pacing a cycle that does nothing."""
+    from rig.config import load_rig
+    from rig.scheduler import Scheduler
+
+    c = load_rig(None).cycle
+    sch = Scheduler(c.period_s, c.spin_s, c.policy, c.max_consecutive_misses,
+                    c.max_misses_per_s, False)
+    n = round(seconds / c.period_s)
+    stop = None
+    sch.start()
+    while sch.cycle < n:
+        lateness = sch.wait()
+        stop = sch.finish(lateness, -1.0, 0.0, 0.0)
+        if stop is not None:
+            break
+    return {"timing": sch.monitor.summary(), "cycles": sch.monitor.cycles, "stop": stop}
+
+
+def _run_bare(seconds: float) -> dict[str, Any]:
+    code = ("import json, sys; sys.path.insert(0, sys.argv[1]); "
+            "from benchlib.realtime import bare_loop; "
+            "print(json.dumps(bare_loop(float(sys.argv[2]))))")
+    out = subprocess.run([sys.executable, "-c", code, str(TOOLS), repr(seconds)],
+                         capture_output=True, text=True, timeout=seconds * 3 + 60, check=True)
+    doc = json.loads(out.stdout.strip().splitlines()[-1])
+    return {"cycles": doc["cycles"], "stop": doc["stop"], **_figures(doc["timing"])}
+
+
+def _figures(timing: dict[str, Any]) -> dict[str, Any]:
+    lat = timing["lateness_us"]
+    return {"miss_fraction": timing["miss_fraction"], "misses": timing["deadline_misses"],
+            "lateness_p50_us": lat["p50"], "lateness_p99_us": lat["p99"],
+            "lateness_p999_us": lat["p999"], "lateness_max_us": lat["max"]}
+
+
+def _run_rig(seconds: float, out_dir: Path) -> dict[str, Any]:
+    """`rig run` on a pty of TERMINAL size; returns the summary's figures and what was drawn."""
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", *TERMINAL, 0, 0))
+    env = dict(os.environ, TERM="xterm-256color", COLUMNS=str(TERMINAL[1]),
+               LINES=str(TERMINAL[0]))
+    cmd = [sys.executable, "-m", "rig.cli", "run", "--duration", repr(seconds),
+           "--out", str(out_dir)]
+    drawn = bytearray()
+
+    def drain() -> None:  # the child blocks when the pty fills: read everything it writes
+        while True:
+            try:
+                chunk = os.read(master, 65536)
+            except OSError:
+                return
+            if not chunk:
+                return
+            drawn.extend(chunk)
+
+    proc = subprocess.Popen(cmd, stdin=slave, stdout=slave, stderr=slave, env=env,
+                            start_new_session=True)
+    os.close(slave)
+    reader = threading.Thread(target=drain, daemon=True)
+    reader.start()
+    try:
+        code = proc.wait(timeout=seconds * 3 + 120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        reader.join(timeout=5.0)
+        os.close(master)
+    summary_path = out_dir / "summary.json"
+    if not summary_path.exists():
+        tail = drawn[-400:].decode(errors="replace")
+        raise RuntimeError(f"bench realtime: rig run exited {code} without a summary: {tail}")
+    summary = json.loads(summary_path.read_text())
+    recording = summary.get("recording") or {}
+    return {
+        "cycles": summary["cycles"], "exit": summary["exit"], "returncode": code,
+        **_figures(summary["timing"]),
+        "dashboard_bytes": len(drawn),
+        "dashboard_rendered": b"\x1b[" in drawn and len(drawn) > 1000,
+        "dashboard_exit": recording.get("dashboard_exit"),
+        "recorder_exit": recording.get("recorder_exit"),
+        "compute_p50_us": summary["timing"]["compute_us"]["p50"],
+        "compute_p99_us": summary["timing"]["compute_us"]["p99"],
+    }
+
+
+def run(seconds: float, pairs: int) -> dict[str, Any]:
+    rig_runs, bare_runs = [], []
+    with tempfile.TemporaryDirectory(prefix="rig-bench-rt-") as tmp:
+        for i in range(pairs):
+            order = ("rig", "bare") if i % 2 == 0 else ("bare", "rig")
+            for kind in order:
+                if kind == "rig":
+                    rig_runs.append(_run_rig(seconds, Path(tmp) / f"run-{i}"))
+                else:
+                    bare_runs.append(_run_bare(seconds))
+    keys = ("miss_fraction", "lateness_p50_us", "lateness_p99_us", "lateness_p999_us")
+    rig_med = {k: median([r[k] for r in rig_runs]) for k in keys}
+    bare_med = {k: median([r[k] for r in bare_runs]) for k in keys}
+    ratios = {k: ratio(rig_med[k], bare_med[k]) for k in keys}
+    p99_delta = median([a["lateness_p99_us"] - b["lateness_p99_us"]
+                        for a, b in zip(rig_runs, bare_runs, strict=True)])
+    miss_ok_value = ratios["miss_fraction"]
+    if bare_med["miss_fraction"] == 0:  # no misses to compare with: only none is as good
+        miss_ok_value = 0.0 if rig_med["miss_fraction"] == 0 else math.inf
+    return {
+        "seconds": seconds,
+        "pairs": pairs,
+        "rig_runs": rig_runs,
+        "bare_runs": bare_runs,
+        "rig": rig_med,
+        "bare": bare_med,
+        "ratios": ratios,
+        "p99_delta_us": p99_delta,
+        "dashboard_rendered": all(r["dashboard_rendered"] for r in rig_runs),
+        "budgets": [
+            budget("miss fraction rig/bare", miss_ok_value, BUDGET_MISS_RATIO, "<=", "×"),
+            budget("lateness p99 rig − bare", p99_delta, BUDGET_P99_DELTA_US, "<=", "µs"),
+        ],
+    }
