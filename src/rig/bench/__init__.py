@@ -14,7 +14,9 @@ import math
 import sys
 from pathlib import Path
 
-EXIT_OK, EXIT_FAIL, EXIT_REFUSED = 0, 1, 2
+from rig.errors import RigError
+
+EXIT_OK, EXIT_FAIL = 0, 1
 
 
 def _number(text: str) -> float:
@@ -132,11 +134,11 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     table = Table(title=f"rig calibrate: {result.path} ({result.samples} samples)")
     for column in ("offset", "old", "new", "raw mean"):
         table.add_column(column)
-    table.add_row("position [mm]", f"{old.position_offset_m * 1e3:.4f}",
+    table.add_row("position (mm)", f"{old.position_offset_m * 1e3:.4f}",
                   f"{new.position_offset_m * 1e3:.4f}", f"{result.means[0] * 1e3:.4f}")
-    for name, o, n, m in (("pressure A [bar]", old.pressure_a_offset_pa,
+    for name, o, n, m in (("pressure A (bar)", old.pressure_a_offset_pa,
                            new.pressure_a_offset_pa, result.means[1]),
-                          ("pressure B [bar]", old.pressure_b_offset_pa,
+                          ("pressure B (bar)", old.pressure_b_offset_pa,
                            new.pressure_b_offset_pa, result.means[2])):
         kept = "" if result.pressures else " (kept)"
         table.add_row(name, f"{o * 1e-5:.4f}", f"{n * 1e-5:.4f}{kept}", f"{m * 1e-5:.4f}")
@@ -169,6 +171,8 @@ def _cmd_config(args: argparse.Namespace) -> int:
         values["WATCHDOG_TIMEOUT_US"] = round(args.watchdog_ms * 1e3)
     if args.position_range is not None:
         lo, hi = args.position_range
+        if lo >= hi:
+            raise RigError(f"--position-range: MIN_MM {lo:g} must be below MAX_MM {hi:g}")
         values["POSITION_MIN_UM"], values["POSITION_MAX_UM"] = round(lo * 1e3), round(hi * 1e3)
     if args.pressure_max_bar is not None:
         values["PRESSURE_MAX_PA"] = round(args.pressure_max_bar * 1e5)
