@@ -33,6 +33,7 @@ from rig.plant.params import PlantParams
 from rig.plant.valve import spool_transition
 
 _sqrt = math.sqrt
+_PHI_CACHE_SIZE = 64  # distinct step lengths remembered (bounded: the cycle must not grow)
 
 
 def _flow(ps: float, xv: float, pl: float) -> float:
@@ -82,8 +83,10 @@ class Plant:
         if self._dynamic_valve:
             self._omega_v = 2.0 * math.pi * p.valve_bw_hz
             self._phi_dt = self._transitions(self.dt)
-            self._phi_other = self._phi_dt
-            self._h_other = self.dt
+            # Steps of span/n that are a few ulps off dt, one entry per distinct h: float
+            # plant times make a handful of them recur cycle after cycle (10 in a 60 s lockstep
+            # run), so computing them once saves two spool transitions per period.
+            self._phi_by_h: dict[float, tuple[float, ...]] = {}
         self._delay = DelayLine(p.delay_s) if p.delay_s > 0.0 else None
         self._teps = 1e-6 * self.dt
         self.reset(y0)
@@ -179,10 +182,11 @@ class Plant:
             if abs(h - self.dt) <= 1e-12 * self.dt:
                 phi = self._phi_dt
             else:
-                if h != self._h_other:
-                    self._phi_other = self._transitions(h)
-                    self._h_other = h
-                phi = self._phi_other
+                phi = self._phi_by_h.get(h)
+                if phi is None:
+                    if len(self._phi_by_h) >= _PHI_CACHE_SIZE:
+                        self._phi_by_h.clear()
+                    phi = self._phi_by_h[h] = self._transitions(h)
             m11, m12, _, _, f11, f12, f21, f22 = phi
             xv_max = self._xv_max
             xv, xv_rate = self.xv, self._xv_rate
