@@ -301,8 +301,8 @@ class _Checklist:
                  f"({answered}/{n} answered)")
         ok = p50 <= lim.latency_p50_s and p99 <= p99_lim and answered >= lim.answered_min * n
         self.add(LATENCY, value, limit, ok,
-                 "slow FEEDBACK: conditioner firmware timing, bus load, or a loaded host "
-                 "(enable [realtime] in the profile)")
+                 "slow FEEDBACK: conditioner firmware timing or bus load (good p50 with a bad "
+                 "p99: the host's own jitter, a loaded machine)")
 
     def sensors(self, ys: array, pas: array, pbs: array, supply: array) -> None:
         lim = self.rig.limits
