@@ -84,6 +84,25 @@ class Interlocks:
                 return reason
         if not feedback_ok:
             return None
+        # The measured limits in plain comparisons; the table of them is built only when one
+        # is exceeded (building it every cycle was a visible part of the check's cost).
+        p_max = lim.pressure_max_pa.value
+        if (position < lim.position_min_m.value or position > lim.position_max_m.value
+                or pressure_a > p_max or pressure_b > p_max
+                or abs(error) > lim.tracking_error_max_m.value):
+            reason = self._measured_trips(cycle, t, position, pressure_a, pressure_b, error)
+            if reason:
+                return reason
+        if supply == supply and supply < lim.supply_min_pa.value:
+            reason = self._trip("supply pressure low (Pa)", cycle, t, supply,
+                                lim.supply_min_pa.value, lim.supply_min_pa.action)
+            if reason:
+                return reason
+        return None
+
+    def _measured_trips(self, cycle: int, t: float, position: float, pressure_a: float,
+                        pressure_b: float, error: float) -> str | None:
+        lim = self.limits
         for name, value, limit, below in (
             ("position below soft limit (m)", position, lim.position_min_m, True),
             ("position above soft limit (m)", position, lim.position_max_m, False),
@@ -95,11 +114,6 @@ class Interlocks:
                 reason = self._trip(name, cycle, t, value, limit.value, limit.action)
                 if reason:
                     return reason
-        if supply == supply and supply < lim.supply_min_pa.value:
-            reason = self._trip("supply pressure low (Pa)", cycle, t, supply,
-                                lim.supply_min_pa.value, lim.supply_min_pa.action)
-            if reason:
-                return reason
         return None
 
     def summary(self) -> list[dict]:
