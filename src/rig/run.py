@@ -75,15 +75,15 @@ def frame_tap(publish_frame: Callable[..., None]) -> Callable[[can.Message, bool
     """The Link tap that publishes every frame sent and received to the frame ring (raw log).
 
     A received frame keeps the time python-can stamped on it; a sent one gets the wall time
-    now. A module-level factory, so tools/bench times the very tap `rig run` uses.
+    now. The payload (bytes or bytearray) and the two flags (bools are the ints 1 and 0) go to
+    struct.pack_into as they are: no copy per frame. A module-level factory, so tools/bench
+    times the very tap `rig run` uses.
     """
     now = time.time
 
     def tap(message: can.Message, is_rx: bool) -> None:
-        data = bytes(message.data)
         publish_frame(message.timestamp if is_rx else now(), message.arbitration_id,
-                      message.dlc, 1 if is_rx else 0, 1 if message.is_error_frame else 0,
-                      data)
+                      message.dlc, is_rx, message.is_error_frame, message.data)
 
     return tap
 
