@@ -76,7 +76,13 @@ def run_dashboard(
     try:
         with (
             _cbreak(key_fd) as fd,
-            Live(render(state), console=console, auto_refresh=False) as live,
+            Live(
+                render(state),
+                console=console,
+                auto_refresh=False,
+                redirect_stdout=False,
+                redirect_stderr=False,
+            ) as live,
         ):
             while True:
                 try:

@@ -164,9 +164,7 @@ def _timing(state: DashboardState, last) -> Panel:
         f"fb missing {count('feedback_missing')}"
     )
     policy = Text(f"policy {_label(state.meta.get('policy'))}", style="dim")
-    return Panel(
-        Group(table, counts, policy), title="loop timing (last 5 s)", border_style="blue"
-    )
+    return Panel(Group(table, counts, policy), title="loop timing (last 5 s)", border_style="blue")
 
 
 def _bus(state: DashboardState, last) -> Panel:

@@ -16,11 +16,12 @@ Layout (native byte order, one machine):
     offset 32  Q   dashboard_heartbeat  incremented by the dashboard every refresh
     offset 40  d   time.monotonic() of the last recorder beat (CLOCK_MONOTONIC is system-wide)
     offset 48  d   time.monotonic() of the last dashboard beat
-    offset 64      meta JSON slot (host writes): Q version, I length, 4 pad, 32 KiB of UTF-8
-    then           recorder JSON slot (recorder writes): same header, 4 KiB
+    offset 64      meta JSON slot (host writes): Q version, 2 x I length, 2 x 32 KiB of UTF-8
+    then           recorder JSON slot (recorder writes): same header, 2 x 4 KiB
 
-Each JSON slot is a seqlock: the version is odd while its single writer rewrites it, and a
-reader retries until it copied the bytes between two equal even versions.
+Each JSON slot has one writer and two areas (see ``_JsonSlot``): the writer fills the idle
+area and then flips the version, so readers never see half a document, even from a writer
+killed mid-write.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ import struct
 import time
 from typing import Any
 
-from rig.record.segment import attach_segment, create_segment
+from rig.record.segment import attach_segment, copy_bytes, create_segment
 
 _MAGIC = b"RIGCTL01"
 STOP_OFFSET = 8
@@ -43,12 +44,10 @@ _D = struct.Struct("@d")
 _HOST_PID = 16
 _REC_BEAT, _DASH_BEAT = 24, 32
 _REC_TIME, _DASH_TIME = 40, 48
-_SLOT_HEADER = struct.Struct("@QI4x")
+_I = struct.Struct("@I")
 META_CAPACITY = 32 * 1024
 RECORDER_INFO_CAPACITY = 4 * 1024
 _META_SLOT = 64
-_RECORDER_SLOT = _META_SLOT + _SLOT_HEADER.size + META_CAPACITY
-_SIZE = _RECORDER_SLOT + _SLOT_HEADER.size + RECORDER_INFO_CAPACITY
 
 
 class RunState(enum.IntEnum):
@@ -103,14 +102,29 @@ def pid_alive(pid: int) -> bool:
 
 
 class _JsonSlot:
-    """One single-writer JSON document inside the control segment."""
+    """One single-writer JSON document inside the control segment, double-buffered.
+
+    Header: Q version, I length of area 0, I length of area 1; then two areas of ``capacity``
+    bytes. Version v's document is in area v % 2. The writer fills the other area, then
+    publishes it by storing version v + 1, so a writer killed mid-write leaves the previous
+    document intact (a plain seqlock would leave readers spinning on an odd version). A reader
+    copies area v % 2 and retries if the version moved meanwhile.
+    """
+
+    HEADER = struct.Struct("@QII")
 
     def __init__(self, buf: memoryview, offset: int, capacity: int, label: str) -> None:
         self._buf = buf
         self._offset = offset
-        self._data = offset + _SLOT_HEADER.size
         self._capacity = capacity
         self._label = label
+
+    @classmethod
+    def size(cls, capacity: int) -> int:
+        return cls.HEADER.size + 2 * capacity
+
+    def _area(self, version: int) -> int:
+        return self._offset + self.HEADER.size + (version % 2) * self._capacity
 
     def write(self, doc: dict[str, Any]) -> None:
         data = json.dumps(doc, allow_nan=True, default=str).encode()
@@ -118,21 +132,23 @@ class _JsonSlot:
             raise ControlError(
                 f"control block {self._label}: {len(data)} bytes of JSON exceed {self._capacity}"
             )
-        version = _SLOT_HEADER.unpack_from(self._buf, self._offset)[0]
-        _Q.pack_into(self._buf, self._offset, version + 1)  # odd: being written
-        self._buf[self._data : self._data + len(data)] = data
-        _SLOT_HEADER.pack_into(self._buf, self._offset, version + 1, len(data))
-        _Q.pack_into(self._buf, self._offset, version + 2)
+        version = _Q.unpack_from(self._buf, self._offset)[0] + 1
+        start = self._area(version)
+        self._buf[start : start + len(data)] = data
+        _I.pack_into(self._buf, self._offset + 8 + 4 * (version % 2), len(data))
+        _Q.pack_into(self._buf, self._offset, version)  # publish
 
     def read(self) -> dict[str, Any]:
         while True:
-            v1, length = _SLOT_HEADER.unpack_from(self._buf, self._offset)
-            if v1 % 2:
-                time.sleep(0)
-                continue
-            data = bytes(self._buf[self._data : self._data + min(length, self._capacity)])
-            if _Q.unpack_from(self._buf, self._offset)[0] == v1:
-                return json.loads(data) if data else {}
+            version, *lengths = self.HEADER.unpack_from(self._buf, self._offset)
+            length = min(lengths[version % 2], self._capacity)
+            data = copy_bytes(self._buf, self._area(version), length)
+            if _Q.unpack_from(self._buf, self._offset)[0] == version:
+                return json.loads(data) if version else {}
+
+
+_RECORDER_SLOT = _META_SLOT + _JsonSlot.size(META_CAPACITY)
+_SIZE = _RECORDER_SLOT + _JsonSlot.size(RECORDER_INFO_CAPACITY)
 
 
 class RunControl:

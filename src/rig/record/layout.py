@@ -96,8 +96,18 @@ def _struct_code(spec: object) -> str:
             raise ValueError(f"unsupported sub-array field {spec!r}: only u1 byte arrays")
         return f"{shape[0]}s"
     dt = np.dtype(spec)
-    codes = {"u1": "B", "u2": "H", "u4": "I", "u8": "Q", "i1": "b", "i2": "h", "i4": "i",
-             "i8": "q", "f4": "f", "f8": "d"}
+    codes = {
+        "u1": "B",
+        "u2": "H",
+        "u4": "I",
+        "u8": "Q",
+        "i1": "b",
+        "i2": "h",
+        "i4": "i",
+        "i8": "q",
+        "f4": "f",
+        "f8": "d",
+    }
     key = f"{dt.kind}{dt.itemsize}"
     if key not in codes:
         raise ValueError(f"unsupported field type {spec!r}")

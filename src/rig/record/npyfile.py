@@ -44,8 +44,8 @@ class NpyAppender:
         version, len_size = ((1, 0), 2) if len(widest) + 11 < 65536 else ((2, 0), 4)
         total = -(-(8 + len_size + len(widest) + 1) // _ALIGN) * _ALIGN
         self._dict_len = total - 8 - len_size
-        self._prefix = _MAGIC + bytes(version) + struct.pack(
-            "<H" if len_size == 2 else "<I", self._dict_len
+        self._prefix = (
+            _MAGIC + bytes(version) + struct.pack("<H" if len_size == 2 else "<I", self._dict_len)
         )
         self._file = open(self.path, "wb")  # noqa: SIM115  (lives as long as the appender)
         self._file.write(self._header(0))

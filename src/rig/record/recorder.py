@@ -55,6 +55,10 @@ CYCLES_FILE = "cycles.npy"
 FRAMES_LOG = "frames.log"
 FRAMES_BLF = "frames.blf"
 RECORDING_JSON = "recording.json"
+# Space held from the start and released just before recording.json is written, so that the
+# report of a full disk (status disk_full) still fits on it.
+RESERVE_FILE = ".recording.reserve"
+RESERVE_BYTES = 16 * 1024
 DEFAULT_CHANNEL = "vcan0"
 
 
@@ -126,8 +130,9 @@ class Recorder:
         self.poll_interval = poll_interval
         self._blf = blf
         self._fsync = fsync
-        self._cycle_reader = self.cycles.reader("oldest")
-        self._frame_reader = self.frames.reader("oldest") if self.frames else None
+        # from record 0: whatever the ring overwrote before we attached counts as lost
+        self._cycle_reader = self.cycles.reader("first")
+        self._frame_reader = self.frames.reader("first") if self.frames else None
         self._npy: NpyAppender | None = None
         self._log_buffer = io.StringIO()
         self._log_fd: int | None = None
@@ -182,7 +187,9 @@ class Recorder:
             self.info["status"] = self.status.name.lower()
             self.info["error"] = f"{exc.filename or ''}: {exc.strerror or exc}".lstrip(": ")
             self._writing = False
+            self._pending = []
             self._close_files()
+            self._publish_info()
             raise _StopWriting from exc
 
     def _write_frames(self, frames: np.ndarray) -> None:
@@ -252,6 +259,8 @@ class Recorder:
     def run(self) -> dict[str, Any]:
         """Record until the run ends; returns the recording.json document."""
         self._publish_info()
+        with contextlib.suppress(OSError):
+            (self.run_dir / RESERVE_FILE).write_bytes(bytes(RESERVE_BYTES))
         with contextlib.suppress(_StopWriting):  # status already says why
             self._guard(self._open_files)
         last_flush = time.monotonic()
@@ -274,8 +283,7 @@ class Recorder:
                     last_flush = now
                     self._publish_info()
             except _StopWriting:
-                self._pending = []
-                self._publish_info()
+                pass  # the status says why; keep draining so the host is never held up
             if end is None:
                 time.sleep(self.poll_interval)
         return self._finish(end)
@@ -286,6 +294,8 @@ class Recorder:
             self.status = RecorderStatus.DONE
         self.info["status"] = self.status.name.lower()
         self.info["end"] = end
+        with contextlib.suppress(OSError):
+            (self.run_dir / RESERVE_FILE).unlink()
         try:
             with open(self.run_dir / RECORDING_JSON, "w") as f:
                 json.dump(self.info, f, indent=2)

@@ -64,4 +64,3 @@ def replay(
             bus.send(msg)
             sent += 1
     return sent
-

@@ -23,7 +23,10 @@ Header layout (native byte order; it never leaves the machine):
 
 ``write_seq`` is stored and loaded with the native ``Q`` struct code, which CPython copies with a
 single 8-byte ``memcpy``; at an 8-aligned offset that is one store/load on x86-64 and arm64, so
-readers never see a torn counter. The writer's two stores are ordered on x86 (TSO). Records
+readers never see a torn counter. The scheme relies on x86's ordering (TSO: stores become
+visible in program order, loads are not reordered with loads), which holds for ordinary loads
+but not for the bulk-string copies a large ``memcpy`` uses; readers therefore copy in small
+pieces (see ``Ring._copy``). On weakly ordered CPUs (arm64) it is not guaranteed. Records
 themselves are little-endian and packed (see ``rig.record.layout``).
 """
 
@@ -36,7 +39,7 @@ from typing import Literal
 import numpy as np
 
 from rig.record.layout import struct_for
-from rig.record.segment import attach_segment, create_segment
+from rig.record.segment import COPY_PIECE_BYTES, attach_segment, create_segment
 
 _MAGIC = b"RIGRING1"
 _HEADER = struct.Struct("@8sQQQ")
@@ -66,8 +69,6 @@ class Ring:
         self._owner = owner
         self._pack_into = struct_for(self.dtype).pack_into
         self._seq = self.write_seq
-        # One persistent view over all slots; readers copy out of it.
-        self._slots = np.frombuffer(self._buf, dtype=self.dtype, count=capacity, offset=HEADER_SIZE)
 
     @classmethod
     def create(cls, dtype, capacity: int, name: str | None = None) -> Ring:
@@ -119,23 +120,42 @@ class Ring:
         self._seq = seq
         _SEQ.pack_into(self._buf, _SEQ_OFFSET, seq)
 
-    def reader(self, start: Literal["oldest", "newest"] = "oldest") -> RingReader:
-        """A cursor over this ring: from the oldest record still held, or from now on."""
+    def reader(self, start: Literal["oldest", "newest", "first"] = "oldest") -> RingReader:
+        """A cursor over this ring.
+
+        ``"oldest"``: from the oldest record still held; ``"newest"``: only records published
+        from now on; ``"first"``: from record 0, so records overwritten before this reader
+        existed are reported as lost by the first ``read_new`` (what a recorder wants).
+        """
         return RingReader(self, start)
 
     def _copy(self, lo: int, hi: int) -> np.ndarray:
-        """Copy records [lo, hi) (indices, not slots) out of shared memory."""
+        """Copy records [lo, hi) (indices, not slots) out of shared memory.
+
+        In pieces of at most ``COPY_PIECE_BYTES``: one large ``memcpy`` runs as a "fast string"
+        (``rep movsb``) whose loads x86 may perform out of order with the following load of
+        ``write_seq``, and then the overwrite check misses records torn meanwhile (measured
+        here: a few torn records per 100 runs of a lapping test; none with small pieces, which
+        are ordinary ordered loads). The numpy views are temporary: a view that outlived the
+        call would keep the segment exported and make ``close`` fail.
+        """
         n = hi - lo
-        a = lo % self.capacity
-        if a + n <= self.capacity:
-            return self._slots[a : a + n].copy()
-        return np.concatenate((self._slots[a:], self._slots[: n - (self.capacity - a)]))
+        out = np.empty(n, self.dtype)
+        per_piece = max(1, COPY_PIECE_BYTES // self.record_size)
+        done = 0
+        while done < n:
+            slot = (lo + done) % self.capacity
+            count = min(per_piece, n - done, self.capacity - slot)
+            out[done : done + count] = np.frombuffer(
+                self._buf, self.dtype, count=count, offset=HEADER_SIZE + slot * self.record_size
+            )
+            done += count
+        return out
 
     def close(self) -> None:
         """Release this process's mapping (readers created from this ring stop working)."""
         if self._shm is None:
             return
-        self._slots = None
         self._buf = None
         self._shm.close()
         self._shm = None
@@ -156,11 +176,12 @@ class RingReader:
     """A reader's position in a ring. Not shared between processes: each reader has its own."""
 
     def __init__(self, ring: Ring, start: str) -> None:
-        if start not in ("oldest", "newest"):
-            raise ValueError(f"start must be 'oldest' or 'newest', got {start!r}")
+        if start not in ("oldest", "newest", "first"):
+            raise ValueError(f"start must be 'oldest', 'newest' or 'first', got {start!r}")
         self._ring = ring
         w = ring.write_seq
-        self.next_index = w if start == "newest" else max(0, w - ring.capacity + 1)
+        starts = {"first": 0, "oldest": max(0, w - ring.capacity + 1), "newest": w}
+        self.next_index = starts[start]
         self.total_read = 0
         self.total_lost = 0
 
