@@ -213,14 +213,14 @@ def _measure(result: MoveResult, path: Path) -> None:
     if len(cycles) == 0:
         return
     t, y, xd1 = cycles["t"], cycles["y"], cycles["xd1"]
-    period = float(t[1] - t[0]) if len(t) > 1 else 1e-3
     tail = y[t >= t[-1] - 0.05]
     result.final_m = float(np.mean(tail if len(tail) else y[-1:]))
     sign = 1.0 if result.target_m >= result.start_m else -1.0
     result.overshoot_m = max(0.0, float(np.max((y - result.target_m) * sign)))
     result.peak_reference_speed_m_s = float(np.max(np.abs(xd1)))
     if len(y) > SPEED_WINDOW:
-        dy = (y[SPEED_WINDOW:] - y[:-SPEED_WINDOW]) / (SPEED_WINDOW * period)
+        # Over the recorded times: in real time a skipped period leaves a gap in the record.
+        dy = (y[SPEED_WINDOW:] - y[:-SPEED_WINDOW]) / (t[SPEED_WINDOW:] - t[:-SPEED_WINDOW])
         result.peak_speed_m_s = float(np.max(np.abs(dy)))
 
 
