@@ -177,6 +177,10 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--quick", action="store_true", help="short runs (for tests)")
     compare.add_argument("--jobs", type=int, default=0, help="worker processes (0: all cores)")
     compare.set_defaults(func=_cmd_compare)
+
+    from rig.bench import register as register_bench
+
+    register_bench(sub)
     return parser
 
 

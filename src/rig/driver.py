@@ -65,6 +65,7 @@ class Conditioner:
             p.config_reply.frame_id: self._on_config_reply,
         }
         self._slow_decode = {fid: p.codec_for(fid).decode for fid in self._slow}
+        self._slow_counter = {fid: p.codec_for(fid).counter_index for fid in self._slow}
         self._checks = {fid: CounterCheck(p.codec_for(fid).name) for fid in self._slow}
         # Latest feedback (SI units) and when it came.
         self.position = 0.0
@@ -202,7 +203,7 @@ class Conditioner:
         except DlcError:
             self.dlc_errors += 1
             return False
-        if self._checks[fid].check(values[-1]):
+        if self._checks[fid].check(values[self._slow_counter[fid]]):
             self.counter_errors += 1
         handler(values)
         return False
