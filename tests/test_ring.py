@@ -278,6 +278,43 @@ def test_concurrent_lapping_loses_nothing_silently():
         assert len(seqs) + lost == 50_000
 
 
+def _watch_counters(ring_name: str, control_name: str, ready, out) -> None:
+    ring = Ring.attach(ring_name, CYCLE_DTYPE)
+    control = RunControl.attach(control_name)
+    ready.set()
+    last_seq = last_beat = 0
+    backwards = 0
+    while control.state != RunState.DONE:
+        seq, beat = ring.write_seq, control.recorder_heartbeat
+        backwards += (seq < last_seq) + (beat < last_beat)
+        last_seq, last_beat = seq, beat
+    out.put(backwards)
+
+
+def test_counters_never_read_backwards_while_written():
+    # struct.pack_into zero-fills before writing; counters written that way were seen at 0
+    # by a concurrent reader, which then trusted torn records
+    ring = Ring.create(CYCLE_DTYPE, 64)
+    control = RunControl.create()
+    ready, out = SPAWN.Event(), SPAWN.Queue()
+    p = SPAWN.Process(target=_watch_counters, args=(ring.name, control.name, ready, out))
+    p.start()
+    try:
+        assert ready.wait(60)
+        for i in range(100_000):
+            ring.publish(*values_for(i))
+            control.beat_recorder()
+        control.state = RunState.DONE
+        assert out.get(timeout=60) == 0
+        p.join(60)
+    finally:
+        if p.is_alive():
+            p.kill()
+        for seg in (ring, control):
+            seg.close()
+            seg.unlink()
+
+
 # --- control block ---------------------------------------------------------------------------
 def _control_child(name: str) -> None:
     control = RunControl.attach(name)

@@ -26,25 +26,25 @@ killed mid-write.
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import json
 import os
-import struct
 import time
 from typing import Any
 
-from rig.record.segment import attach_segment, copy_bytes, create_segment
+from rig.record.segment import attach_segment, create_segment
 
 _MAGIC = b"RIGCTL01"
 STOP_OFFSET = 8
 _STATE = 9
 _RECORDER_STATUS = 10
-_Q = struct.Struct("@Q")
-_D = struct.Struct("@d")
-_HOST_PID = 16
-_REC_BEAT, _DASH_BEAT = 24, 32
-_REC_TIME, _DASH_TIME = 40, 48
-_I = struct.Struct("@I")
+# 8-byte fields, as indices into the header's u8 / f8 views (offset // 8). They are read and
+# written through memoryview cells, one 8-byte load/store each: struct.pack_into would zero
+# the field before writing it, and a reader could catch the transient 0.
+_HOST_PID = 2
+_REC_BEAT, _DASH_BEAT = 3, 4
+_REC_TIME, _DASH_TIME = 5, 6
 META_CAPACITY = 32 * 1024
 RECORDER_INFO_CAPACITY = 4 * 1024
 _META_SLOT = 64
@@ -111,20 +111,26 @@ class _JsonSlot:
     copies area v % 2 and retries if the version moved meanwhile.
     """
 
-    HEADER = struct.Struct("@QII")
+    HEADER_SIZE = 16
 
     def __init__(self, buf: memoryview, offset: int, capacity: int, label: str) -> None:
         self._buf = buf
         self._offset = offset
+        self._version = buf[offset : offset + 8].cast("Q")
+        self._lengths = buf[offset + 8 : offset + 16].cast("I")
         self._capacity = capacity
         self._label = label
 
     @classmethod
     def size(cls, capacity: int) -> int:
-        return cls.HEADER.size + 2 * capacity
+        return cls.HEADER_SIZE + 2 * capacity
 
     def _area(self, version: int) -> int:
-        return self._offset + self.HEADER.size + (version % 2) * self._capacity
+        return self._offset + self.HEADER_SIZE + (version % 2) * self._capacity
+
+    def release(self) -> None:
+        self._version.release()
+        self._lengths.release()
 
     def write(self, doc: dict[str, Any]) -> None:
         data = json.dumps(doc, allow_nan=True, default=str).encode()
@@ -132,18 +138,19 @@ class _JsonSlot:
             raise ControlError(
                 f"control block {self._label}: {len(data)} bytes of JSON exceed {self._capacity}"
             )
-        version = _Q.unpack_from(self._buf, self._offset)[0] + 1
+        version = self._version[0] + 1
         start = self._area(version)
         self._buf[start : start + len(data)] = data
-        _I.pack_into(self._buf, self._offset + 8 + 4 * (version % 2), len(data))
-        _Q.pack_into(self._buf, self._offset, version)  # publish
+        self._lengths[version % 2] = len(data)
+        self._version[0] = version  # publish
 
     def read(self) -> dict[str, Any]:
         while True:
-            version, *lengths = self.HEADER.unpack_from(self._buf, self._offset)
-            length = min(lengths[version % 2], self._capacity)
-            data = copy_bytes(self._buf, self._area(version), length)
-            if _Q.unpack_from(self._buf, self._offset)[0] == version:
+            version = self._version[0]
+            length = min(self._lengths[version % 2], self._capacity)
+            start = self._area(version)
+            data = bytes(self._buf[start : start + length])
+            if self._version[0] == version:
                 return json.loads(data) if version else {}
 
 
@@ -158,6 +165,8 @@ class RunControl:
         self._shm = shm
         self.buf: memoryview = shm.buf
         self.name: str = shm.name
+        self._q = self.buf[:64].cast("Q")
+        self._d = self.buf[:64].cast("d")
         self._meta = _JsonSlot(self.buf, _META_SLOT, META_CAPACITY, "meta")
         self._recorder = _JsonSlot(
             self.buf, _RECORDER_SLOT, RECORDER_INFO_CAPACITY, "recorder info"
@@ -168,10 +177,10 @@ class RunControl:
         """New block (host side) in state STARTING, owned by ``host_pid`` (default: this pid)."""
         shm = create_segment(_SIZE, name)
         shm.buf[0:8] = _MAGIC
-        _Q.pack_into(shm.buf, _HOST_PID, os.getpid() if host_pid is None else host_pid)
-        for offset in (_REC_TIME, _DASH_TIME):
-            _D.pack_into(shm.buf, offset, float("-inf"))
-        return cls(shm)
+        control = cls(shm)
+        control._q[_HOST_PID] = os.getpid() if host_pid is None else host_pid
+        control._d[_REC_TIME] = control._d[_DASH_TIME] = float("-inf")
+        return control
 
     @classmethod
     def attach(cls, name: str) -> RunControl:
@@ -208,7 +217,7 @@ class RunControl:
 
     @property
     def host_pid(self) -> int:
-        return _Q.unpack_from(self.buf, _HOST_PID)[0]
+        return self._q[_HOST_PID]
 
     def host_alive(self) -> bool:
         """Whether the process that created the block still runs."""
@@ -217,27 +226,27 @@ class RunControl:
     # --- heartbeats ------------------------------------------------------------------------
     @property
     def recorder_heartbeat(self) -> int:
-        return _Q.unpack_from(self.buf, _REC_BEAT)[0]
+        return self._q[_REC_BEAT]
 
     @property
     def dashboard_heartbeat(self) -> int:
-        return _Q.unpack_from(self.buf, _DASH_BEAT)[0]
+        return self._q[_DASH_BEAT]
 
     def beat_recorder(self) -> None:
-        _Q.pack_into(self.buf, _REC_BEAT, self.recorder_heartbeat + 1)
-        _D.pack_into(self.buf, _REC_TIME, time.monotonic())
+        self._q[_REC_BEAT] += 1
+        self._d[_REC_TIME] = time.monotonic()
 
     def beat_dashboard(self) -> None:
-        _Q.pack_into(self.buf, _DASH_BEAT, self.dashboard_heartbeat + 1)
-        _D.pack_into(self.buf, _DASH_TIME, time.monotonic())
+        self._q[_DASH_BEAT] += 1
+        self._d[_DASH_TIME] = time.monotonic()
 
     def recorder_silence(self) -> float:
         """Seconds since the recorder's last heartbeat (inf if it never beat)."""
-        return time.monotonic() - _D.unpack_from(self.buf, _REC_TIME)[0]
+        return time.monotonic() - self._d[_REC_TIME]
 
     def dashboard_silence(self) -> float:
         """Seconds since the dashboard's last heartbeat (inf if it never beat)."""
-        return time.monotonic() - _D.unpack_from(self.buf, _DASH_TIME)[0]
+        return time.monotonic() - self._d[_DASH_TIME]
 
     # --- metadata --------------------------------------------------------------------------
     @property
@@ -274,10 +283,19 @@ class RunControl:
     def close(self) -> None:
         if self._shm is None:
             return
+        for view in (self._q, self._d):
+            view.release()
+        self._meta.release()
+        self._recorder.release()
         self._meta = self._recorder = None
         self.buf = None
         self._shm.close()
         self._shm = None
+
+    def __del__(self) -> None:
+        # Release the field cells before SharedMemory's own finaliser closes the mapping.
+        with contextlib.suppress(Exception):
+            self.close()
 
     def unlink(self) -> None:
         """Remove the segment's name (host, at the end of the run)."""

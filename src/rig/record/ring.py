@@ -21,17 +21,16 @@ Header layout (native byte order; it never leaves the machine):
     offset 32  Q   write_seq (records published so far)
     offset 64      slot 0
 
-``write_seq`` is stored and loaded with the native ``Q`` struct code, which CPython copies with a
-single 8-byte ``memcpy``; at an 8-aligned offset that is one store/load on x86-64 and arm64, so
-readers never see a torn counter. The scheme relies on x86's ordering (TSO: stores become
-visible in program order, loads are not reordered with loads), which holds for ordinary loads
-but not for the bulk-string copies a large ``memcpy`` uses; readers therefore copy in small
-pieces (see ``Ring._copy``). On weakly ordered CPUs (arm64) it is not guaranteed. Records
-themselves are little-endian and packed (see ``rig.record.layout``).
+``write_seq`` is stored and loaded through a native ``Q`` memoryview cell: one 8-byte store or
+load at an 8-aligned address, so a reader never sees a torn or transient value. The scheme
+relies on the CPU keeping the writer's stores in order and the reader's loads in order (x86-64
+TSO); on weakly ordered CPUs (arm64) it is not guaranteed. Records themselves are
+little-endian and packed (see ``rig.record.layout``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import struct
 import zlib
 from typing import Literal
@@ -39,11 +38,10 @@ from typing import Literal
 import numpy as np
 
 from rig.record.layout import struct_for
-from rig.record.segment import COPY_PIECE_BYTES, attach_segment, create_segment
+from rig.record.segment import attach_segment, create_segment
 
 _MAGIC = b"RIGRING1"
 _HEADER = struct.Struct("@8sQQQ")
-_SEQ = struct.Struct("@Q")
 _SEQ_OFFSET = 32
 HEADER_SIZE = 64
 
@@ -68,7 +66,11 @@ class Ring:
         self.record_size = self.dtype.itemsize
         self._owner = owner
         self._pack_into = struct_for(self.dtype).pack_into
-        self._seq = self.write_seq
+        # write_seq as one native u8: item access is a single 8-byte load/store. (Never
+        # struct.pack_into here: it zero-fills the target before writing, and a reader could
+        # catch the counter at 0 in between.)
+        self._seq_cell = self._buf[_SEQ_OFFSET : _SEQ_OFFSET + 8].cast("Q")
+        self._seq = self._seq_cell[0]
 
     @classmethod
     def create(cls, dtype, capacity: int, name: str | None = None) -> Ring:
@@ -79,7 +81,6 @@ class Ring:
         struct_for(dtype)  # refuse padded / unsupported dtypes before allocating
         shm = create_segment(HEADER_SIZE + capacity * dtype.itemsize, name)
         _HEADER.pack_into(shm.buf, 0, _MAGIC, capacity, dtype.itemsize, _fingerprint(dtype))
-        _SEQ.pack_into(shm.buf, _SEQ_OFFSET, 0)
         return cls(shm, dtype, capacity, owner=True)
 
     @classmethod
@@ -106,7 +107,7 @@ class Ring:
     @property
     def write_seq(self) -> int:
         """Records published so far (the index the next record will get)."""
-        return _SEQ.unpack_from(self._buf, _SEQ_OFFSET)[0]
+        return self._seq_cell[0]
 
     def publish(self, *values) -> None:
         """Append one record; ``values`` in dtype field order, plain Python scalars / bytes.
@@ -118,7 +119,7 @@ class Ring:
         self._pack_into(self._buf, HEADER_SIZE + (seq % self.capacity) * self.record_size, *values)
         seq += 1
         self._seq = seq
-        _SEQ.pack_into(self._buf, _SEQ_OFFSET, seq)
+        self._seq_cell[0] = seq
 
     def reader(self, start: Literal["oldest", "newest", "first"] = "oldest") -> RingReader:
         """A cursor over this ring.
@@ -132,33 +133,38 @@ class Ring:
     def _copy(self, lo: int, hi: int) -> np.ndarray:
         """Copy records [lo, hi) (indices, not slots) out of shared memory.
 
-        In pieces of at most ``COPY_PIECE_BYTES``: one large ``memcpy`` runs as a "fast string"
-        (``rep movsb``) whose loads x86 may perform out of order with the following load of
-        ``write_seq``, and then the overwrite check misses records torn meanwhile (measured
-        here: a few torn records per 100 runs of a lapping test; none with small pieces, which
-        are ordinary ordered loads). The numpy views are temporary: a view that outlived the
-        call would keep the segment exported and make ``close`` fail.
+        The numpy views are temporary: a view that outlived the call would keep the segment
+        exported and make ``close`` fail.
         """
         n = hi - lo
+        a = lo % self.capacity
+        first = min(n, self.capacity - a)
+        size = self.record_size
         out = np.empty(n, self.dtype)
-        per_piece = max(1, COPY_PIECE_BYTES // self.record_size)
-        done = 0
-        while done < n:
-            slot = (lo + done) % self.capacity
-            count = min(per_piece, n - done, self.capacity - slot)
-            out[done : done + count] = np.frombuffer(
-                self._buf, self.dtype, count=count, offset=HEADER_SIZE + slot * self.record_size
+        raw = out.view(np.uint8)
+        raw[: first * size] = np.frombuffer(
+            self._buf, np.uint8, count=first * size, offset=HEADER_SIZE + a * size
+        )
+        if first < n:
+            raw[first * size :] = np.frombuffer(
+                self._buf, np.uint8, count=(n - first) * size, offset=HEADER_SIZE
             )
-            done += count
         return out
 
     def close(self) -> None:
         """Release this process's mapping (readers created from this ring stop working)."""
         if self._shm is None:
             return
+        self._seq_cell.release()
         self._buf = None
         self._shm.close()
         self._shm = None
+
+    def __del__(self) -> None:
+        # Release the counter cell before SharedMemory's own finaliser closes the mapping
+        # (it cannot while the cell still points into it).
+        with contextlib.suppress(Exception):
+            self.close()
 
     def unlink(self) -> None:
         """Remove the segment's name (the writer, at the end of the run); mappings stay valid."""

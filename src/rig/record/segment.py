@@ -14,9 +14,6 @@ import sys
 from multiprocessing import resource_tracker
 from multiprocessing.shared_memory import SharedMemory
 
-#: Largest single copy out of shared memory (well below glibc's rep-movsb threshold, 2 KiB+).
-COPY_PIECE_BYTES = 1024
-
 
 def create_segment(size: int, name: str | None = None) -> SharedMemory:
     """A new zero-filled segment of ``size`` bytes (name generated when None)."""
@@ -33,18 +30,6 @@ def attach_segment(name: str) -> SharedMemory:
         return SharedMemory(name=name)
     finally:
         resource_tracker.register = register
-
-
-def copy_bytes(buf: memoryview, start: int, length: int) -> bytes:
-    """Copy from shared memory in pieces small enough to be ordinary, ordered loads.
-
-    A single large copy may run as ``rep movsb``, whose loads x86 does not order with the
-    loads that follow; the seqlock-style re-checks of our readers depend on that order.
-    """
-    end = start + length
-    return b"".join(
-        bytes(buf[i : min(i + COPY_PIECE_BYTES, end)]) for i in range(start, end, COPY_PIECE_BYTES)
-    )
 
 
 def _no_register(name: str, rtype: str) -> None:
