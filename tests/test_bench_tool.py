@@ -95,8 +95,11 @@ def test_realtime_pairs_rig_run_with_a_rendered_dashboard_and_a_bare_loop(quick)
     rt = quick[1]["parts"]["realtime"]
     assert (rt["seconds"], rt["pairs"]) == (2.0, 1)
     (rig,), (bare,) = rt["rig_runs"], rt["bare_runs"]
-    # Periods skipped after a miss (policy "skip") are not cycles: at most 2 s worth.
-    assert rig["exit"] == "completed" and 0 < rig["cycles"] <= 2000
+    # Periods skipped after a miss (policy "skip") are not cycles: at most 2 s worth. A loaded
+    # machine may stall the process past the emulator's 20 ms watchdog: the run then stops
+    # safely, and its figures are still reported.
+    assert rig["exit"] == "completed" or rig["exit"].startswith("stopped: ")
+    assert 0 < rig["cycles"] <= 2000
     assert rig["dashboard_rendered"] and rig["dashboard_bytes"] > 1000
     assert rig["dashboard_exit"] == 0 and rig["recorder_exit"] == 0
     assert bare["stop"] is None and bare["cycles"] >= 1

@@ -59,9 +59,10 @@ def part_table(name: str, r: dict[str, Any]) -> Table:
             digits = 5 if key == "miss_fraction" else 1
             t.add_row(label, _f(r["rig"][key], digits), _f(r["bare"][key], digits),
                       _f(r["ratios"][key], 2))
+        exits = "; ".join(f"{x['cycles']} cycles, {x['exit']}" for x in r["rig_runs"])
+        drawn = ", ".join(str(x["dashboard_bytes"]) for x in r["rig_runs"])
         t.caption = (f"p99 rig − bare (median of pairs) {r['p99_delta_us']:.1f} µs; dashboard "
-                     f"rendered: {r['dashboard_rendered']} "
-                     f"({', '.join(str(x['dashboard_bytes']) for x in r['rig_runs'])} bytes)")
+                     f"rendered: {r['dashboard_rendered']} ({drawn} bytes); rig run: {exits}")
         return t
     if name == "lockstep":
         t = _table(f"lockstep: median of {r['rounds']} alternated rounds × {r['seconds']:g} s",
