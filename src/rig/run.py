@@ -15,6 +15,7 @@ Order matters and is the point of this module:
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -52,6 +53,16 @@ from rig.trajectory import TrajectoryConfigError, check_feasibility, make_refere
 RING_SECONDS = 8.0
 FRAME_RING_FACTOR = 8
 RAMP_S = 0.5
+# Lockstep: how long (conditioner time, i.e. cycles) to keep cycling disabled after the safe
+# stop for the STATUS that names a latched fault (STATUS comes every 100 ms).
+STATUS_WAIT_S = 0.15
+# Lockstep over a bus: SYNCs in a row answered by nothing at all before the pre-roll gives up
+# (each waits lockstep_timeout_s; a conditioner sends STATUS every 100 ms whatever it does).
+PREROLL_SILENT_SYNCS = 3
+# Space kept free in the run folder for summary.json and config.json (released, and the files
+# written into it, when the disk is full at the end of the run).
+RESERVE_BYTES = 64 * 1024
+RESERVE_FILE = ".summary.reserve"
 
 
 @dataclass
@@ -69,6 +80,10 @@ class RunRequest:
     clear_fault: bool = False
     quiet: bool = False
     extra_meta: dict[str, Any] = field(default_factory=dict)
+    # Test seam (fault injection at the interface): wraps the host's bus after it is opened,
+    # e.g. a can.BusABC whose send raises ENOBUFS or whose recv returns error frames, which
+    # python-can's virtual bus cannot produce. None on every real run.
+    bus_wrapper: Callable[[can.BusABC], can.BusABC] | None = None
 
 
 def frame_tap(publish_frame: Callable[..., None]) -> Callable[[can.Message, bool], None]:
@@ -168,12 +183,16 @@ class Run:
         """Run the experiment; always ends with the safe stop and summary.json in out_dir."""
         rig = self.request.rig
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        self._reserve_space()
         protocol = load_protocol()
         started = datetime.now(timezone.utc)
         state: dict[str, Any] = {"phase": "open", "stop_reason": None, "exit": None}
         with ExitStack() as stack:
             bus = open_bus(rig.bus)
             stack.callback(bus.shutdown)
+            if self.request.bus_wrapper is not None:
+                bus = self.request.bus_wrapper(bus)
+                stack.callback(bus.shutdown)
             ring_cycles = max(1024, int(RING_SECONDS / rig.cycle.period_s))
             cycles_ring = Ring.create(CYCLE_DTYPE, ring_cycles)
             stack.callback(cycles_ring.unlink)
@@ -258,6 +277,8 @@ class Run:
                 driver.safe_stop()
                 # Real time: listen a little longer, for the STATUS that names a fault's cause.
                 driver.drain(0.0 if self.lockstep else 0.15)
+                if self.lockstep and driver.fault and not driver.fault_code:
+                    self._await_status(driver)
                 if driver.fault_code:
                     for trip in interlocks.trips:
                         if trip.name == "conditioner fault":
@@ -271,12 +292,16 @@ class Run:
                 control.update_meta(stop_reason=state["stop_reason"], exit=state["exit"],
                                     last_trip=interlocks.trips[-1].describe()
                                     if interlocks.trips else None)
+                lost = {name: proc.exitcode for name, proc in helpers.items()
+                        if not proc.is_alive()}
                 control.state = RunState.DONE
                 recording = self._finish_helpers(helpers, control)
                 self.summary = self._summary(state, started, scheduler, cycle, interlocks,
                                              driver, trace, recording)
+                self._report_helpers(lost)
                 self._write_json("summary.json", self.summary)
                 self._write_json("config.json", self._resolved_config())
+                (self.out_dir / RESERVE_FILE).unlink(missing_ok=True)
         return self.summary
 
     def _preroll(self, driver: Conditioner, scheduler: Scheduler, cycle: Cycle,
@@ -297,6 +322,10 @@ class Run:
             got = driver.wait_feedback(deadline)
             if got and driver.heartbeats:
                 cycle.heartbeat_cycle = k
+            if (lockstep and driver.pump is None and driver.link.rx_frames == 0
+                    and k + 1 >= PREROLL_SILENT_SYNCS):
+                driver.send_command(0.0, False)
+                break  # nothing answers at all: say so now, not after 3·n lockstep timeouts
             clear = (self.request.clear_fault and driver.fault and driver.heartbeats > 0
                      and not cleared)
             driver.send_command(0.0, False, fault_clear=clear)
@@ -311,6 +340,23 @@ class Run:
                     not driver.fault or k + 1 >= 2 * n):
                 break
         return self._conditioner_problem(driver)
+
+    def _await_status(self, driver: Conditioner) -> None:
+        """Lockstep: cycle on, disabled at 0 V, until a STATUS names the latched fault.
+
+        In real time the host listens 150 ms after the safe stop for it; in lockstep the
+        conditioner's time passes only with cycles, so the same wait is STATUS_WAIT_S of them.
+        """
+        rig = self.request.rig
+        timeout = 0.0 if driver.pump is not None else rig.cycle.lockstep_timeout_s
+        seen = driver.heartbeats
+        for _ in range(math.ceil(STATUS_WAIT_S / rig.cycle.period_s)):
+            driver.send_sync()
+            got = driver.wait_feedback(time.monotonic() + timeout)
+            driver.send_command(0.0, False)
+            if driver.heartbeats != seen or not got or driver.link.bus_down:
+                break
+        driver.drain(0.0)
 
     def _conditioner_problem(self, driver: Conditioner) -> str | None:
         rig = self.request.rig
@@ -368,13 +414,14 @@ class Run:
                 recorder.terminate()
                 recorder.join(timeout=5.0)
             info_path = self.out_dir / "recording.json"
-            if info_path.exists():
-                try:
-                    recording.update(json.loads(info_path.read_text()))
-                except (OSError, ValueError):
-                    recording["error"] = "recording.json unreadable"
-            else:
+            try:
+                recording.update(json.loads(info_path.read_text()))
+            except (OSError, ValueError):
+                # Missing or cut short (a full disk, a killed recorder): the recorder mirrors
+                # the same document in the control block at every flush.
                 recording.update(control.recorder_info)
+                recording["recording_json"] = ("unreadable" if info_path.exists()
+                                               else "missing")
             recording["recorder_exit"] = recorder.exitcode
         return recording
 
@@ -452,6 +499,52 @@ class Run:
             "exit": state["exit"],
         })
 
+    def _report_helpers(self, lost: dict[str, int | None]) -> None:
+        """Say in the summary what became of the recorder and the dashboard.
+
+        Neither is a safety function, so neither ends the run: the cycle, the interlocks and
+        the safe stop do not depend on them, and the metrics come from the host's own trace.
+        A dashboard that dies leaves the run without a view; a recorder that dies (or a full
+        disk) leaves it without its files. The run goes on to its end either way and the
+        summary's `recording.complete` / `helpers` / `warnings` say what is missing and why.
+        """
+        summary = self.summary
+        helpers: dict[str, str] = {}
+        for name in ("recorder", "dashboard"):
+            if name in lost:
+                helpers[name] = (f"lost: exited with code {lost[name]} during the run "
+                                 "(the run went on)")
+            elif (name == "recorder" and self.request.record) or (
+                    name == "dashboard" and self.request.dashboard):
+                helpers[name] = "ok"
+        summary["helpers"] = helpers
+        if not self.request.record:
+            return
+        rec = summary["recording"]
+        n = summary["cycles"]
+        recorded = rec.get("cycles_recorded") or 0
+        status = rec.get("status")
+        problem = None
+        if "recorder" in lost:
+            problem = f"recorder {helpers['recorder']}"
+        elif status != "done":
+            error = rec.get("error")
+            problem = f"recorder {status or 'did not report'}" + (f": {error}" if error else "")
+        elif recorded != n or rec.get("lost_records"):
+            problem = (f"{recorded} of {n} cycles recorded, "
+                       f"{rec.get('lost_records', 0)} lapped in the ring")
+        rec["complete"] = problem is None
+        if problem is not None:
+            rec["problem"] = f"{problem} ({recorded} of {n} cycles recorded)"
+            summary["warnings"] = [*summary.get("warnings", []),
+                                   f"recording incomplete: {rec['problem']}"]
+            self._say(f"rig: warning: recording incomplete: {rec['problem']}")
+
+    def _reserve_space(self) -> None:
+        """Hold RESERVE_BYTES in the run folder, released for the summary on a full disk."""
+        with contextlib.suppress(OSError):  # already full: the summary is still returned
+            (self.out_dir / RESERVE_FILE).write_bytes(bytes(RESERVE_BYTES))
+
     def _resolved_config(self) -> dict[str, Any]:
         from dataclasses import asdict
 
@@ -464,11 +557,19 @@ class Run:
     def _write_json(self, name: str, doc: dict[str, Any]) -> None:
         path = self.out_dir / name
         tmp = path.with_suffix(".tmp")
-        try:
-            tmp.write_text(json.dumps(doc, indent=2, default=str) + "\n")
-            os.replace(tmp, path)
-        except OSError as exc:
-            self._say(f"rig: cannot write {path}: {exc}")
+        text = json.dumps(doc, indent=2, default=str) + "\n"
+        for attempt in range(2):
+            try:
+                tmp.write_text(text)
+                os.replace(tmp, path)
+                return
+            except OSError as exc:
+                reserve = self.out_dir / RESERVE_FILE
+                if attempt == 0 and reserve.exists():
+                    reserve.unlink()  # a full disk: write into the space kept for this
+                    continue
+                tmp.unlink(missing_ok=True)
+                self._say(f"rig: cannot write {path}: {exc}")
 
 
 def _clean(value: Any) -> Any:
