@@ -9,6 +9,7 @@ validated completely before anything is sent to the bus.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -219,11 +220,14 @@ def parse_rig(data: dict[str, Any], source: str, path: Path | None = None) -> Ri
     )
 
 
+def embedded_rig_path() -> Path:
+    """The embedded simulated rig's profile, shipped inside the package."""
+    return Path(str(resources.files("rig") / "data" / "rigs" / "sim.toml"))
+
+
 def load_rig(path: str | Path | None) -> RigProfile:
     """Load a rig profile; None is the embedded simulated rig (virtual bus, emulator in-process)."""
-    if path is None:
-        return parse_rig({"name": "sim", "emulator": {}}, "<embedded sim rig>")
-    p = Path(path)
+    p = Path(path) if path is not None else embedded_rig_path()
     return parse_rig(read_toml(p), str(p), p)
 
 
