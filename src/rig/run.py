@@ -231,7 +231,7 @@ class Run:
             cycle = Cycle(driver, scheduler, self.controller, self.estimator, interlocks,
                           cycles_ring.publish, stop_requested, rig.cycle.feedback_deadline_s,
                           lockstep_timeout, rig.limits.u_max_v, self.calibration.apply)
-            trace = Trace(self.n_cycles + 1)
+            self.trace = trace = Trace(self.n_cycles + 1)
             rt_report = None
             try:
                 if rig.realtime.enabled:
