@@ -53,7 +53,7 @@ def quick(tmp_path_factory) -> tuple[subprocess.CompletedProcess, dict]:
 
 def test_every_part_runs_and_the_exit_status_follows_the_budgets(quick) -> None:
     result, doc = quick
-    assert list(doc["parts"]) == ["codec", "cycle", "realtime", "lockstep", "growth",
+    assert list(doc["parts"]) == ["codec", "cycle", "realtime", "helpers", "lockstep", "growth",
                                   "compare"]
     assert doc["quick"] is True and doc["command"].startswith("tools/bench --quick")
     for part in doc["parts"].values():
@@ -112,6 +112,18 @@ def test_realtime_pairs_rig_run_with_a_rendered_dashboard_and_a_bare_loop(quick)
         if bare[key]:
             assert math.isclose(rt["ratios"][key], rig[key] / bare[key])
     assert rt["p99_delta_us"] == rig["lateness_p99_us"] - bare["lateness_p99_us"]
+
+
+def test_helpers_pairs_the_same_run_with_dashboard_and_recorder_on_and_off(quick) -> None:
+    h = quick[1]["parts"]["helpers"]
+    (on,), (off,) = h["on_runs"], h["off_runs"]
+    assert on["dashboard_rendered"] and on["recorder_exit"] == 0
+    assert off["recorder_exit"] is None and off["dashboard_exit"] is None
+    for key in ("miss_fraction", "lateness_p50_us", "lateness_p99_us", "lateness_p999_us"):
+        assert h["on"][key] == on[key] and h["off"][key] == off[key]
+    assert h["p99_delta_us"] == on["lateness_p99_us"] - off["lateness_p99_us"]
+    assert [b["name"] for b in h["budgets"]] == ["miss fraction helpers on/off",
+                                                 "lateness p99 on − off"]
 
 
 def test_lockstep_speeds_are_multiples_of_real_time(quick) -> None:

@@ -162,3 +162,30 @@ def test_sigint_in_a_subprocess_ends_at_zero_volts_with_a_summary(tmp_path, rig_
     assert any(c["Enable"] == 1 and c["ValveVoltage"] != 0 for c in commands)
     tail = commands[-3:]
     assert all(c["ValveVoltage"] == 0 and c["Enable"] == 0 for c in tail)
+
+
+def test_realtime_setup_is_applied_or_reported_and_undone(tmp_path, channel):
+    rig = write(tmp_path / "rig.toml", RIG.format(channel=channel)
+                + "[realtime]\nenabled = true\npriority = 10\ncpu = 0\nlock_memory = true\n")
+    out = tmp_path / "run"
+    # A subprocess: SCHED_FIFO and mlockall must not leak into the test process.
+    code = ("import os, sys, json; from rig.cli import main; rc = main(sys.argv[1:]); "
+            "print(json.dumps([rc, os.sched_getscheduler(0), sorted(os.sched_getaffinity(0))]))")
+    result = subprocess.run(
+        [sys.executable, "-c", code, "run", "--rig", str(rig), "--lockstep", "--duration", "0.3",
+         "--no-record", "--quiet", "--out", str(out)],
+        capture_output=True, text=True, timeout=120)
+    import json
+
+    rc, policy_after, cpus_after = json.loads(result.stdout.strip().splitlines()[-1])
+    assert rc == 0, result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    report = summary["realtime"]
+    asked = ("SCHED_FIFO priority 10", "CPU affinity 0", "mlockall", "garbage collector")
+    for item in asked:
+        assert any(line.startswith(item) or item in line
+                   for line in report["applied"] + report["refused"]), item
+    for line in report["refused"]:
+        assert ":" in line  # each refusal says why
+    assert policy_after == os.SCHED_OTHER
+    assert len(cpus_after) == os.cpu_count()

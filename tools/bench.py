@@ -8,6 +8,7 @@ Parts (all by default, or one with --part):
             p99 <= 60 µs
   realtime  `rig run` (dashboard and recorder on) vs a bare loop on the same Scheduler,
             alternated; budget miss fraction <= 1.5x, lateness p99 within 50 µs
+  helpers   the same `rig run` with dashboard and recorder on vs off, alternated; same budgets
   lockstep  full stack and emulator alone as multiples of real time; budget >= 10x, >= 20x
   growth    1-minute vs 10-minute lockstep run: per-cycle time ratio <= 1.1, no memory growth
   compare   `rig compare` wall time, budget < 60 s
@@ -36,17 +37,18 @@ from rich.console import Console
 
 from benchlib import report
 
-PARTS = ("codec", "cycle", "realtime", "lockstep", "growth", "compare")
+PARTS = ("codec", "cycle", "realtime", "helpers", "lockstep", "growth", "compare")
 EXIT_OVER_BUDGET = 3
 
 
 def _settings(args: argparse.Namespace) -> dict[str, Any]:
     """Durations of every part: full, or tiny with --quick."""
     if args.quick:
-        return {"codec": (3, 20), "cycle": (0.5, 1), "realtime": (2.0, 1),
+        return {"codec": (3, 20), "cycle": (0.5, 1), "realtime": (2.0, 1), "helpers": (2.0, 1),
                 "lockstep": (0.5, 1), "growth": (0.3, 3.0), "compare": True}
     return {"codec": (15, 2000), "cycle": (args.cycle_seconds, 3),
-            "realtime": (args.seconds, args.pairs), "lockstep": (10.0, 3),
+            "realtime": (args.seconds, args.pairs), "helpers": (args.seconds, args.pairs),
+            "lockstep": (10.0, 3),
             "growth": (60.0, 600.0), "compare": False}
 
 
@@ -60,6 +62,9 @@ def _run_part(name: str, settings: Any) -> dict[str, Any]:
     if name == "realtime":
         from benchlib import realtime
         return realtime.run(*settings)
+    if name == "helpers":
+        from benchlib import realtime
+        return realtime.run_helpers(*settings)
     if name == "lockstep":
         from benchlib import lockstep
         return lockstep.run(*settings)

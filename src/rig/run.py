@@ -46,7 +46,7 @@ from rig.plant import PlantConfigError, load_plant
 from rig.protocol import load_protocol
 from rig.record import CYCLE_DTYPE, FRAME_DTYPE, Ring, RunControl, RunState
 from rig.safety import Interlocks
-from rig.scheduler import Scheduler, apply_realtime, restore_gc
+from rig.scheduler import Scheduler, apply_realtime, restore_realtime
 from rig.sim import EmbeddedRig
 from rig.trajectory import TrajectoryConfigError, check_feasibility, make_reference
 
@@ -150,6 +150,7 @@ class Run:
         self.n_cycles = round(self.duration_s / period)
         self.summary: dict[str, Any] = {}
         self._signal: str | None = None
+        self.realtime_report: dict[str, list[str]] | None = None
 
     # ------------------------------------------------------------------ helpers
     def _on_signal(self, signum: int, _frame: object) -> None:
@@ -287,8 +288,9 @@ class Run:
                             if state["stop_reason"] == old:
                                 state["stop_reason"] = trip.describe()
                                 state["exit"] = f"stopped: {trip.describe()}"
-                if rt_report is not None and rig.realtime.freeze_gc:
-                    restore_gc()
+                if rt_report is not None:
+                    restore_realtime(rt_report)
+                    self.realtime_report = rt_report.as_dict()
                 control.update_meta(stop_reason=state["stop_reason"], exit=state["exit"],
                                     last_trip=interlocks.trips[-1].describe()
                                     if interlocks.trips else None)
@@ -494,6 +496,7 @@ class Run:
             "safety": {"stop_reason": state["stop_reason"], "trips": interlocks.summary()},
             "warnings": self.warnings,
             "recording": recording,
+            "realtime": self.realtime_report or {"applied": [], "refused": [], "enabled": False},
             "last_command": {"voltage_V": 0.0, "enable": False},
             "run_dir": str(self.out_dir),
             "exit": state["exit"],

@@ -12,6 +12,7 @@ the monitor allocates nothing that lives past the cycle and the collector never 
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import gc
@@ -206,19 +207,30 @@ class Scheduler:
 class RealtimeReport:
     applied: list[str]
     refused: list[str]
+    # What to put back after the run (None: unchanged).
+    policy: tuple[int, int] | None = None
+    affinity: set[int] | None = None
+    gc_frozen: bool = False
+
+    def as_dict(self) -> dict[str, list[str]]:
+        return {"applied": list(self.applied), "refused": list(self.refused)}
 
 
 def apply_realtime(priority: int, cpu: int, lock_memory: bool, freeze_gc: bool) -> RealtimeReport:
     """Best-effort real-time set-up of this process; every refusal is reported, none raises."""
     report = RealtimeReport([], [])
     try:
+        previous = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        report.policy = previous
         report.applied.append(f"SCHED_FIFO priority {priority}")
     except (OSError, AttributeError) as exc:
         report.refused.append(f"SCHED_FIFO priority {priority}: {exc}")
     if cpu >= 0:
         try:
+            previous_cpus = os.sched_getaffinity(0)
             os.sched_setaffinity(0, {cpu})
+            report.affinity = previous_cpus
             report.applied.append(f"CPU affinity {cpu}")
         except (OSError, AttributeError, ValueError) as exc:
             report.refused.append(f"CPU affinity {cpu}: {exc}")
@@ -235,11 +247,20 @@ def apply_realtime(priority: int, cpu: int, lock_memory: bool, freeze_gc: bool) 
         gc.collect()
         gc.freeze()
         gc.disable()
+        report.gc_frozen = True
         report.applied.append("garbage collector frozen and disabled")
     return report
 
 
-def restore_gc() -> None:
-    """Undo the collector freeze after the run."""
-    gc.unfreeze()
-    gc.enable()
+def restore_realtime(report: RealtimeReport) -> None:
+    """Put the process back as it was before `apply_realtime` (memory stays locked)."""
+    if report.policy is not None:
+        policy, priority = report.policy
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, policy, os.sched_param(priority))
+    if report.affinity is not None:
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, report.affinity)
+    if report.gc_frozen:
+        gc.unfreeze()
+        gc.enable()

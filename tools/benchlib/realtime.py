@@ -69,14 +69,14 @@ def _figures(timing: dict[str, Any]) -> dict[str, Any]:
             "lateness_p999_us": lat["p999"], "lateness_max_us": lat["max"]}
 
 
-def _run_rig(seconds: float, out_dir: Path) -> dict[str, Any]:
+def _run_rig(seconds: float, out_dir: Path, extra: tuple[str, ...] = ()) -> dict[str, Any]:
     """`rig run` on a pty of TERMINAL size; returns the summary's figures and what was drawn."""
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", *TERMINAL, 0, 0))
     env = dict(os.environ, TERM="xterm-256color", COLUMNS=str(TERMINAL[1]),
                LINES=str(TERMINAL[0]))
     cmd = [sys.executable, "-m", "rig.cli", "run", "--duration", repr(seconds),
-           "--out", str(out_dir)]
+           "--out", str(out_dir), *extra]
     drawn = bytearray()
 
     def drain() -> None:  # the child blocks when the pty fills: read everything it writes
@@ -152,5 +152,50 @@ def run(seconds: float, pairs: int) -> dict[str, Any]:
         "budgets": [
             budget("miss fraction rig/bare", miss_ok_value, BUDGET_MISS_RATIO, "<=", "×"),
             budget("lateness p99 rig − bare", p99_delta, BUDGET_P99_DELTA_US, "<=", "µs"),
+        ],
+    }
+
+
+HELPERS_OFF = ("--no-dashboard", "--no-record")
+
+
+def run_helpers(seconds: float, pairs: int) -> dict[str, Any]:
+    """The same `rig run` with the dashboard and recorder on and off, alternated.
+
+    The cycle's process is the same in both; only the two reader processes differ. If they
+    disturbed the cycle (they must not: they read shared memory and never lock), it would show
+    here as more misses or a longer tail with them on.
+    """
+    on_runs, off_runs = [], []
+    with tempfile.TemporaryDirectory(prefix="rig-bench-helpers-") as tmp:
+        for i in range(pairs):
+            order = ("on", "off") if i % 2 == 0 else ("off", "on")
+            for kind in order:
+                out = Path(tmp) / f"{kind}-{i}"
+                if kind == "on":
+                    on_runs.append(_run_rig(seconds, out))
+                else:
+                    off_runs.append(_run_rig(seconds, out, HELPERS_OFF))
+    keys = ("miss_fraction", "lateness_p50_us", "lateness_p99_us", "lateness_p999_us")
+    on_med = {k: median([r[k] for r in on_runs]) for k in keys}
+    off_med = {k: median([r[k] for r in off_runs]) for k in keys}
+    ratios = {k: ratio(on_med[k], off_med[k]) for k in keys}
+    miss_value = ratios["miss_fraction"]
+    if off_med["miss_fraction"] == 0:
+        miss_value = 0.0 if on_med["miss_fraction"] == 0 else math.inf
+    p99_delta = median([a["lateness_p99_us"] - b["lateness_p99_us"]
+                        for a, b in zip(on_runs, off_runs, strict=True)])
+    return {
+        "seconds": seconds,
+        "pairs": pairs,
+        "on_runs": on_runs,
+        "off_runs": off_runs,
+        "on": on_med,
+        "off": off_med,
+        "ratios": ratios,
+        "p99_delta_us": p99_delta,
+        "budgets": [
+            budget("miss fraction helpers on/off", miss_value, BUDGET_MISS_RATIO, "<=", "×"),
+            budget("lateness p99 on − off", p99_delta, BUDGET_P99_DELTA_US, "<=", "µs"),
         ],
     }

@@ -64,6 +64,18 @@ def part_table(name: str, r: dict[str, Any]) -> Table:
         t.caption = (f"p99 rig − bare (median of pairs) {r['p99_delta_us']:.1f} µs; dashboard "
                      f"rendered: {r['dashboard_rendered']} ({drawn} bytes); rig run: {exits}")
         return t
+    if name == "helpers":
+        t = _table(f"helpers: {r['pairs']} alternated pairs × {r['seconds']:g} s",
+                   ("", "dashboard + recorder on", "off", "ratio"))
+        for key, label in (("miss_fraction", "deadline-miss fraction"),
+                           ("lateness_p50_us", "lateness p50 µs"),
+                           ("lateness_p99_us", "lateness p99 µs"),
+                           ("lateness_p999_us", "lateness p99.9 µs")):
+            digits = 5 if key == "miss_fraction" else 1
+            t.add_row(label, _f(r["on"][key], digits), _f(r["off"][key], digits),
+                      _f(r["ratios"][key], 2))
+        t.caption = f"p99 on − off (median of pairs) {r['p99_delta_us']:.1f} µs"
+        return t
     if name == "lockstep":
         t = _table(f"lockstep: median of {r['rounds']} alternated rounds × {r['seconds']:g} s",
                    ("", "µs per cycle", "× real time"))
