@@ -123,6 +123,9 @@ def _tally(emu: Emulator, elapsed: float) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Body of `rig emulate`; returns the exit status (0 on Ctrl-C/SIGTERM/--duration)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["--"]:  # `rig emulate -- --lockstep ...`: argparse's REMAINDER keeps the "--"
+        argv = argv[1:]
     try:
         args = _parser().parse_args(argv)
         bus_args, config = _settings(args)
