@@ -1,0 +1,100 @@
+"""Fault matrix (hil/faults.md), the plant and its sensors: frozen sensors, soft limits,
+tracking error, sustained saturation and limit cycles.
+
+The reaction bound of a host interlock is 0 cycles: it trips in the cycle whose sample first
+crosses the limit. These tests find that cycle in the recorded data (cycles.npy) and compare it
+with the trip's cycle in summary.json.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rig.config import parse_experiment
+from rig.record.layout import CycleFlag
+from test_faults_support import K_INJECT, assert_safe, cycles, execute, fault, flagged, trip
+
+
+def first(mask: np.ndarray, seq: np.ndarray) -> int:
+    assert mask.any(), "the limit was never crossed"
+    return int(seq[np.argmax(mask)])
+
+
+def test_a_short_position_freeze_is_absorbed(tmp_path, channel):
+    summary, _ = execute(tmp_path, channel, [fault("freeze_sensor", duration_s=0.010)])
+    assert summary["exit"] == "completed"
+    assert summary["metrics"]["M_e_mm"] < 2.0
+
+
+def test_a_frozen_position_sensor_ends_on_the_tracking_error(tmp_path, channel):
+    # Not detected as such: the reading stands still while the reference moves on, and the
+    # tracking-error interlock trips in the first cycle the gap exceeds its limit.
+    summary, run = execute(tmp_path, channel, [fault("freeze_sensor", duration_s=2.0)],
+                           record=True)
+    item = trip(summary, "tracking error")
+    rec = cycles(run)
+    frozen = rec[rec["seq"] >= K_INJECT]
+    assert np.all(frozen["y"] == frozen["y"][0])  # what the host saw: one value
+    crossed = first(np.abs(frozen["xd"] - frozen["y"]) > 0.03, frozen["seq"])
+    assert item["cycle"] == crossed
+    # How long that takes is the reference's business: here 60 mm at 1 Hz, 0.2 s in.
+    assert 100 < item["cycle"] - K_INJECT < 300
+    assert_safe(run)
+
+
+def test_a_frozen_pressure_sensor_goes_unnoticed(tmp_path, channel):
+    # A gap in the matrix, shown: pressures only feed the load-pressure estimate, and the
+    # position loop rides it out; nothing trips and nothing counts it.
+    summary, _ = execute(tmp_path, channel,
+                         [fault("freeze_sensor", sensor="pressure_a", duration_s=1.0)])
+    assert summary["exit"] == "completed" and summary["safety"]["trips"] == []
+
+
+def test_position_beyond_the_soft_limit_stops_in_that_cycle(tmp_path, channel):
+    summary, run = execute(tmp_path, channel, record=True,
+                           limits={"position_max_m": 0.05})
+    item = trip(summary, "position above soft limit")
+    rec = cycles(run)
+    assert item["cycle"] == first(rec["y"] > 0.05, rec["seq"])
+    assert rec["seq"][-1] == item["cycle"]  # and that cycle was the last
+    assert list(flagged(rec, CycleFlag.INTERLOCK)) == [item["cycle"]]
+    assert_safe(run)
+
+
+def test_tracking_error_beyond_its_limit_stops_in_that_cycle(tmp_path, channel):
+    summary, run = execute(tmp_path, channel,
+                           [fault("load_force", profile="step", force_N=2000.0)],
+                           record=True, limits={"tracking_error_max_m": 0.001})
+    item = trip(summary, "tracking error")
+    rec = cycles(run)
+    assert item["cycle"] == first(np.abs(rec["xd"] - rec["y"]) > 0.001, rec["seq"])
+    assert item["cycle"] >= K_INJECT  # the load step, not the tracking before it
+    assert_safe(run)
+
+
+def test_saturation_held_beyond_its_limit_stops(tmp_path, channel):
+    # A load beyond what the cylinder can push (A·Ps ≈ 4 kN): the valve sits at its rail.
+    summary, run = execute(tmp_path, channel, [fault("load_force", force_N=6000.0)],
+                           record=True,
+                           limits={"saturation_max_s": 0.05, "tracking_error_max_m": 0.2})
+    item = trip(summary, "saturation held")
+    rec = cycles(run)
+    sat = rec["sat"].astype(bool)
+    # The trip comes with the 51st saturated cycle in a row (held 0.051 s > 0.05 s).
+    assert np.all(sat[-51:]) and not sat[-52]
+    assert item["cycle"] == rec["seq"][-1]
+    assert np.all(np.abs(rec["u"][-51:-1]) == 24.0)
+    assert_safe(run)
+
+
+def test_a_chattering_limit_cycle_is_counted_not_stopped(tmp_path, channel):
+    # The paper's gains on the bench plant (ERRATA point 1) chatter in and out of saturation:
+    # no run of saturated cycles lasts, so the hold interlock does not trip; the saturated
+    # cycles are counted in the summary and flagged in the record, for the operator to judge.
+    paper = parse_experiment({"name": "sine", "duration_s": 2.0,
+                              "controller": {"gain_set": "paper"}}, "<paper gains>")
+    summary, run = execute(tmp_path, channel, record=True, experiment=paper)
+    assert summary["exit"] == "completed"
+    rec = cycles(run)
+    saturated = flagged(rec, CycleFlag.SATURATED)
+    assert summary["saturation"]["cycles"] == len(saturated) > 20
