@@ -30,7 +30,9 @@ def sim_rig(channel: str, **tables):
 
 # Real-time runs share a noisy machine: only the limit a test is about may stop them.
 LENIENT = {
-    "limits": {"feedback_missing_max": 100_000, "tracking_error_max_m": 1.0},
+    # A descheduled host lets the plant run on the held voltage into its end stops (±125 mm).
+    "limits": {"feedback_missing_max": 100_000, "tracking_error_max_m": 1.0,
+               "position_min_m": -0.13, "position_max_m": 0.13, "saturation_max_s": 100.0},
     "cycle": {"max_consecutive_misses": 100_000, "max_misses_per_s": 100_000},
     "emulator": {"watchdog_s": 5.0},
 }

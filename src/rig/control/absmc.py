@@ -13,7 +13,7 @@ b0 > 0, so the law stays explicit in u.
 
 from __future__ import annotations
 
-from rig.control.base import ModelTerms
+from rig.control.base import ModelTerms, boundary_layer, sliding_surface
 
 
 class ABSMC:
@@ -74,12 +74,8 @@ class ABSMC:
         z1 = x1 - xd
         dz1 = x2 - xd1
         ddz1 = x3 - xd2
-        z2 = dz1 + c1 * z1
-        dz2 = ddz1 + c1 * dz1
-        z3 = dz2 + z1 + c2 * z2
-        sigma = k1 * z1 + k2 * z2 + z3
-        s = sigma / self.phi
-        sat = 1.0 if s > 1.0 else (-1.0 if s < -1.0 else s)
+        _, dz2, _, sigma = sliding_surface(c1, c2, k1, k2, z1, dz1, ddz1)
+        sat = boundary_layer(sigma, self.phi)
         num = (
             m.a1 * x2
             + m.a2 * x3

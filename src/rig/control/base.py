@@ -68,3 +68,25 @@ class ModelTerms:
         if drop < self.floor_pa:
             drop = self.floor_pa
         return self.kb * math.sqrt(drop)
+
+
+def sliding_surface(
+    c1: float, c2: float, k1: float, k2: float, z1: float, dz1: float, ddz1: float
+) -> tuple[float, float, float, float]:
+    """The corrected back-stepping errors (ERRATA eqs 7–16) and the sliding variable.
+
+    From z1 = x1 − xd and its first two derivatives: z2 = ż1 + c1·z1, ż2 = z̈1 + c1·ż1,
+    z3 = ż2 + z1 + c2·z2 and σ = k1·z1 + k2·z2 + z3. ABSMC and the SMC baseline share them
+    (ERRATA: the SMC uses the ABSMC's z1, z3, σ), so they are written once. Returns
+    (z2, ż2, z3, σ).
+    """
+    z2 = dz1 + c1 * z1
+    dz2 = ddz1 + c1 * dz1
+    z3 = dz2 + z1 + c2 * z2
+    return z2, dz2, z3, k1 * z1 + k2 * z2 + z3
+
+
+def boundary_layer(sigma: float, phi: float) -> float:
+    """sat(σ/φ): the switching term of both sliding-mode laws, linear inside the layer."""
+    s = sigma / phi
+    return 1.0 if s > 1.0 else (-1.0 if s < -1.0 else s)

@@ -11,7 +11,7 @@ z1''' = −kz1·z1 − kz3·z3 − k_sw·sat(σ/φ) + F: a fixed-gain design wit
 
 from __future__ import annotations
 
-from rig.control.base import ModelTerms
+from rig.control.base import ModelTerms, boundary_layer, sliding_surface
 
 
 class SMC:
@@ -65,15 +65,11 @@ class SMC:
         PL: float,
         dt: float,
     ) -> float:
-        c1, c2 = self.c1, self.c2
         m = self.model
         z1 = x1 - xd
-        dz1 = x2 - xd1
-        z2 = dz1 + c1 * z1
-        z3 = x3 - xd2 + c1 * dz1 + z1 + c2 * z2
-        sigma = self.k1 * z1 + self.k2 * z2 + z3
-        s = sigma / self.phi
-        sat = 1.0 if s > 1.0 else (-1.0 if s < -1.0 else s)
+        _, _, z3, sigma = sliding_surface(self.c1, self.c2, self.k1, self.k2, z1, x2 - xd1,
+                                          x3 - xd2)
+        sat = boundary_layer(sigma, self.phi)
         num = m.a1 * x2 + m.a2 * x3 + xd3 - self.k_z1 * z1 - self.k_z3 * z3 - self.k_sw * sat
         sgn = 1.0 if num >= 0.0 else -1.0
         u = num / m.b0(PL, sgn)
