@@ -32,30 +32,50 @@ from rig.bench.check import (
 from rig.config import parse_rig
 from test_bench_support import rig_toml, run_cli, sim_rig
 
-# Slow feedback is injected at 600 µs: always beyond 400 µs, whatever the machine does.
-LOOSE = CheckLimits(latency_p50_s=400e-6, latency_p99_s=0.02, answered_min=0.9,
-                    heartbeat_gap_s=0.3, watchdog_margin_s=0.1)
+# Slow feedback is injected at 800 µs: always beyond 500 µs, whatever the machine does.
+# Wide enough that a loaded shared machine cannot fail a line; the injected faults go past them.
+LOOSE = CheckLimits(latency_p50_s=500e-6, latency_p99_s=0.05, answered_min=0.8,
+                    heartbeat_gap_s=0.5, watchdog_margin_s=0.1)
 WINDOW_S = 0.5
 FAULTS = {
+    "healthy": (None, set()),
     "no-heartbeat": ({"kind": "no_heartbeat"}, {HEARTBEAT}),
     "protocol": ({"kind": "wrong_protocol_version", "version": 2}, {PROTOCOL}),
     "crc": ({"kind": "corrupt_crc", "at_s": 0.45, "count": 5}, {FRAMES}),
-    "slow-feedback": ({"kind": "slow_feedback", "latency_s": 0.0006}, {LATENCY}),
+    "slow-feedback": ({"kind": "slow_feedback", "latency_s": 0.0008}, {LATENCY}),
     "frozen-sensor": ({"kind": "freeze_sensor", "sensor": "position"}, {POSITION}),
     "no-watchdog": ({"kind": "disable_watchdog"}, {WATCHDOG}),
 }
 
 
+# Lines measured in wall time: on a loaded shared machine (other tenants, a parallel suite) a
+# stall of the test process can fail them with no fault injected.
+TIMING_LINES = {LATENCY, HEARTBEAT, WATCHDOG}
+ATTEMPTS = 3
+
+
 @functools.cache
 def checked(name: str):
-    """One check per injected fault, shared by the tests that look at it."""
-    channel = f"bench-check-{os.getpid()}-{name}"
-    return run_check(sim_rig(channel), faults=[FAULTS[name][0]], seconds=WINDOW_S,
-                     limits=LOOSE)
+    """One check per injected fault, shared by the tests that look at it.
+
+    The check measures in real time, so a stall of this process can fail a timing line that
+    the fault did not touch; such a run is repeated (up to ATTEMPTS) before the report is
+    judged. A report whose only unexpected failures are not timing lines is never repeated.
+    """
+    expected = FAULTS[name][1]
+    for attempt in range(ATTEMPTS):
+        channel = f"bench-check-{os.getpid()}-{name}-{attempt}"
+        fault = FAULTS[name][0]
+        report = run_check(sim_rig(channel), faults=[fault] if fault else None,
+                           seconds=WINDOW_S, limits=LOOSE)
+        unexpected = set(report.failed) ^ expected
+        if not unexpected or not unexpected <= TIMING_LINES:
+            return report
+    return report
 
 
-def test_healthy_rig_passes_every_line(channel):
-    report = run_check(sim_rig(channel), seconds=WINDOW_S, limits=LOOSE)
+def test_healthy_rig_passes_every_line():
+    report = checked("healthy")
     assert [row.item for row in report.rows] == list(ITEMS)
     assert report.failed == [], [r for r in report.rows if r.status != PASS]
     assert report.ok

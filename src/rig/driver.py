@@ -168,14 +168,10 @@ class Conditioner:
             self.unknown_ids += 1
             return False
         if fid == self._fb_id:
-            try:
-                pos, pa, pb, counter, en, fault, wd, estop = self._decode_fb(message.data)
-            except CrcError:
-                self.crc_errors += 1
+            values = self._checked(self._decode_fb, message.data)
+            if values is None:
                 return False
-            except DlcError:
-                self.dlc_errors += 1
-                return False
+            pos, pa, pb, counter, en, fault, wd, estop = values
             if counter != want:
                 # An answer to an earlier SYNC that came after its deadline: late, not corrupt.
                 self.stale_feedback += 1
@@ -195,18 +191,23 @@ class Conditioner:
             if fid not in (self._sync_msg.arbitration_id, self._cmd_msg.arbitration_id):
                 self.unknown_ids += 1
             return False
-        try:
-            values = self._slow_decode[fid](message.data)
-        except CrcError:
-            self.crc_errors += 1
-            return False
-        except DlcError:
-            self.dlc_errors += 1
+        values = self._checked(self._slow_decode[fid], message.data)
+        if values is None:
             return False
         if self._checks[fid].check(values[self._slow_counter[fid]]):
             self.counter_errors += 1
         handler(values)
         return False
+
+    def _checked(self, decode: Callable[[bytes], tuple], data: bytes) -> tuple | None:
+        """Decode, or count why not: a bad CRC or DLC is an event, not an exception."""
+        try:
+            return decode(data)
+        except CrcError:
+            self.crc_errors += 1
+        except DlcError:
+            self.dlc_errors += 1
+        return None
 
     # ----------------------------------------------------------------- slow frames
     def _on_aux(self, values: tuple) -> None:

@@ -33,7 +33,7 @@ import os
 import time
 from typing import Any
 
-from rig.record.segment import attach_segment, create_segment
+from rig.record.segment import attach_segment, create_segment, unlink_segment
 
 _MAGIC = b"RIGCTL01"
 STOP_OFFSET = 8
@@ -299,11 +299,4 @@ class RunControl:
 
     def unlink(self) -> None:
         """Remove the segment's name (host, at the end of the run)."""
-        if self._shm is not None:
-            self._shm.unlink()
-            return
-        shm = attach_segment(self.name)
-        try:
-            shm.unlink()
-        finally:
-            shm.close()
+        unlink_segment(self._shm, self.name)

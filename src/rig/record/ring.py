@@ -38,7 +38,7 @@ from typing import Literal
 import numpy as np
 
 from rig.record.layout import struct_for
-from rig.record.segment import attach_segment, create_segment
+from rig.record.segment import attach_segment, create_segment, unlink_segment
 
 _MAGIC = b"RIGRING1"
 _HEADER = struct.Struct("@8sQQQ")
@@ -168,14 +168,7 @@ class Ring:
 
     def unlink(self) -> None:
         """Remove the segment's name (the writer, at the end of the run); mappings stay valid."""
-        if self._shm is not None:
-            self._shm.unlink()
-            return
-        shm = attach_segment(self.name)
-        try:
-            shm.unlink()
-        finally:
-            shm.close()
+        unlink_segment(self._shm, self.name)
 
 
 class RingReader:

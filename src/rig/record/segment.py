@@ -32,5 +32,21 @@ def attach_segment(name: str) -> SharedMemory:
         resource_tracker.register = register
 
 
+def unlink_segment(owned: SharedMemory | None, name: str) -> None:
+    """Remove a segment's name: through our own mapping if we have one, else by attaching.
+
+    The host unlinks the run's segments at the end; a process that only attached (or already
+    closed its mapping) can still remove the name, and every mapping stays valid until closed.
+    """
+    if owned is not None:
+        owned.unlink()
+        return
+    shm = attach_segment(name)
+    try:
+        shm.unlink()
+    finally:
+        shm.close()
+
+
 def _no_register(name: str, rtype: str) -> None:
     """Stand-in for ``resource_tracker.register`` while attaching."""
