@@ -83,11 +83,6 @@ def test_error_frames_are_counted_and_the_run_goes_on(tmp_path, channel, baselin
     assert summary["bus_counters"]["error_frames"] == 5
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bus.Link.recv returns None for an error frame, which Conditioner.wait_feedback takes for "
-    "'nothing queued' once its deadline has passed (always, in in-process lockstep): each "
-    "error frame queued ahead of FEEDBACK costs that cycle's feedback. Fix in bus.py: after "
-    "counting an error frame, read on with recv(0) instead of returning None"))
 def test_error_frames_do_not_cost_the_cycles_feedback(tmp_path, channel, baseline):
     wrap, _ = wrapper(error_frames={K_INJECT: 3})
     summary, _ = execute(tmp_path, channel, wrap=wrap)

@@ -126,10 +126,6 @@ def test_a_clean_run_counts_no_counter_errors(baseline):
     assert baseline["timing"]["feedback_missing"] == 0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "driver.safe_stop sends 3 SYNCs without waiting for their FEEDBACK; drain() then counts "
-    "those answers as stale_feedback (want=-1), so every run reports 3 stale frames "
-    "(fix in driver.py: drain after safe_stop must not count the safe stop's own answers)"))
 def test_a_clean_run_counts_no_stale_feedback(baseline):
     assert baseline["bus_counters"]["stale_feedback"] == 0
 

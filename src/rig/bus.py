@@ -72,22 +72,28 @@ class Link:
         return True
 
     def recv(self, timeout: float) -> can.Message | None:
-        """Receive one frame or None; error frames are counted and returned as None."""
-        try:
-            message = self.bus.recv(timeout)
-        except (can.CanError, OSError) as exc:
-            self.bus_down = True
-            self.last_error = " ".join(str(exc).split())
-            return None
-        if message is None:
-            return None
-        if self.tap is not None:
-            self.tap(message, True)
-        if message.is_error_frame:
+        """Receive one data frame or None; error frames are counted and skipped.
+
+        An error frame is not what the caller waits for, so after one the read goes on at once
+        (without blocking) for a frame queued behind it: returning None instead would look like
+        an empty queue to a caller whose deadline has passed, and cost it that cycle's feedback.
+        """
+        while True:
+            try:
+                message = self.bus.recv(timeout)
+            except (can.CanError, OSError) as exc:
+                self.bus_down = True
+                self.last_error = " ".join(str(exc).split())
+                return None
+            if message is None:
+                return None
+            if self.tap is not None:
+                self.tap(message, True)
+            if not message.is_error_frame:
+                self.rx_frames += 1
+                return message
             self.error_frames += 1
-            return None
-        self.rx_frames += 1
-        return message
+            timeout = 0.0
 
     def close(self) -> None:
         with contextlib.suppress(can.CanError, OSError):

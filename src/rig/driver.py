@@ -174,7 +174,9 @@ class Conditioner:
             pos, pa, pb, counter, en, fault, wd, estop = values
             if counter != want:
                 # An answer to an earlier SYNC that came after its deadline: late, not corrupt.
-                self.stale_feedback += 1
+                # (While draining, want is -1: the safe stop's own answers are not late.)
+                if want >= 0:
+                    self.stale_feedback += 1
                 return False
             self.position = pos
             self.pressure_a = pa
