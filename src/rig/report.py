@@ -6,7 +6,7 @@ present) and writes into the run directory:
 - ``tracking.png``   reference x_d and position y (mm) against time (the paper's Figs. 4, 9)
 - ``error.png``      tracking error e = x_d - y (mm) (Figs. 5, 10)
 - ``control.png``    valve voltage u, applied and before saturation, with the ±24 V limits (6, 11)
-- ``disturbance.png`` estimated disturbance F̂ against the true load force when recorded (7)
+- ``disturbance.png`` the uncertainty estimate F̂ (m/s³) beside the recorded load force (N) (7)
 - ``step.png``       for step references: the response with the ±2 % settling band (Fig. 17)
 - ``timing.png``     loop timing: wake-up lateness, feedback latency, compute time
 - ``report.md``      the indices M_e, μ_e, σ_e (paper eq. 34), step indices (settling time,
@@ -211,10 +211,16 @@ def _plots(plt, cycles: np.ndarray, steps: list[StepResponse], run_dir: Path) ->
     written.append(_save(plt, fig, ax, run_dir / "control.png"))
 
     if "F_hat" in names and np.isfinite(cycles["F_hat"]).any():
-        fig, ax = _figure(plt, "Force (N)")
+        # F̂ estimates the lumped uncertainty F of the model (ERRATA eq 5), in m/s³, not a force:
+        # the load force it answers to (−ḟ/m is its share of F) goes on its own axis, in N.
+        fig, ax = _figure(plt, r"$\hat F$ (m/s³)")
         ax.plot(t, cycles["F_hat"], color="tab:purple", lw=0.8, label=r"estimate $\hat F$")
         if "f_load" in names and np.isfinite(cycles["f_load"]).any():
-            ax.plot(t, cycles["f_load"], color="k", lw=0.8, ls="--", label="true load force")
+            force_ax = ax.twinx()
+            force_ax.plot(t, cycles["f_load"], color="k", lw=0.8, ls="--",
+                          label="load force (load cell)")
+            force_ax.set_ylabel("Load force (N)")
+            force_ax.legend(loc="lower right")
         ax.set_title("Disturbance estimation")
         written.append(_save(plt, fig, ax, run_dir / "disturbance.png"))
 

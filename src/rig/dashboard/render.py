@@ -136,7 +136,7 @@ def _hydraulics(last) -> Panel:
         ("p_A", _num(val("pA") / 1e5, ".2f", " bar")),
         ("p_B", _num(val("pB") / 1e5, ".2f", " bar")),
         ("P_L", _num(val("PL") / 1e5, "+.2f", " bar")),
-        ("F̂", _num(val("F_hat"), "+.1f", " N")),
+        ("F̂", _num(val("F_hat"), "+.1f", " m/s³")),
         ("f_load", _num(val("f_load"), "+.1f", " N")),
         ("σ", _num(val("sigma"), "+.4g")),
     ]

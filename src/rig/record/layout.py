@@ -36,7 +36,7 @@ CYCLE_FIELDS: tuple[tuple[str, str], ...] = (
     ("u_raw", "<f8"),  # controller output before saturation, V
     ("sat", "u1"),  # 1 when u was clipped
     ("sigma", "<f8"),  # sliding variable
-    ("F_hat", "<f8"),  # estimated disturbance force, N
+    ("F_hat", "<f8"),  # ABSMC's estimate of the lumped uncertainty F (ERRATA eq 5), m/s³
     ("f_load", "<f8"),  # true load force when known (emulator / load cell), else NaN, N
     ("lateness", "<f8"),  # wake-up lateness after t_k, s
     ("fb_latency", "<f8"),  # sync sent -> feedback received, s
