@@ -74,7 +74,7 @@ def test_render_shows_the_known_values():
     assert "60.000 mm" in text and "59.500 mm" in text and "+0.500 mm" in text
     assert "+7.50 V" in text
     assert "62.00 bar" in text and "31.00 bar" in text
-    assert "+123.4 N" in text
+    assert "+123.4 m/s³" in text
     lateness = next(line for line in text.splitlines() if "lateness" in line)
     assert "49.5" in lateness and "98.0" in lateness and "99.0" in lateness
     assert "180.0" in next(line for line in text.splitlines() if "feedback" in line)
