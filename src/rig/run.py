@@ -41,7 +41,7 @@ from rig.control.gains import ControlConfigError
 from rig.cycle import Cycle, RampedReference, Trace
 from rig.driver import Conditioner
 from rig.errors import ConfigError, RigError
-from rig.metrics import acceleration_indices, step_metrics, tracking_indices
+from rig.metrics import MetricsError, acceleration_indices, step_metrics, tracking_indices
 from rig.plant import PlantConfigError, load_plant
 from rig.protocol import load_protocol
 from rig.record import CYCLE_DTYPE, FRAME_DTYPE, Ring, RunControl, RunState
@@ -103,6 +103,17 @@ def frame_tap(publish_frame: Callable[..., None]) -> Callable[[can.Message, bool
     return tap
 
 
+# What a builder fed values its own checks let through raises (1e308 Hz, a 300-character
+# file name, a 1e12 s stochastic record): still bad input, so still a one-line ConfigError.
+UNCHECKED = (ValueError, ArithmeticError, OSError, MemoryError)
+
+
+def _unchecked(where: str, exc: BaseException) -> ConfigError:
+    reason = " ".join(str(exc).split()) or "out of range"
+    return ConfigError(f"{where}: cannot be built from these values "
+                       f"({type(exc).__name__}: {reason[:200]})")
+
+
 def _default_out_dir(experiment: str, controller: str) -> Path:
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     return Path("runs") / f"{stamp}-{experiment}-{controller}"
@@ -132,20 +143,32 @@ class Run:
                                               exp.gain_set)
         except ControlConfigError as exc:
             raise ConfigError(f"{where}: controller: {exc}") from None
+        except UNCHECKED as exc:
+            raise _unchecked(f"{where}: controller", exc) from None
         traj = dict(exp.trajectory)
         kind = traj.pop("kind")
         try:
             self.reference = make_reference(kind, **traj)
         except TrajectoryConfigError as exc:
             raise ConfigError(f"{where}: trajectory.{exc}") from None
+        except UNCHECKED as exc:
+            raise _unchecked(f"{where}: trajectory", exc) from None
         period = rig.cycle.period_s
         if exp.observer == "ideal" and not rig.emulated:
             raise ConfigError(f"{where}: observer.kind: 'ideal' needs the embedded emulator "
                               "(the true plant state exists only in simulation)")
         self.estimator = Observer(self.model, exp.observer_bandwidth_hz, period)
-        self.calibration: Calibration = load_calibration(rig.calibration_file)
+        try:
+            self.calibration: Calibration = load_calibration(rig.calibration_file)
+        except OSError as exc:  # e.g. a name too long: not a file that can exist
+            raise ConfigError(f"{rig.source or '<rig>'}: calibration.file: cannot read "
+                              f"{rig.calibration_file}: {exc.strerror or exc}") from None
         self.embedded = EmbeddedRig.from_profile(rig, exp, self.lockstep) if rig.emulated else None
-        self.warnings = check_feasibility(self.reference, self.model, self.duration_s, dt=period)
+        try:
+            self.warnings = check_feasibility(self.reference, self.model, self.duration_s,
+                                              dt=period)
+        except UNCHECKED as exc:
+            raise _unchecked(f"{where}: trajectory", exc) from None
         self.out_dir = request.out_dir or _default_out_dir(exp.name, self.controller_name)
         self.n_cycles = round(self.duration_s / period)
         self.summary: dict[str, Any] = {}
@@ -301,6 +324,10 @@ class Run:
                 self.summary = self._summary(state, started, scheduler, cycle, interlocks,
                                              driver, trace, recording)
                 self._report_helpers(lost)
+                if self.embedded is not None and self.embedded.failure is not None:
+                    failure = f"the in-process emulator failed: {self.embedded.failure}"
+                    self.summary["emulator_failure"] = self.embedded.failure
+                    self.summary["warnings"] = [*self.summary.get("warnings", []), failure]
                 self._write_json("summary.json", self.summary)
                 self._write_json("config.json", self._resolved_config())
                 (self.out_dir / RESERVE_FILE).unlink(missing_ok=True)
@@ -438,22 +465,10 @@ class Run:
         exp = self.request.experiment
         metrics: dict[str, Any] = {}
         if n:
-            start = min(exp.metrics_start_s, float(t[-1]))
-            window = (start, float(t[-1]))
-            metrics = tracking_indices(t, xd, y, window=window)
-            metrics["window_s"] = list(metrics["window_s"])
-            if getattr(self.reference, "quantity", "position") == "acceleration":
-                acc = acceleration_indices(t, np.frombuffer(trace.xd2, count=n),
-                                           np.frombuffer(trace.x3, count=n), window=window)
-                acc["window_s"] = list(acc["window_s"])
-                metrics["acceleration"] = acc
-            if exp.trajectory.get("kind") == "step":
-                t_step = float(exp.trajectory.get("t_step_s", 0.0))
-                i_step = min(int(np.searchsorted(t, t_step)), n - 1)
-                step = step_metrics(t, y, y_initial=float(xd[i_step]), y_final=float(xd[-1]),
-                                    t_step=t_step)
-                step["window_s"] = list(step["window_s"])
-                metrics["step"] = step
+            try:
+                metrics = self._metrics(trace, t, xd, y)
+            except MetricsError as exc:  # the summary must be written whatever the run was
+                metrics = {"error": str(exc)}
         mon = scheduler.monitor
         timing = mon.summary()
         timing["feedback_missing"] = cycle.feedback_missing
@@ -547,6 +562,32 @@ class Run:
         """Hold RESERVE_BYTES in the run folder, released for the summary on a full disk."""
         with contextlib.suppress(OSError):  # already full: the summary is still returned
             (self.out_dir / RESERVE_FILE).write_bytes(bytes(RESERVE_BYTES))
+
+    def _metrics(self, trace: Trace, t: np.ndarray, xd: np.ndarray,
+                 y: np.ndarray) -> dict[str, Any]:
+        """The paper's indices over the scoring window; step indices once the step was run."""
+        exp = self.request.experiment
+        n = trace.n
+        start = min(exp.metrics_start_s, float(t[-1]))
+        window = (start, float(t[-1]))
+        metrics = tracking_indices(t, xd, y, window=window)
+        metrics["window_s"] = list(metrics["window_s"])
+        if getattr(self.reference, "quantity", "position") == "acceleration":
+            acc = acceleration_indices(t, np.frombuffer(trace.xd2, count=n),
+                                       np.frombuffer(trace.x3, count=n), window=window)
+            acc["window_s"] = list(acc["window_s"])
+            metrics["acceleration"] = acc
+        if exp.trajectory.get("kind") == "step":
+            t_step = float(exp.trajectory.get("t_step_s", 0.0))
+            if float(t[-1]) <= t_step:  # stopped (or --duration) before the step
+                metrics["step"] = None
+                return metrics
+            i_step = min(int(np.searchsorted(t, t_step)), n - 1)
+            step = step_metrics(t, y, y_initial=float(xd[i_step]), y_final=float(xd[-1]),
+                                t_step=t_step)
+            step["window_s"] = list(step["window_s"])
+            metrics["step"] = step
+        return metrics
 
     def _resolved_config(self) -> dict[str, Any]:
         from dataclasses import asdict

@@ -23,6 +23,7 @@ from rig.emulator import Emulator, EmulatorConfig, EmulatorConfigError, emulator
 from rig.emulator.faults import fault_event
 from rig.errors import ConfigError
 from rig.plant import PlantConfigError, load_plant
+from rig.protocol import load_protocol
 
 
 class EmbeddedRig:
@@ -34,6 +35,7 @@ class EmbeddedRig:
         self.config = config
         self.disturbance = disturbance
         self.emulator: Emulator | None = None
+        self.failure: str | None = None  # why the in-process emulator stopped answering
 
     @classmethod
     def from_profile(cls, rig: RigProfile, experiment: Experiment, lockstep: bool) -> EmbeddedRig:
@@ -52,11 +54,12 @@ class EmbeddedRig:
         disturbance = None
         if experiment.disturbance is not None:
             disturbance = {"profile": "combined", **experiment.disturbance}
+            where = f"{experiment.source or '<experiment>'}: disturbance"
             try:
-                fault_event({"kind": "load_force", **disturbance},
-                            f"{experiment.source or '<experiment>'}: disturbance")
+                event = fault_event({"kind": "load_force", **disturbance}, where)
             except EmulatorConfigError as exc:
                 raise ConfigError(str(exc)) from None
+            _check_disturbance(event.params, where, rig.cycle.period_s)
         return cls(rig, config, disturbance)
 
     @property
@@ -70,12 +73,44 @@ class EmbeddedRig:
         self.emulator = emulator = Emulator(bus, self.config,
                                             plant_params=load_plant(self.config.plant))
         if self.config.mode == "lockstep":
-            return emulator.serve_pending
+            return self._pump
         emulator.start_thread()
         stack.callback(emulator.stop)
         return None
+
+    def _pump(self) -> int:
+        """Serve the emulator; if it fails it becomes a dead node, not the host's exception.
+
+        The emulator stands for another node on the bus: when it breaks (a plant driven to
+        NaN, say), the host must meet what it would meet on a bench — no more answers, so its
+        feedback interlock and safe stop do their work — and the run names the failure.
+        """
+        emulator = self.emulator
+        if self.failure is None:
+            try:
+                return emulator.serve_pending()
+            except Exception as exc:  # the node died; the host runs on, and will see it
+                self.failure = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+        while emulator.bus.recv(0.0) is not None:
+            pass  # a dead node reads nothing: keep its queue from growing
+        return 0
 
     def on_enable(self) -> None:
         """Apply the experiment's load disturbance from the moment the loop is enabled."""
         if self.emulator is not None and self.disturbance is not None:
             self.emulator.inject("load_force", **self.disturbance)
+
+
+def _check_disturbance(params: dict[str, Any], where: str, period_s: float) -> None:
+    """A load the emulator can apply and the load cell can report: within the AUX LoadForce
+    range, and no faster than the emulator's own sampling of it (half the cycle rate)."""
+    spec = load_protocol().aux.signals["LoadForce"]
+    bound = max(abs(spec.minimum), abs(spec.maximum))
+    peak = abs(params["offset_N"]) + abs(params["amplitude_N"]) + abs(params["force_N"])
+    if peak > bound:
+        raise ConfigError(f"{where}: offset_N + amplitude_N + force_N: {peak:g} N is beyond "
+                          f"the load cell's ±{bound:g} N")
+    nyquist = 0.5 / period_s
+    if params["frequency_hz"] > nyquist:
+        raise ConfigError(f"{where}: frequency_hz: {params['frequency_hz']:g} Hz is beyond "
+                          f"{nyquist:g} Hz (half the cycle rate)")
