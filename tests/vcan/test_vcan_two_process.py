@@ -337,10 +337,13 @@ def corrupted_crc_run(tmp_path_factory: pytest.TempPathFactory) -> Outcome:
 
 
 # Real time on a VM that runs Python ~15x slower: a 10 ms period with deadlines the VM can meet
-# most of the time, and limits that never stop the run (tracking is poor and feedback often
-# late there; that is not what this scenario is about). The emulator's watchdog is 1 s so that
-# a host starved of CPU for a moment (another Python starting beside it) cannot trip it; its
-# plausibility limits are open so that no other fault can latch first.
+# most of the time once warm (a pre-roll of 5 s, up to 15 s, for the first answers in time:
+# the first cycles of fresh processes are the slowest), and host limits that never stop the
+# run (feedback is often late there; that is not what this scenario is about). The emulator's
+# watchdog is 1 s so that a host starved of CPU for a moment (another Python starting beside
+# it) cannot trip it, and its error limit and plausibility limits are open so that no other
+# fault can latch first (a real-time emulator that falls behind on a loaded VM loses frames:
+# counter errors).
 REALTIME_RIG = """\
 [cycle]
 period_s = 0.01
@@ -350,6 +353,7 @@ spin_s = 0.0005
 policy = "skip"
 max_consecutive_misses = 1000000000
 max_misses_per_s = 1000000000
+preroll_s = 5.0
 [limits]
 position_min_m = -1.0
 position_max_m = 1.0
@@ -364,9 +368,26 @@ mode = "realtime"
 plant = "paper"
 seed = 2
 watchdog_s = 1.0
+error_limit = 100000
 position_min_m = -1.0
 position_max_m = 1.0
 pressure_max_Pa = 1e9
+"""
+# A gentle loop for that period: proportional only (crossover ~1.5 rad/s, so the VM's delays of
+# up to a few hundred ms cannot make it oscillate; kp = 100 did, end stop to end stop), an
+# observer slow enough for 10 ms, a 5 mm sine: the piston stays near mid-stroke.
+REALTIME_EXPERIMENT = """\
+name = "hold"
+duration_s = 3600.0
+[controller]
+name = "pid"
+gains = { kp = 10.0, ki = 0.0, kd = 0.0 }
+[trajectory]
+kind = "sine"
+amplitude_m = 0.005
+frequency_hz = 0.2
+[observer]
+bandwidth_hz = 5.0
 """
 
 
@@ -375,13 +396,15 @@ def realtime_kill(work: Path) -> Outcome:
     the host is SIGKILLed and this process watches STATUS/FEEDBACK for the watchdog's work."""
     p = protocol()
     rig = write_rig(work / "rig.toml", "vcan-realtime", REALTIME_RIG)
+    experiment = work / "hold.toml"
+    experiment.write_text(REALTIME_EXPERIMENT)
     outcome = Outcome(work, rig, work / "run")
     ids = [p.status.frame_id, p.feedback.frame_id]
     with Listener(ids) as listener:
         emulator = start_emulator(work, "--rig", str(rig))
         host = None
         try:
-            host = Node("host", ["run", "--rig", str(rig), "--duration", "3600", "--no-dashboard",
+            host = Node("host", ["run", str(experiment), "--rig", str(rig), "--no-dashboard",
                                  "--no-record", "--out", str(outcome.run_dir)], work)
             enabled = listener.wait_for(
                 lambda m: m.arbitration_id == p.feedback.frame_id and decoded(m)["Enabled"] == 1,
