@@ -215,3 +215,21 @@ def test_a_disk_that_fills_up_mid_run_is_reported(tmp_path, channel):
         summary, _ = execute(disk, channel, record=True, duration=5.0)
         _assert_disk_full_reported(summary, disk / "run")
         assert summary["recording"]["cycles_recorded"] > 0  # it did fill up part way
+
+
+def test_an_emulator_that_breaks_is_a_dead_node_not_a_host_exception(tmp_path, channel):
+    # An overflowing load (1e308 + 1e308 N) drives the in-process plant to NaN and the
+    # emulator raises; the host must meet what it would on a bench (no more answers) and stop
+    # on its feedback limit.
+    def load(run):
+        return At(run.controller, 900, lambda: run.embedded.emulator.inject(
+            "load_force", profile="sine", amplitude_N=1e308, offset_N=1e308,
+            frequency_hz=1.0))
+
+    summary, run = execute(tmp_path, channel, controller=load)
+    assert summary["exit"].startswith("stopped: feedback missing (periods)")
+    assert run.embedded.failure is not None
+    assert summary["emulator_failure"] == run.embedded.failure
+    assert any(w.startswith("the in-process emulator failed") for w in summary["warnings"])
+    first_dead = FIRST_ENABLED + 900  # the step that injected it ran in cycle 1199
+    assert summary["safety"]["trips"][0]["cycle"] - first_dead in (20, 21)
