@@ -233,3 +233,25 @@ def test_an_emulator_that_breaks_is_a_dead_node_not_a_host_exception(tmp_path, c
     assert any(w.startswith("the in-process emulator failed") for w in summary["warnings"])
     first_dead = FIRST_ENABLED + 900  # the step that injected it ran in cycle 1199
     assert summary["safety"]["trips"][0]["cycle"] - first_dead in (20, 21)
+
+
+def test_another_host_on_the_bus_stops_the_run(tmp_path, channel):
+    """A second node sending SYNC on our identifier: stopped in the next cycle, cause named."""
+    import can
+
+    from rig.protocol import load_protocol
+
+    intruder = can.Bus(interface="virtual", channel=channel)
+    sync = load_protocol().sync
+    frame = can.Message(arbitration_id=sync.frame_id, is_extended_id=False, data=sync.encode(3))
+    try:
+        summary, run = execute(tmp_path, channel,
+                               controller=lambda r: At(r.controller, 700,
+                                                       lambda: intruder.send(frame)))
+    finally:
+        intruder.shutdown()
+    assert summary["exit"].startswith("stopped: another host on the bus")
+    assert summary["bus_counters"]["foreign_host_frames"] == 1
+    # Sent during step 700; received while waiting for the next cycle's feedback.
+    assert summary["cycles"] == 701
+    assert run.embedded.emulator.valve_voltage == 0.0

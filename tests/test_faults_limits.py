@@ -42,12 +42,27 @@ def test_a_frozen_position_sensor_ends_on_the_tracking_error(tmp_path, channel):
     assert_safe(run)
 
 
-def test_a_frozen_pressure_sensor_goes_unnoticed(tmp_path, channel):
-    # A gap in the matrix, shown: pressures only feed the load-pressure estimate, and the
-    # position loop rides it out; nothing trips and nothing counts it.
+def test_a_frozen_pressure_sensor_is_indicated_after_its_limit(tmp_path, channel):
+    # Pressures only feed the load-pressure estimate and the position loop rides a frozen one
+    # out; the frozen-sensor interlock names it (default action: indicate) once its value has
+    # repeated exactly for sensor_frozen_s (0.25 s), and the run goes on.
     summary, _ = execute(tmp_path, channel,
                          [fault("freeze_sensor", sensor="pressure_a", duration_s=1.0)])
-    assert summary["exit"] == "completed" and summary["safety"]["trips"] == []
+    assert summary["exit"] == "completed"
+    item = trip(summary, "chamber A pressure sensor frozen")
+    assert item["action"] == "indicate"
+    # The first frozen sample is the injection cycle's; 250 repeats later the limit is passed.
+    assert item["cycle"] - K_INJECT == 251
+    assert [t["name"] for t in summary["safety"]["trips"]] == [item["name"]]
+
+
+def test_a_frozen_sensor_stops_when_configured_to(tmp_path, channel):
+    summary, run = execute(tmp_path, channel,
+                           [fault("freeze_sensor", sensor="pressure_b", duration_s=1.0)],
+                           limits={"sensor_frozen_s": {"value": 0.05, "action": "stop"}})
+    assert summary["exit"].startswith("stopped: chamber B pressure sensor frozen")
+    assert trip(summary, "chamber B pressure sensor frozen")["cycle"] - K_INJECT == 51
+    assert_safe(run)
 
 
 def test_position_beyond_the_soft_limit_stops_in_that_cycle(tmp_path, channel):

@@ -96,7 +96,7 @@ def _send(bus: can.BusABC, batch) -> None:
 @FUZZ
 @given(batch=st.lists(frames(CONDITIONER_OWN), min_size=1, max_size=40))
 def test_host_decoder_counts_every_bad_frame_and_never_raises(pair, batch):
-    # The host's own IDs (SYNC, COMMAND, CONFIG_REQ) from another node: see the xfail below.
+    # The host's own IDs (SYNC, COMMAND, CONFIG_REQ) from another node: counted apart, below.
     batch = [f for f in batch if f[2] or f[0] not in HOST_OWN]
     host_bus, node = pair
     host = Conditioner(Link(host_bus), P)
@@ -127,18 +127,13 @@ def test_host_decoder_counts_every_bad_frame_and_never_raises(pair, batch):
     assert bad == len(batch) - buckets["valid"] + stale
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "Conditioner._dispatch ignores SYNC and COMMAND frames it receives without counting them; "
-    "the host never receives its own frames (python-can's receive_own_messages is off), so "
-    "they come from another host on the bus and must be counted (driver.py: count them, e.g. "
-    "in unknown_ids or a foreign_host_frames counter)"))
 def test_frames_with_the_hosts_own_ids_from_another_node_are_counted(pair):
     host_bus, node = pair
     host = Conditioner(Link(host_bus), P)
     _send(node, [(P.sync.frame_id, valid(P.sync.frame_id, bytes(7)), False, False),
                  (P.command.frame_id, valid(P.command.frame_id, bytes(7)), False, False)])
     host.drain(0.05)
-    assert host.unknown_ids == 2
+    assert host.foreign_host_frames == 2 and host.unknown_ids == 0
 
 
 @FUZZ

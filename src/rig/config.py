@@ -68,6 +68,9 @@ class LimitSettings:
     feedback_missing_max: Limit = Limit(20, "stop")
     saturation_max_s: Limit = Limit(1.0, "stop")
     supply_min_pa: Limit = Limit(0.0, "indicate")
+    # A live 16-bit channel with sensor noise never repeats its code this long while enabled;
+    # a piston held perfectly still on a very clean A/D might, hence "indicate" by default.
+    sensor_frozen_s: Limit = Limit(0.25, "indicate")
     u_max_v: float = U_MAX
 
 
@@ -177,7 +180,7 @@ def parse_rig(data: dict[str, Any], source: str, path: Path | None = None) -> Ri
                 for key in (
                     "position_min_m", "position_max_m", "pressure_max_pa",
                     "tracking_error_max_m", "feedback_missing_max", "saturation_max_s",
-                    "supply_min_pa",
+                    "supply_min_pa", "sensor_frozen_s",
                 )
             },
             u_max_v=u_max,

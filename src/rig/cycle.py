@@ -157,6 +157,7 @@ class Cycle:
             reason = ilk.check(
                 k, t, y, pa, pb, xd - y, got, sat, drv.supply_pressure,
                 (k - self.heartbeat_cycle) * period, drv.fault, drv.estop, fault_name,
+                drv.foreign_host_frames,
             )
             if reason is not None or stop_requested():
                 u = 0.0

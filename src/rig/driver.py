@@ -98,6 +98,8 @@ class Conditioner:
         self.dlc_errors = 0
         self.counter_errors = 0
         self.unknown_ids = 0
+        self.foreign_host_frames = 0
+        self._host_ids = frozenset((p.sync.frame_id, p.command.frame_id, p.config_req.frame_id))
         self.stale_feedback = 0
         self.encode_refused = 0
         self._cfg_counter = 0
@@ -190,7 +192,11 @@ class Conditioner:
             return True
         handler = self._slow.get(fid)
         if handler is None:
-            if fid not in (self._sync_msg.arbitration_id, self._cmd_msg.arbitration_id):
+            if fid in self._host_ids:
+                # Our own identifiers, which this bus never echoes back to us: another node is
+                # commanding the conditioner. The interlocks stop the run on it.
+                self.foreign_host_frames += 1
+            else:
                 self.unknown_ids += 1
             return False
         values = self._checked(self._slow_decode[fid], message.data)

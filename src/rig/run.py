@@ -497,6 +497,7 @@ class Run:
                 "error_frames": driver.link.error_frames, "crc_errors": driver.crc_errors,
                 "counter_errors": driver.counter_errors, "dlc_errors": driver.dlc_errors,
                 "unknown_ids": driver.unknown_ids, "stale_feedback": driver.stale_feedback,
+                "foreign_host_frames": driver.foreign_host_frames,
                 "encode_refused": driver.encode_refused,
             },
             "conditioner": {

@@ -8,6 +8,7 @@ an operator can act on (position beyond a soft limit, a tracking error, pressure
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -43,6 +44,9 @@ class Interlocks:
     tripped: set[str] = field(default_factory=set)
     missing_run: int = 0
     saturated_run: int = 0
+    # Consecutive cycles each channel repeated its previous value exactly (frozen sensor).
+    frozen_run: list[int] = field(default_factory=lambda: [0, 0, 0])
+    last_sample: list[float] = field(default_factory=lambda: [math.nan, math.nan, math.nan])
 
     def _trip(self, name: str, cycle: int, t: float, value: float, limit: float,
               action: str, detail: str = "") -> str | None:
@@ -54,13 +58,17 @@ class Interlocks:
     def check(self, cycle: int, t: float, position: float, pressure_a: float,
               pressure_b: float, error: float, feedback_ok: bool, saturated: bool,
               supply: float, heartbeat_age: float, cond_fault: bool, estop: bool,
-              fault_name: Callable[[], str] = str) -> str | None:
+              fault_name: Callable[[], str] = str, foreign_frames: int = 0) -> str | None:
         """All interlocks for one cycle; each indicates once per run, stops at once.
 
         `fault_name` names the conditioner's latched fault; it is called only on a trip.
+        `foreign_frames` counts SYNC/COMMAND/CONFIG_REQ frames sent by another node.
         """
         lim = self.limits
         nan = float("nan")
+        if foreign_frames:
+            return self._trip("another host on the bus", cycle, t, nan, nan, "stop",
+                              f"({foreign_frames} SYNC/COMMAND/CONFIG_REQ frames not ours)")
         if estop:
             return self._trip("conditioner e-stop", cycle, t, nan, nan, "stop", "open")
         if cond_fault:
@@ -84,6 +92,9 @@ class Interlocks:
                 return reason
         if not feedback_ok:
             return None
+        reason = self._frozen(cycle, t, position, pressure_a, pressure_b)
+        if reason:
+            return reason
         # The measured limits in plain comparisons; the table of them is built only when one
         # is exceeded (building it every cycle was a visible part of the check's cost).
         p_max = lim.pressure_max_pa.value
@@ -115,6 +126,21 @@ class Interlocks:
                 if reason:
                     return reason
         return None
+
+    def _frozen(self, cycle: int, t: float, position: float, pressure_a: float,
+                pressure_b: float) -> str | None:
+        """A channel that repeats its exact value for `sensor_frozen_s` is frozen."""
+        limit = self.limits.sensor_frozen_s
+        runs, last = self.frozen_run, self.last_sample
+        reason = None
+        for i, value in enumerate((position, pressure_a, pressure_b)):
+            runs[i] = runs[i] + 1 if value == last[i] else 0
+            last[i] = value
+            if runs[i] * self.period > limit.value:
+                name = ("position", "chamber A pressure", "chamber B pressure")[i]
+                reason = self._trip(f"{name} sensor frozen (s)", cycle, t,
+                                    runs[i] * self.period, limit.value, limit.action) or reason
+        return reason
 
     def summary(self) -> list[dict]:
         return [
