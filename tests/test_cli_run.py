@@ -30,6 +30,7 @@ feedback_missing_max = 100000
 tracking_error_max_m = 1.0
 [emulator]
 plant = "bench"
+watchdog_s = 5.0
 """
 
 
@@ -109,7 +110,7 @@ def test_bus_that_cannot_be_opened(tmp_path, capsys):
                 'name = "b"\n[bus]\ninterface = "socketcan"\nchannel = "nocan7"\n')
     code, err = run_cli(capsys, "run", "--rig", str(rig), "--no-dashboard", "--duration", "1")
     assert code == 2
-    assert err.startswith("rig: error: bus socketcan:nocan7: cannot open")
+    assert err.startswith(f"rig: error: {rig}: bus socketcan:nocan7: cannot open")
     assert len(err.strip().splitlines()) == 1
 
 

@@ -121,9 +121,8 @@ def _check(capsys, tmp: Path, mutated: Path, argv: list[str]) -> None:
     lines = err.strip().splitlines()
     assert len(lines) == 1, err
     assert lines[0].startswith("rig: error: ")
-    # It names the file; a profile that is valid but whose bus cannot be opened names the bus.
-    assert str(mutated) in lines[0] or re.match(r"rig: error: bus \S+: cannot open", lines[0]), \
-        lines[0]
+    # It names the file (a valid profile whose bus cannot be opened names the file and the bus).
+    assert str(mutated) in lines[0], lines[0]
 
 
 @FUZZ

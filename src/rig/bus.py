@@ -18,8 +18,10 @@ from rig.config import BusSettings
 from rig.errors import BusError
 
 
-def open_bus(settings: BusSettings, receive_own_messages: bool = False) -> can.BusABC:
-    """Open the bus the profile names; failure is a one-line BusError naming it."""
+def open_bus(settings: BusSettings, receive_own_messages: bool = False,
+             source: object = None) -> can.BusABC:
+    """Open the bus the profile names; failure is a one-line BusError naming it (and the
+    profile it came from, when `source` says which)."""
     kwargs = dict(settings.options)
     if settings.interface not in ("virtual", "socketcan"):
         kwargs.setdefault("bitrate", settings.bitrate)
@@ -29,7 +31,8 @@ def open_bus(settings: BusSettings, receive_own_messages: bool = False) -> can.B
         return can.Bus(interface=settings.interface, channel=settings.channel, **kwargs)
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
         reason = " ".join(str(exc).split()) or type(exc).__name__
-        raise BusError(f"bus {settings.describe()}: cannot open: {reason}") from None
+        where = f"{source}: " if source is not None else ""
+        raise BusError(f"{where}bus {settings.describe()}: cannot open: {reason}") from None
 
 
 class Link:

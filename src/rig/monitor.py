@@ -108,7 +108,7 @@ def monitor(rig: RigProfile, duration_s: float | None = None, once: bool = False
     if once and end is None:
         end = time.monotonic() + 2.0
     with ExitStack() as stack:
-        link = Link(open_bus(rig.bus))
+        link = Link(open_bus(rig.bus, source=rig.source))
         stack.callback(link.close)
         if rig.emulated:
             # The embedded rig has no other node: watch its idle conditioner.

@@ -212,7 +212,7 @@ class Run:
         started = datetime.now(timezone.utc)
         state: dict[str, Any] = {"phase": "open", "stop_reason": None, "exit": None}
         with ExitStack() as stack:
-            bus = open_bus(rig.bus)
+            bus = open_bus(rig.bus, source=rig.source)
             stack.callback(bus.shutdown)
             if self.request.bus_wrapper is not None:
                 bus = self.request.bus_wrapper(bus)

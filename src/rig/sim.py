@@ -68,7 +68,7 @@ class EmbeddedRig:
 
     def start(self, stack: ExitStack) -> Callable[[], int] | None:
         """Open the emulator's bus and start it; returns the lockstep pump (None in real time)."""
-        bus = open_bus(self.rig.bus)
+        bus = open_bus(self.rig.bus, source=self.rig.source)
         stack.callback(bus.shutdown)
         self.emulator = emulator = Emulator(bus, self.config,
                                             plant_params=load_plant(self.config.plant))

@@ -73,7 +73,7 @@ class BenchSession:
     def __enter__(self) -> BenchSession:
         stack = ExitStack()
         try:
-            bus = open_bus(self.rig.bus)
+            bus = open_bus(self.rig.bus, source=self.rig.source)
             stack.callback(bus.shutdown)
             pump = self.embedded.start(stack) if self.embedded is not None else None
             self.driver = Conditioner(Link(bus, tap=self._tap), self.protocol, pump=pump)
