@@ -89,6 +89,15 @@ class Stall:
         return self.inner.step(*args)
 
 
+# Real-time runs on a shared machine: nothing but the limit under test may stop them (a
+# descheduled process would otherwise trip the 20 ms watchdog or let the plant drift).
+QUIET_OTHERWISE = {
+    "limits": {"feedback_missing_max": 1000, "tracking_error_max_m": 1.0,
+               "position_min_m": -0.13, "position_max_m": 0.13, "saturation_max_s": 100.0},
+    "emulator": {"watchdog_s": 5.0},
+}
+
+
 def test_a_deadline_miss_storm_stops_at_the_per_second_limit(tmp_path, channel):
     # Real time: every 10th step from the 100th takes 2.5 ms, each a miss (skip policy).
     stalls: list[Stall] = []
@@ -100,7 +109,7 @@ def test_a_deadline_miss_storm_stops_at_the_per_second_limit(tmp_path, channel):
     summary, run = execute(tmp_path, channel, lockstep=False, experiment=sine(3.0),
                            controller=stall,
                            cycle={"max_consecutive_misses": 1000, "max_misses_per_s": 5},
-                           limits={"feedback_missing_max": 1000, "tracking_error_max_m": 1.0})
+                           **QUIET_OTHERWISE)
     assert summary["exit"].startswith("stopped: deadline misses: 6 in one second")
     # The 6th miss within one second stops: at most 6 stalls ran (fewer if the machine added
     # misses of its own), and the run ended in the stalled cycle.
@@ -120,7 +129,7 @@ def test_consecutive_misses_stop_exactly_one_past_the_limit(tmp_path, channel):
     summary, _ = execute(tmp_path, channel, lockstep=False, experiment=sine(2.0),
                          controller=stall,
                          cycle={"max_consecutive_misses": 4, "max_misses_per_s": 1000},
-                         limits={"feedback_missing_max": 1000, "tracking_error_max_m": 1.0})
+                         **QUIET_OTHERWISE)
     assert summary["exit"] == "stopped: deadline misses: 5 consecutive (limit 4)"
     assert summary["timing"]["longest_miss_streak"] == 5
     assert stalls[0].stalls <= 5
