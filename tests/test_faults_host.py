@@ -108,13 +108,13 @@ def test_a_deadline_miss_storm_stops_at_the_per_second_limit(tmp_path, channel):
 
     summary, run = execute(tmp_path, channel, lockstep=False, experiment=sine(3.0),
                            controller=stall,
-                           cycle={"max_consecutive_misses": 1000, "max_misses_per_s": 5},
+                           cycle={"max_consecutive_misses": 1000, "max_misses_per_s": 50},
                            **QUIET_OTHERWISE)
-    assert summary["exit"].startswith("stopped: deadline misses: 6 in one second")
-    # The 6th miss within one second stops: at most 6 stalls ran (fewer if the machine added
-    # misses of its own), and the run ended in the stalled cycle.
-    assert 1 <= stalls[0].stalls <= 6
-    assert summary["timing"]["deadline_misses"] >= 6
+    assert summary["exit"].startswith("stopped: deadline misses: 51 in one second")
+    # The 51st miss within one second stops: at most 51 stalls ran (fewer if the machine added
+    # misses of its own: the stalls make 100 a second, far more than a loaded machine does).
+    assert 1 <= stalls[0].stalls <= 51
+    assert summary["timing"]["deadline_misses"] >= 51
     assert run.embedded.emulator.valve_voltage == 0.0
 
 
