@@ -80,13 +80,14 @@ class Node:
         err = self.err.read_text(errors="replace")[-1500:]
         return f"{self.name} ({status})\n--- stdout:\n{out}\n--- stderr:\n{err}"
 
-    def wait_output(self, text: str, timeout: float = WAIT_S) -> None:
-        """Wait until `text` appears in stdout; fail if the process ends or the bound passes."""
+    def wait_output(self, text: str, timeout: float = WAIT_S) -> bool:
+        """Wait until `text` appears in stdout; False if the process ends or the bound passes."""
         deadline = time.monotonic() + timeout
         while text not in self.output():
             if not self.alive or time.monotonic() > deadline:
-                pytest.fail(f"no {text!r} from {self.describe()}", pytrace=False)
+                return text in self.output()
             time.sleep(0.1)
+        return True
 
     def finish(self, timeout: float) -> int:
         """Wait for the process to end by itself; kill it and fail after `timeout`."""
@@ -118,11 +119,9 @@ def start_emulator(work: Path, *args: str) -> Node:
     The `--` keeps the options for the emulator: `rig emulate` hands the rest of the line over.
     """
     node = Node("emulator", ["emulate", "--", *args], work)
-    try:
-        node.wait_output("rig emulate: bus ")
-    except BaseException:
+    if not node.wait_output("rig emulate: bus "):
         node.kill()
-        raise
+        pytest.fail(f"the emulator did not start: {node.describe()}", pytrace=False)
     return node
 
 
@@ -437,6 +436,8 @@ def realtime_kill(work: Path) -> Outcome:
                 and decoded(m)["Counter"] == counter, start)
             outcome.extra["feedback_after"] = (
                 decoded(listener.frames[answer]) if answer is not None else None)
+            # Its console polls the state every 0.1 s: let it print the change before the stop.
+            emulator.wait_output("fault WATCHDOG", timeout=30.0)
         finally:
             if host is not None:
                 host.kill()
