@@ -68,3 +68,18 @@ def test_errors_are_one_line_with_status_2(tmp_path, capsys):
         lines = captured.err.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("rig emulate: error: "), (argv, lines)
         assert "Traceback" not in captured.err
+
+
+def test_rig_emulate_takes_its_options_first_and_after_a_double_dash(capsys):
+    from rig.cli import main as rig_main
+
+    for argv in (["emulate", "--lockstep", "--interface", "virtual", "--channel", "cli-a",
+                  "--duration", "0.05"],
+                 ["emulate", "--", "--lockstep", "--interface", "virtual", "--channel", "cli-b",
+                  "--duration", "0.05"]):
+        assert rig_main(argv) == 0
+        out = capsys.readouterr().out
+        assert "mode lockstep" in out and "stopped after" in out
+    assert rig_main(["emulate", "--no-such-option"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--no-such-option" in err[0]

@@ -91,12 +91,6 @@ def _fmt(value: object) -> str:
     return f"{value:.3f}" if isinstance(value, (int, float)) else "–"
 
 
-def _cmd_emulate(args: argparse.Namespace) -> int:
-    from rig.emulator import main as emulate_main
-
-    return emulate_main(args.emulator_args)
-
-
 def _cmd_replay(args: argparse.Namespace) -> int:
     from rig.config import load_rig
     from rig.replay_cli import replay_run
@@ -149,10 +143,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="print nothing but errors")
     run.set_defaults(func=_cmd_run)
 
-    emulate = sub.add_parser("emulate", help="run the conditioner + plant emulator as a CAN node",
-                             add_help=False)
-    emulate.add_argument("emulator_args", nargs=argparse.REMAINDER)
-    emulate.set_defaults(func=_cmd_emulate)
+    # Listed for the help only: main() hands `rig emulate ...` to rig.emulator.main as it is.
+    sub.add_parser("emulate", help="run the conditioner + plant emulator as a CAN node",
+                   add_help=False)
 
     replay = sub.add_parser("replay", help="play a run's raw CAN log back onto a bus")
     replay.add_argument("run_dir")
@@ -185,6 +178,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["emulate"]:
+        # The emulator parses its own options (rig emulate --help); argparse's REMAINDER
+        # would refuse a leading option such as --lockstep.
+        from rig.emulator import main as emulate_main
+
+        return emulate_main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
