@@ -9,6 +9,7 @@ delivers: can.CanOperationError with error_code ENOBUFS / ENETDOWN, error frames
 from __future__ import annotations
 
 import errno
+import time
 
 import pytest
 
@@ -62,6 +63,11 @@ def test_bus_off_in_real_time_ends_at_zero_volts_through_the_watchdog(tmp_path, 
     assert summary["bus_counters"]["error_frames"] == 1
     assert summary["bus_counters"]["tx_buffer_full"] == made[0].raised > 0
     emulator = run.embedded.emulator
+    # The embedded emulator is served by the host's sends; with none getting through it sees
+    # the passing time only when served again. Serve it after more than its watchdog timeout:
+    # it integrates up to the watchdog instant, trips there, and holds 0 V.
+    time.sleep(emulator.watchdog_s + 0.01)
+    emulator.catch_up()
     assert emulator.fault_name == "WATCHDOG" and emulator.watchdog_trips == 1
     assert emulator.valve_voltage == 0.0
 

@@ -127,3 +127,21 @@ def test_lockstep_never_misses():
     assert sch.wait() == 0.0
     assert sch.finish(0.0, 1e-5, 1.0, 2e-4) is None
     assert sch.monitor.misses == 0 and sch.cycle == 1
+
+
+def test_misses_per_second_is_a_sliding_second():
+    # Ten misses just before a second boundary and one just after: eleven within one second,
+    # which a fixed window per grid second would split into ten and one.
+    sch, clock = make("catch-up", max_consecutive=100, max_per_s=10)
+    sch.cycle = 990
+    reason = None
+    for _ in range(11):
+        clock.now = sch.tick_time(sch.cycle) + 1.5e-3
+        reason = sch.finish(0.0, 1e-5, 1.5e-3, 2e-4)
+        if reason:
+            break
+        # an on-time cycle between the misses, so none of them is consecutive with the next
+        clock.now = sch.tick_time(sch.cycle) + 0.1e-3
+        assert sch.finish(0.0, 1e-5, 1e-4, 2e-4) is None
+    assert reason is not None and "11 in one second" in reason
+    assert sch.monitor.misses == 11

@@ -112,7 +112,8 @@ def monitor(rig: RigProfile, duration_s: float | None = None, once: bool = False
         stack.callback(link.close)
         if rig.emulated:
             # The embedded rig has no other node: watch its idle conditioner.
-            EmbeddedRig.from_profile(rig, _idle_experiment(), lockstep=False).start(stack)
+            EmbeddedRig.from_profile(rig, _idle_experiment(), lockstep=False).start(
+                stack, threaded=True)
         live = None if once else stack.enter_context(
             Live(render(state), console=console, auto_refresh=False))
         next_draw = 0.0

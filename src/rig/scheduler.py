@@ -86,9 +86,6 @@ class DeadlineMonitor:
         self.streak = 0
         self.longest_streak = 0
         self.skipped = 0
-        self.window_misses = 0
-        self._window_start = 0
-        self._cycles_per_s = max(1, round(1.0 / period))
 
     def record(self, cycle: int, lateness: float, fb_latency: float, compute: float,
                cmd_offset: float, missed: bool) -> None:
@@ -98,12 +95,8 @@ class DeadlineMonitor:
             self.feedback_latency.add(fb_latency)
         self.compute.add(compute)
         self.command_offset.add(cmd_offset)
-        if cycle - self._window_start >= self._cycles_per_s:
-            self._window_start = cycle - cycle % self._cycles_per_s
-            self.window_misses = 0
         if missed:
             self.misses += 1
-            self.window_misses += 1
             self.streak += 1
             if self.streak > self.longest_streak:
                 self.longest_streak = self.streak
@@ -146,6 +139,14 @@ class Scheduler:
         self.monitor = DeadlineMonitor(period)
         self.cycle = 0
         self.t0 = 0.0
+        # The grid cycles of the last max_per_s misses, the oldest at _miss_next: a new miss less
+        # than a second of grid after it makes max_per_s + 1 in one second. A sliding second,
+        # so a burst that straddles a second boundary counts whole.
+        self._cycles_per_s = max(1, round(1.0 / period))
+        # A limit of a second's worth of cycles or more can never be passed: no ring then.
+        self._miss_cycles = ([-(1 << 62)] * max_per_s
+                             if max_per_s < self._cycles_per_s else [])
+        self._miss_next = 0
 
     def start(self, first_offset: float = 1e-3) -> None:
         self.t0 = self.clock() + first_offset
@@ -189,9 +190,14 @@ class Scheduler:
             return "deadline miss (policy stop)"
         if monitor.streak > self.max_consecutive:
             return f"deadline misses: {monitor.streak} consecutive (limit {self.max_consecutive})"
-        if monitor.window_misses > self.max_per_s:
+        ring, i = self._miss_cycles, self._miss_next
+        oldest = ring[i] if ring else cycle - self._cycles_per_s
+        if ring:
+            ring[i] = cycle
+            self._miss_next = (i + 1) % len(ring)
+        if cycle - oldest < self._cycles_per_s:
             return (
-                f"deadline misses: {monitor.window_misses} in one second "
+                f"deadline misses: {self.max_per_s + 1} in one second "
                 f"(limit {self.max_per_s})"
             )
         if self.policy == "catch-up":

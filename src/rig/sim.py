@@ -4,10 +4,16 @@ The host never calls the emulator's code to learn the plant: it sends and receiv
 its own python-can bus, and the emulator answers on another bus object attached to the same
 virtual channel, exactly as over a cable. Only the pacing differs with the mode:
 
-- real time: the emulator runs in a thread that blocks in `recv` (it never polls, so it does
-  not hold the interpreter while the cycle runs) and integrates over wall time;
-- lockstep: no thread at all; the host serves the emulator's queue right after each send
-  (`pump`), so the run is one deterministic thread, as fast as the CPU allows.
+- lockstep: the host serves the emulator's queue right after each of its sends (`pump`), and
+  the plant advances one period per cycle: one deterministic thread, as fast as the CPU allows;
+- real time: served the same way, but the plant integrates over the wall time elapsed between
+  frames, so it keeps moving while the host computes or stalls, and the watchdog trips at its
+  exact instant (seen at the next frame). No thread: a second thread in this process meant two
+  hand-overs of the interpreter per frame, each as late as the OS scheduler on a loaded machine
+  (tools/bench: 10x the bare loop's deadline misses), and that latency is the machine's, not
+  the conditioner's;
+- real time, threaded (`rig monitor` on the embedded rig only): a thread blocked in `recv`,
+  so the idle conditioner keeps sending its heartbeat to a listener that sends nothing.
 """
 
 from __future__ import annotations
@@ -66,13 +72,14 @@ class EmbeddedRig:
     def plant_name(self) -> str:
         return load_plant(self.config.plant).name
 
-    def start(self, stack: ExitStack) -> Callable[[], int] | None:
-        """Open the emulator's bus and start it; returns the lockstep pump (None in real time)."""
+    def start(self, stack: ExitStack, threaded: bool = False) -> Callable[[], int] | None:
+        """Open the emulator's bus and start it; returns the pump the host calls after each
+        send, or None when the emulator serves the bus from its own thread (`threaded`)."""
         bus = open_bus(self.rig.bus, source=self.rig.source)
         stack.callback(bus.shutdown)
         self.emulator = emulator = Emulator(bus, self.config,
                                             plant_params=load_plant(self.config.plant))
-        if self.config.mode == "lockstep":
+        if self.config.mode == "lockstep" or not threaded:
             return self._pump
         emulator.start_thread()
         stack.callback(emulator.stop)

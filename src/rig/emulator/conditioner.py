@@ -295,6 +295,12 @@ class Emulator:
             self._tick()
         return n
 
+    def catch_up(self) -> None:
+        """Real time, served cooperatively: bring the plant, the watchdog and the periodic
+        frames up to now with no frame to process (a node whose host has gone quiet)."""
+        if not self.lockstep:
+            self._tick()
+
     def run(self, stop_event: threading.Event | None = None) -> None:
         """Serve the bus until stop_event is set, blocking in bus.recv(timeout) (never polling).
 
@@ -526,6 +532,7 @@ class Emulator:
             self._advance_to(self._cycle_end)
         else:
             self._apply(voltage, enable, fault_clear)
+            self._cmd_in_cycle = True  # real time: the slow frames may go out now
 
     def _apply(self, voltage: float, enable: int, fault_clear: int) -> None:
         """The D/A and the state machine on a valid command (see the module docstring)."""
