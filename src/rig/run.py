@@ -86,6 +86,19 @@ class RunRequest:
     bus_wrapper: Callable[[can.BusABC], can.BusABC] | None = None
 
 
+def create_rings(stack: ExitStack, period_s: float) -> tuple[Ring, Ring]:
+    """The run's cycle ring (RING_SECONDS of records) and raw-frame ring, both closed and
+    unlinked when `stack` closes."""
+    cycles = max(1024, int(RING_SECONDS / period_s))
+    rings = []
+    for dtype, capacity in ((CYCLE_DTYPE, cycles), (FRAME_DTYPE, cycles * FRAME_RING_FACTOR)):
+        ring = Ring.create(dtype, capacity)
+        stack.callback(ring.unlink)
+        stack.callback(ring.close)
+        rings.append(ring)
+    return rings[0], rings[1]
+
+
 def frame_tap(publish_frame: Callable[..., None]) -> Callable[[can.Message, bool], None]:
     """The Link tap that publishes every frame sent and received to the frame ring (raw log).
 
@@ -217,13 +230,7 @@ class Run:
             if self.request.bus_wrapper is not None:
                 bus = self.request.bus_wrapper(bus)
                 stack.callback(bus.shutdown)
-            ring_cycles = max(1024, int(RING_SECONDS / rig.cycle.period_s))
-            cycles_ring = Ring.create(CYCLE_DTYPE, ring_cycles)
-            stack.callback(cycles_ring.unlink)
-            stack.callback(cycles_ring.close)
-            frames_ring = Ring.create(FRAME_DTYPE, ring_cycles * FRAME_RING_FACTOR)
-            stack.callback(frames_ring.unlink)
-            stack.callback(frames_ring.close)
+            cycles_ring, frames_ring = create_rings(stack, rig.cycle.period_s)
             control = RunControl.create(host_pid=os.getpid())
             stack.callback(control.unlink)
             stack.callback(control.close)

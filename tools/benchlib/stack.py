@@ -20,8 +20,8 @@ from rig.config import load_experiment, load_rig
 from rig.cycle import Cycle, CycleResult, RampedReference, Trace
 from rig.driver import Conditioner
 from rig.protocol import load_protocol
-from rig.record import CYCLE_DTYPE, FRAME_DTYPE, Ring
-from rig.run import FRAME_RING_FACTOR, RAMP_S, RING_SECONDS, Run, RunRequest, frame_tap
+from rig.record import Ring
+from rig.run import RAMP_S, Run, RunRequest, create_rings, frame_tap
 from rig.safety import Interlocks
 from rig.scheduler import Scheduler
 
@@ -66,13 +66,7 @@ def build(duration_s: float, scheduler_class: type[Scheduler] = Scheduler,
     try:
         bus = open_bus(rig.bus)
         stack.callback(bus.shutdown)
-        ring_cycles = max(1024, int(RING_SECONDS / rig.cycle.period_s))
-        cycles_ring = Ring.create(CYCLE_DTYPE, ring_cycles)
-        stack.callback(cycles_ring.unlink)
-        stack.callback(cycles_ring.close)
-        frames_ring = Ring.create(FRAME_DTYPE, ring_cycles * FRAME_RING_FACTOR)
-        stack.callback(frames_ring.unlink)
-        stack.callback(frames_ring.close)
+        cycles_ring, frames_ring = create_rings(stack, rig.cycle.period_s)
         link = Link(bus, tap=frame_tap(frames_ring.publish))
         pump = run.embedded.start(stack)
         driver = Conditioner(link, load_protocol(), pump=pump)
