@@ -111,10 +111,12 @@ def test_host_decoder_counts_every_bad_frame_and_never_raises(pair, batch):
         bucket = expected_bucket(fid, data, extended)
         buckets[bucket] += 1
         if bucket == "valid" and fid == P.feedback.frame_id:
-            if P.feedback.decode_dict(data)["Counter"] == want and not awaited:
+            if awaited:
+                continue  # read by drain() after wait_feedback returned: not awaited, not late
+            if P.feedback.decode_dict(data)["Counter"] == want:
                 awaited = 1  # the one wait_feedback returned on
             else:
-                stale += 1
+                stale += 1  # an answer to another SYNC, read while waiting: late
     assert got == bool(awaited)
     assert host.unknown_ids == buckets["unknown"]
     assert host.dlc_errors == buckets["dlc"]

@@ -26,6 +26,7 @@ from rig.protocol import (
     EncodeRangeError,
     Protocol,
 )
+from rig.protocol.frame import Frame
 
 STATE_NAMES = ("BOOT", "DISABLED", "ENABLED", "FAULT")
 SAFE_STOP_FRAMES = 3
@@ -48,13 +49,14 @@ class Conditioner:
         self.pump = pump
         self.clock = clock
         p = protocol
-        self._sync_msg = can.Message(arbitration_id=p.sync.frame_id, is_extended_id=False,
-                                     data=bytes(p.sync.length))
-        self._cmd_msg = can.Message(arbitration_id=p.command.frame_id, is_extended_id=False,
-                                    data=bytes(p.command.length))
-        self._cfg_msg = can.Message(arbitration_id=p.config_req.frame_id, is_extended_id=False,
-                                    data=bytes(p.config_req.length))
-        self._encode_sync = p.sync.encode
+        self._sync_msg = Frame(arbitration_id=p.sync.frame_id, is_extended_id=False,
+                               data=bytes(p.sync.length))
+        self._cmd_msg = Frame(arbitration_id=p.command.frame_id, is_extended_id=False,
+                              data=bytes(p.command.length))
+        self._cfg_msg = Frame(arbitration_id=p.config_req.frame_id, is_extended_id=False,
+                              data=bytes(p.config_req.length))
+        # SYNC carries only the counter (and its CRC): its COUNTER_MODULO payloads, encoded once.
+        self._sync_payloads = tuple(p.sync.encode(c) for c in range(COUNTER_MODULO))
         self._encode_cmd = p.command.encode
         self._fb_id = p.feedback.frame_id
         self._decode_fb = p.feedback.decode
@@ -114,7 +116,7 @@ class Conditioner:
     def send_sync(self) -> bool:
         """Start a cycle: the next counter value, sampled by the conditioner on arrival."""
         self.sequence = sequence = (self.sequence + 1) % COUNTER_MODULO
-        self._sync_msg.data = self._encode_sync(sequence)
+        self._sync_msg.data = self._sync_payloads[sequence]
         ok = self.link.send(self._sync_msg)
         self.sync_sent_at = self.clock()
         if self.pump is not None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from rig.config import LimitSettings
 
@@ -33,20 +33,33 @@ class Trip:
         return f"{self.name}: {self.value:.6g} beyond {self.limit:.6g} at t={self.time_s:.3f} s"
 
 
-@dataclass
 class Interlocks:
-    """Per-cycle checks against the profile's limits; `check` returns a stop reason or None."""
+    """Per-cycle checks against the profile's limits; `check` returns a stop reason or None.
 
-    limits: LimitSettings
-    period: float
-    heartbeat_timeout_s: float
-    trips: list[Trip] = field(default_factory=list)
-    tripped: set[str] = field(default_factory=set)
-    missing_run: int = 0
-    saturated_run: int = 0
-    # Consecutive cycles each channel repeated its previous value exactly (frozen sensor).
-    frozen_run: list[int] = field(default_factory=lambda: [0, 0, 0])
-    last_sample: list[float] = field(default_factory=lambda: [math.nan, math.nan, math.nan])
+    The limits are read once into plain float attributes: `check` runs every millisecond and
+    each `limits.x.value` it saves is two attribute loads.
+    """
+
+    def __init__(self, limits: LimitSettings, period: float, heartbeat_timeout_s: float) -> None:
+        self.limits = limits
+        self.period = period
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        self.trips: list[Trip] = []
+        self.tripped: set[str] = set()
+        self.missing_run = 0
+        self.saturated_run = 0
+        self._missing_max = limits.feedback_missing_max.value
+        self._saturated_max = limits.saturation_max_s.value
+        self._y_min = limits.position_min_m.value
+        self._y_max = limits.position_max_m.value
+        self._p_max = limits.pressure_max_pa.value
+        self._e_max = limits.tracking_error_max_m.value
+        self._supply_min = limits.supply_min_pa.value
+        # Cycles a channel may repeat its previous value exactly before it counts as frozen.
+        self._frozen_cycles = limits.sensor_frozen_s.value / period
+        # Consecutive cycles each channel (position, pA, pB) repeated its previous value.
+        self._run_y = self._run_a = self._run_b = 0
+        self._last_y = self._last_a = self._last_b = math.nan
 
     def _trip(self, name: str, cycle: int, t: float, value: float, limit: float,
               action: str, detail: str = "") -> str | None:
@@ -64,8 +77,62 @@ class Interlocks:
         `fault_name` names the conditioner's latched fault; it is called only on a trip.
         `foreign_frames` counts SYNC/COMMAND/CONFIG_REQ frames sent by another node.
         """
+        if foreign_frames or estop or cond_fault or heartbeat_age > self.heartbeat_timeout_s:
+            return self._conditioner_trips(cycle, t, heartbeat_age, cond_fault, estop,
+                                           fault_name, foreign_frames)
         lim = self.limits
-        nan = float("nan")
+        if feedback_ok:
+            self.missing_run = 0
+        else:
+            self.missing_run += 1
+            if self.missing_run > self._missing_max:
+                reason = self._trip("feedback missing (periods)", cycle, t, self.missing_run,
+                                    self._missing_max, lim.feedback_missing_max.action)
+                if reason:
+                    return reason
+        if saturated:
+            self.saturated_run += 1
+            held = self.saturated_run * self.period
+            if held > self._saturated_max:
+                reason = self._trip("saturation held (s)", cycle, t, held,
+                                    self._saturated_max, lim.saturation_max_s.action)
+                if reason:
+                    return reason
+        else:
+            self.saturated_run = 0
+        if not feedback_ok:
+            return None
+        # Frozen sensors: a live 16-bit channel with noise does not repeat its exact value.
+        self._run_y = self._run_y + 1 if position == self._last_y else 0
+        self._run_a = self._run_a + 1 if pressure_a == self._last_a else 0
+        self._run_b = self._run_b + 1 if pressure_b == self._last_b else 0
+        self._last_y, self._last_a, self._last_b = position, pressure_a, pressure_b
+        frozen = self._frozen_cycles
+        if self._run_y > frozen or self._run_a > frozen or self._run_b > frozen:
+            reason = self._frozen(cycle, t)
+            if reason:
+                return reason
+        # The measured limits in plain comparisons; the table of them is built only when one
+        # is exceeded.
+        p_max = self._p_max
+        if (position < self._y_min or position > self._y_max
+                or pressure_a > p_max or pressure_b > p_max
+                or abs(error) > self._e_max):
+            reason = self._measured_trips(cycle, t, position, pressure_a, pressure_b, error)
+            if reason:
+                return reason
+        if supply < self._supply_min:  # False for NaN: no AUX frame yet
+            reason = self._trip("supply pressure low (Pa)", cycle, t, supply,
+                                self._supply_min, lim.supply_min_pa.action)
+            if reason:
+                return reason
+        return None
+
+    def _conditioner_trips(self, cycle: int, t: float, heartbeat_age: float, cond_fault: bool,
+                           estop: bool, fault_name: Callable[[], str],
+                           foreign_frames: int) -> str | None:
+        """What the conditioner (or another node) reports: each of these stops the run."""
+        nan = math.nan
         if foreign_frames:
             return self._trip("another host on the bus", cycle, t, nan, nan, "stop",
                               f"({foreign_frames} SYNC/COMMAND/CONFIG_REQ frames not ours)")
@@ -74,42 +141,8 @@ class Interlocks:
         if cond_fault:
             return self._trip("conditioner fault", cycle, t, nan, nan, "stop",
                               f"{fault_name()} latched")
-        if heartbeat_age > self.heartbeat_timeout_s:
-            return self._trip("conditioner heartbeat lost", cycle, t, heartbeat_age,
-                              self.heartbeat_timeout_s, "stop")
-        self.missing_run = 0 if feedback_ok else self.missing_run + 1
-        if self.missing_run > lim.feedback_missing_max.value:
-            reason = self._trip("feedback missing (periods)", cycle, t, self.missing_run,
-                                lim.feedback_missing_max.value, lim.feedback_missing_max.action)
-            if reason:
-                return reason
-        self.saturated_run = self.saturated_run + 1 if saturated else 0
-        held = self.saturated_run * self.period
-        if held > lim.saturation_max_s.value:
-            reason = self._trip("saturation held (s)", cycle, t, held,
-                                lim.saturation_max_s.value, lim.saturation_max_s.action)
-            if reason:
-                return reason
-        if not feedback_ok:
-            return None
-        reason = self._frozen(cycle, t, position, pressure_a, pressure_b)
-        if reason:
-            return reason
-        # The measured limits in plain comparisons; the table of them is built only when one
-        # is exceeded (building it every cycle was a visible part of the check's cost).
-        p_max = lim.pressure_max_pa.value
-        if (position < lim.position_min_m.value or position > lim.position_max_m.value
-                or pressure_a > p_max or pressure_b > p_max
-                or abs(error) > lim.tracking_error_max_m.value):
-            reason = self._measured_trips(cycle, t, position, pressure_a, pressure_b, error)
-            if reason:
-                return reason
-        if supply == supply and supply < lim.supply_min_pa.value:
-            reason = self._trip("supply pressure low (Pa)", cycle, t, supply,
-                                lim.supply_min_pa.value, lim.supply_min_pa.action)
-            if reason:
-                return reason
-        return None
+        return self._trip("conditioner heartbeat lost", cycle, t, heartbeat_age,
+                          self.heartbeat_timeout_s, "stop")
 
     def _measured_trips(self, cycle: int, t: float, position: float, pressure_a: float,
                         pressure_b: float, error: float) -> str | None:
@@ -127,19 +160,15 @@ class Interlocks:
                     return reason
         return None
 
-    def _frozen(self, cycle: int, t: float, position: float, pressure_a: float,
-                pressure_b: float) -> str | None:
-        """A channel that repeats its exact value for `sensor_frozen_s` is frozen."""
+    def _frozen(self, cycle: int, t: float) -> str | None:
+        """A channel that repeated its exact value for more than `sensor_frozen_s` is frozen."""
         limit = self.limits.sensor_frozen_s
-        runs, last = self.frozen_run, self.last_sample
         reason = None
-        for i, value in enumerate((position, pressure_a, pressure_b)):
-            runs[i] = runs[i] + 1 if value == last[i] else 0
-            last[i] = value
-            if runs[i] * self.period > limit.value:
-                name = ("position", "chamber A pressure", "chamber B pressure")[i]
-                reason = self._trip(f"{name} sensor frozen (s)", cycle, t,
-                                    runs[i] * self.period, limit.value, limit.action) or reason
+        for name, run in (("position", self._run_y), ("chamber A pressure", self._run_a),
+                          ("chamber B pressure", self._run_b)):
+            if run > self._frozen_cycles:
+                reason = self._trip(f"{name} sensor frozen (s)", cycle, t, run * self.period,
+                                    limit.value, limit.action) or reason
         return reason
 
     def summary(self) -> list[dict]:

@@ -35,7 +35,7 @@ STAGES = (
     "reference",  # the ramped reference's sample
     "control+saturate",  # controller step (saturation is its last stage)
     "interlocks",
-    "encode",  # SYNC and COMMAND
+    "encode",  # COMMAND (the SYNC payloads are encoded once, before the run)
     "bus send",  # SYNC and COMMAND: python-can virtual bus send (deep copy per frame)
     "frame tap",  # raw-log publish of every frame sent and received
     "publish record",  # the cycle record to the shared-memory ring
@@ -141,7 +141,6 @@ def _wrap_all(meter: _Meter):
         s = STAGES.index
         drv, cyc, link = stack.driver, stack.cycle, stack.driver.link
         drv.pump = _timed(drv.pump, meter, EMULATOR)
-        drv._encode_sync = _timed(drv._encode_sync, meter, s("encode"))
         drv._encode_cmd = _timed(drv._encode_cmd, meter, s("encode"))
         drv._decode_fb = _timed(drv._decode_fb, meter, s("decode"))
         drv._slow_decode = {fid: _timed(f, meter, s("decode"))

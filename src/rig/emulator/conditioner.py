@@ -67,6 +67,7 @@ from rig.emulator.faults import (
 )
 from rig.plant import Plant, PlantParams, load_plant
 from rig.protocol import COUNTER_MODULO, CounterCheck, CrcError, DlcError, Protocol, load_protocol
+from rig.protocol.frame import Frame
 
 FIRMWARE = (1, 0)
 AUX_PERIOD_S = 0.010
@@ -223,8 +224,8 @@ class Emulator:
         self._held: bytes | None = None  # FEEDBACK held back by reorder_feedback
 
         self._msgs = {
-            c.frame_id: can.Message(arbitration_id=c.frame_id, is_extended_id=False,
-                                    dlc=c.length, data=bytes(c.length))
+            c.frame_id: Frame(arbitration_id=c.frame_id, is_extended_id=False, dlc=c.length,
+                              data=bytes(c.length))
             for c in (p.feedback, p.aux, p.status, p.diag, p.config_reply)
         }
         self._id_sync = p.sync.frame_id

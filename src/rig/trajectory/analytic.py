@@ -45,11 +45,11 @@ class SineSum:
         return s0, s1, s2, s3
 
     def sample(self, t: float) -> Sample:
-        if self.ramp_s > 0.0:
+        if t < self.ramp_s:  # within the ramp (ramp_s = 0: never)
             if t <= 0.0:
                 return self.offset_m, 0.0, 0.0, 0.0
             x0, x1, x2, x3 = product(smoothstep7(t, self.ramp_s), self._base(t))
-        else:
+        else:  # the envelope is 1 with zero derivatives from ramp_s on
             x0, x1, x2, x3 = self._base(t)
         return self.offset_m + x0, x1, x2, x3
 
