@@ -165,23 +165,30 @@ def test_sigint_in_a_subprocess_ends_at_zero_volts_with_a_summary(tmp_path, rig_
     assert all(c["ValveVoltage"] == 0 and c["Enable"] == 0 for c in tail)
 
 
-def test_realtime_setup_is_applied_or_reported_and_undone(tmp_path, channel):
-    rig = write(tmp_path / "rig.toml", RIG.format(channel=channel)
-                + "[realtime]\nenabled = true\npriority = 10\ncpu = 0\nlock_memory = true\n")
-    out = tmp_path / "run"
-    # A subprocess: SCHED_FIFO and mlockall must not leak into the test process.
-    code = ("import os, sys, json; from rig.cli import main; rc = main(sys.argv[1:]); "
-            "print(json.dumps([rc, os.sched_getscheduler(0), sorted(os.sched_getaffinity(0))]))")
-    result = subprocess.run(
-        [sys.executable, "-c", code, "run", "--rig", str(rig), "--lockstep", "--duration", "0.3",
-         "--no-record", "--quiet", "--out", str(out)],
-        capture_output=True, text=True, timeout=120)
+REALTIME = "[realtime]\nenabled = true\npriority = 10\ncpu = 0\nlock_memory = true\n"
+# A subprocess: SCHED_FIFO and mlockall must not leak into the test process.
+REPORT_POLICY = ("import os, sys, json; from rig.cli import main; rc = main(sys.argv[1:]); "
+                 "print(json.dumps([rc, os.sched_getscheduler(0), "
+                 "sorted(os.sched_getaffinity(0))]))")
+
+
+def _run_reporting_policy(tmp_path, channel, *argv: str) -> tuple[dict, int, list[int]]:
     import json
 
+    rig = write(tmp_path / "rig.toml", RIG.format(channel=channel) + REALTIME)
+    out = tmp_path / "run"
+    result = subprocess.run(
+        [sys.executable, "-c", REPORT_POLICY, "run", "--rig", str(rig), "--duration", "0.3",
+         "--no-record", "--quiet", "--out", str(out), *argv],
+        capture_output=True, text=True, timeout=120)
     rc, policy_after, cpus_after = json.loads(result.stdout.strip().splitlines()[-1])
     assert rc == 0, result.stderr
     summary = json.loads((out / "summary.json").read_text())
-    report = summary["realtime"]
+    return summary["realtime"], policy_after, cpus_after
+
+
+def test_realtime_setup_is_applied_or_reported_and_undone(tmp_path, channel):
+    report, policy_after, cpus_after = _run_reporting_policy(tmp_path, channel)
     asked = ("SCHED_FIFO priority 10", "CPU affinity 0", "mlockall", "garbage collector")
     for item in asked:
         assert any(line.startswith(item) or item in line
@@ -190,3 +197,11 @@ def test_realtime_setup_is_applied_or_reported_and_undone(tmp_path, channel):
         assert ":" in line  # each refusal says why
     assert policy_after == os.SCHED_OTHER
     assert len(cpus_after) == os.cpu_count()
+
+
+def test_lockstep_runs_leave_the_realtime_setup_alone(tmp_path, channel):
+    # A lockstep run never sleeps: at SCHED_FIFO it would hold a core until the kernel
+    # throttled it. The profile asks for it; the run says it was skipped and why.
+    report, policy_after, _ = _run_reporting_policy(tmp_path, channel, "--lockstep")
+    assert report == {"applied": [], "refused": [], "enabled": True, "skipped": "lockstep"}
+    assert policy_after == os.SCHED_OTHER

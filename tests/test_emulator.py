@@ -123,6 +123,50 @@ def test_watchdog_in_real_time_counts_elapsed_time(make_host):
     assert host.emu.fault_history[0][0] == pytest.approx(t_cmd + 0.020, abs=1e-9)
 
 
+def test_real_time_sync_samples_the_last_whole_step_and_a_command_acts_at_its_arrival(make_host):
+    clock = ManualClock()
+    host = make_host(mode="realtime", clock=clock)
+    dt = host.emu.plant.dt
+    clock.t += 10.5 * dt
+    host.sync()
+    assert host.emu.time == pytest.approx(10 * dt, abs=1e-12)  # half a step behind the clock
+    clock.t += 0.2 * dt
+    host.command(1.0, enable=1)
+    assert host.emu.time == pytest.approx(10.7 * dt, abs=1e-12)  # never ahead of the clock
+
+
+def test_integrating_ahead_to_the_next_tick_changes_nothing_the_host_sees(make_host):
+    # The embedded rig integrates the plant up to the next tick in the host's idle time; the
+    # FEEDBACK at that tick must be the one a plant integrated at the SYNC would give.
+    clock_a, clock_b = ManualClock(), ManualClock()
+    ahead = make_host(mode="realtime", clock=clock_a)
+    at_sync = make_host(mode="realtime", clock=clock_b)
+    t0 = clock_a.t
+    positions = []
+    for k in range(1, 30):
+        tick = t0 + k * T
+        for clock in (clock_a, clock_b):
+            clock.t = tick + 3e-6  # each SYNC a few µs after its tick
+        fb_a, fb_b = feedbacks(ahead.sync()), feedbacks(at_sync.sync())
+        assert fb_a == fb_b and fb_a
+        positions.append(fb_a[0]["Position"])
+        for clock in (clock_a, clock_b):
+            clock.t = tick + 0.0002
+        ahead.command(3.0 * math.sin(k / 5), enable=1)
+        at_sync.command(3.0 * math.sin(k / 5), enable=1)
+        ahead.emu.integrate_until(tick + T)
+        assert ahead.emu.time == pytest.approx(k * T + T, abs=1e-9)
+    assert max(positions) - min(positions) > 10 * POS.scale  # the piston moved meanwhile
+
+
+def test_integrate_until_leaves_a_lockstep_emulator_alone(make_host):
+    host = make_host()
+    host.cycle(1.0, enable=1)
+    before = host.emu.time
+    host.emu.integrate_until(before + 1.0)
+    assert host.emu.time == before
+
+
 def test_a_conditioner_never_commanded_or_disabled_sits_disabled_without_fault(make_host):
     host = make_host(watchdog_s=0.005)
     for _ in range(50):

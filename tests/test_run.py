@@ -129,6 +129,38 @@ def test_realtime_run_fills_in_the_timing(tmp_path, channel):
     assert summary["cycles"] + timing["skipped_periods"] >= 1500
 
 
+def test_embedded_real_time_rig_takes_the_command_in_the_idle_time(channel):
+    # The cycle sends its COMMAND without serving the emulator; the idle hook after the
+    # cycle serves it and integrates the plant to the next tick, so the next SYNC's
+    # FEEDBACK needs no integration inside the cycle.
+    from contextlib import ExitStack
+
+    from rig.bus import Link, open_bus
+    from rig.driver import Conditioner
+    from rig.protocol import load_protocol
+    from rig.sim import EmbeddedRig
+
+    rig = realtime_rig(channel)
+    embedded = EmbeddedRig.from_profile(rig, sine(), lockstep=False)
+    with ExitStack() as stack:
+        bus = open_bus(rig.bus)
+        stack.callback(bus.shutdown)
+        driver = Conditioner(Link(bus), load_protocol(), pump=embedded.start(stack))
+        emulator = embedded.emulator
+        driver.send_sync()
+        assert driver.wait_feedback(time.monotonic() + 0.5)
+        driver.send_command(0.5, True, False, False)
+        assert emulator.commands == 0  # sent, not yet taken
+        before = emulator.time
+        embedded.idle(time.monotonic() + 0.05)  # the next tick, far enough for a slow machine
+        assert emulator.commands == 1 and emulator.state_name == "ENABLED"
+        ahead = emulator.time
+        assert ahead > before
+        driver.send_sync()  # before the tick the plant was brought to: nothing to integrate
+        assert driver.wait_feedback(time.monotonic() + 0.5)
+        assert emulator.time == ahead and emulator.syncs == 2
+
+
 def test_one_stalled_cycle_is_a_miss_handled_by_skip(tmp_path, channel):
     run = make_run(tmp_path, channel, lockstep=False, experiment=sine(1.0),
                    rig=realtime_rig(channel))

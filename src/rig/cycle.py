@@ -78,7 +78,8 @@ class Cycle:
                  interlocks: Interlocks, publish: Callable[..., None] | None,
                  stop_requested: Callable[[], bool], feedback_deadline: float,
                  lockstep_timeout: float | None, u_max: float,
-                 calibrate: Callable[[float, float, float], tuple[float, float, float]]) -> None:
+                 calibrate: Callable[[float, float, float], tuple[float, float, float]],
+                 idle: Callable[[float], None] | None = None) -> None:
         self.driver = driver
         self.scheduler = scheduler
         self.controller = controller
@@ -91,6 +92,10 @@ class Cycle:
         self.lockstep_timeout = lockstep_timeout
         self.u_max = u_max
         self.calibrate = calibrate
+        # Real time: called after each cycle with the next tick. The embedded emulator is
+        # served there, outside the part of the cycle that must end before its deadline: it
+        # takes the COMMAND (sent without serving it) and integrates its plant up to the tick.
+        self.idle = idle
         self.feedback_missing = 0
         self.saturated_cycles = 0
         self.late_commands = 0
@@ -114,6 +119,7 @@ class Cycle:
         link = drv.link
         fault_name = drv.fault_name_now
         last_hb = drv.heartbeats
+        idle = self.idle if lockstep_timeout is None else None
         u = self.last_u
         end_cycle = first_cycle + n_cycles
         k = sch.cycle
@@ -163,7 +169,7 @@ class Cycle:
                 u = 0.0
                 flags |= INTERLOCK
                 stop_reason = reason or "stop requested"
-            drv.send_command(u, stop_reason is None)
+            drv.send_command(u, stop_reason is None, False, idle is None)
             t_cmd = drv.command_sent_at
             cmd_offset = t_cmd - tick
             if cmd_offset > command_deadline and lockstep_timeout is None:
@@ -207,5 +213,7 @@ class Cycle:
                 stop_reason = f"bus down: {link.last_error}"
                 break
             k = sch.cycle
+            if idle is not None:
+                idle(sch.tick_time(k))
         self.last_u = u
         return CycleResult(stop_reason, sch.cycle - first_cycle)

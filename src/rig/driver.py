@@ -123,8 +123,13 @@ class Conditioner:
             self.pump()
         return ok
 
-    def send_command(self, voltage: float, enable: bool, fault_clear: bool = False) -> bool:
-        """Send the cycle's COMMAND; a value the DBC refuses is replaced by 0 V, disabled."""
+    def send_command(self, voltage: float, enable: bool, fault_clear: bool = False,
+                     serve: bool = True) -> bool:
+        """Send the cycle's COMMAND; a value the DBC refuses is replaced by 0 V, disabled.
+
+        serve=False leaves an in-process emulator to be served later by the caller (the
+        real-time embedded rig does it in the cycle's idle time).
+        """
         counter = self.sequence if self.sequence >= 0 else 0
         try:
             data = self._encode_cmd(voltage, enable, fault_clear, counter)
@@ -134,7 +139,7 @@ class Conditioner:
         self._cmd_msg.data = data
         ok = self.link.send(self._cmd_msg)
         self.command_sent_at = self.clock()
-        if self.pump is not None:
+        if serve and self.pump is not None:
             self.pump()
         return ok
 

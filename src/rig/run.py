@@ -261,11 +261,14 @@ class Run:
 
             cycle = Cycle(driver, scheduler, self.controller, self.estimator, interlocks,
                           cycles_ring.publish, stop_requested, rig.cycle.feedback_deadline_s,
-                          lockstep_timeout, rig.limits.u_max_v, self.calibration.apply)
+                          lockstep_timeout, rig.limits.u_max_v, self.calibration.apply,
+                          idle=self.embedded.idle if pump is not None else None)
             self.trace = trace = Trace(self.n_cycles + 1)
             rt_report = None
             try:
-                if rig.realtime.enabled:
+                # Lockstep never sleeps: under SCHED_FIFO it would be a busy loop the kernel
+                # throttles, holding a core from everything else (rig compare runs several).
+                if rig.realtime.enabled and not self.lockstep:
                     rt = rig.realtime
                     rt_report = apply_realtime(rt.priority, rt.cpu, rt.lock_memory, rt.freeze_gc)
                     for item in rt_report.refused:
@@ -519,7 +522,10 @@ class Run:
             "safety": {"stop_reason": state["stop_reason"], "trips": interlocks.summary()},
             "warnings": self.warnings,
             "recording": recording,
-            "realtime": self.realtime_report or {"applied": [], "refused": [], "enabled": False},
+            "realtime": self.realtime_report or {
+                "applied": [], "refused": [], "enabled": self.request.rig.realtime.enabled,
+                **({"skipped": "lockstep"} if self.lockstep and self.request.rig.realtime.enabled
+                   else {})},
             "last_command": {"voltage_V": 0.0, "enable": False},
             "run_dir": str(self.out_dir),
             "exit": state["exit"],

@@ -97,10 +97,25 @@ class EmbeddedRig:
             try:
                 return emulator.serve_pending()
             except Exception as exc:  # the node died; the host runs on, and will see it
-                self.failure = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+                self._failed(exc)
         while emulator.bus.recv(0.0) is not None:
             pass  # a dead node reads nothing: keep its queue from growing
         return 0
+
+    def idle(self, next_tick: float) -> None:
+        """The host's idle time after a real-time cycle: the emulator takes the cycle's
+        COMMAND (as a conditioner's firmware would take it from its receive queue) and
+        integrates its plant up to the next tick, so that the next SYNC's FEEDBACK is not held
+        up by either (the emulator's integrate_until says why that is exact)."""
+        self._pump()
+        if self.failure is None:
+            try:
+                self.emulator.integrate_until(next_tick)
+            except Exception as exc:  # as in _pump: a dead node, not the host's exception
+                self._failed(exc)
+
+    def _failed(self, exc: Exception) -> None:
+        self.failure = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
 
     def on_enable(self) -> None:
         """Apply the experiment's load disturbance from the moment the loop is enabled."""

@@ -34,22 +34,31 @@ TERMINAL = (40, 120)  # rows, columns
 
 
 def bare_loop(seconds: float) -> dict[str, Any]:
-    """The Scheduler of the embedded rig's profile, pacing a cycle that does nothing."""
+    """The Scheduler of the embedded rig's profile, pacing a cycle that does nothing, with the
+    profile's real-time set-up (as `rig run` applies it) so the two differ only in the work."""
     from rig.config import load_rig
-    from rig.scheduler import Scheduler
+    from rig.scheduler import Scheduler, apply_realtime, restore_realtime
 
-    c = load_rig(None).cycle
+    rig = load_rig(None)
+    c, rt = rig.cycle, rig.realtime
     sch = Scheduler(c.period_s, c.spin_s, c.policy, c.max_consecutive_misses,
                     c.max_misses_per_s, False)
     n = round(seconds / c.period_s)
     stop = None
-    sch.start()
-    while sch.cycle < n:
-        lateness = sch.wait()
-        stop = sch.finish(lateness, -1.0, 0.0, 0.0)
-        if stop is not None:
-            break
-    return {"timing": sch.monitor.summary(), "cycles": sch.monitor.cycles, "stop": stop}
+    report = apply_realtime(rt.priority, rt.cpu, rt.lock_memory, rt.freeze_gc) \
+        if rt.enabled else None
+    try:
+        sch.start()
+        while sch.cycle < n:
+            lateness = sch.wait()
+            stop = sch.finish(lateness, -1.0, 0.0, 0.0)
+            if stop is not None:
+                break
+    finally:
+        if report is not None:
+            restore_realtime(report)
+    return {"timing": sch.monitor.summary(), "cycles": sch.monitor.cycles, "stop": stop,
+            "realtime": report.as_dict() if report is not None else None}
 
 
 def _run_bare(seconds: float) -> dict[str, Any]:
@@ -59,7 +68,8 @@ def _run_bare(seconds: float) -> dict[str, Any]:
     out = subprocess.run([sys.executable, "-c", code, str(TOOLS), repr(seconds)],
                          capture_output=True, text=True, timeout=seconds * 3 + 60, check=True)
     doc = json.loads(out.stdout.strip().splitlines()[-1])
-    return {"cycles": doc["cycles"], "stop": doc["stop"], **_figures(doc["timing"])}
+    return {"cycles": doc["cycles"], "stop": doc["stop"], "realtime": doc["realtime"],
+            **_figures(doc["timing"])}
 
 
 def _figures(timing: dict[str, Any]) -> dict[str, Any]:
@@ -110,6 +120,7 @@ def _run_rig(seconds: float, out_dir: Path, extra: tuple[str, ...] = ()) -> dict
     recording = summary.get("recording") or {}
     return {
         "cycles": summary["cycles"], "exit": summary["exit"], "returncode": code,
+        "realtime": summary.get("realtime"),
         **_figures(summary["timing"]),
         "dashboard_bytes": len(drawn),
         "dashboard_rendered": b"\x1b[" in drawn and len(drawn) > 1000,

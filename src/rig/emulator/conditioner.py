@@ -292,8 +292,8 @@ class Emulator:
             process(msg)
             n += 1
             msg = recv(0.0)
-        if not self.lockstep:
-            self._tick()
+        if n == 0 and not self.lockstep:
+            self._tick()  # (each frame processed did the same on its arrival)
         return n
 
     def catch_up(self) -> None:
@@ -301,6 +301,20 @@ class Emulator:
         frames up to now with no frame to process (a node whose host has gone quiet)."""
         if not self.lockstep:
             self._tick()
+
+    def integrate_until(self, t: float) -> None:
+        """Real time, served cooperatively: integrate the plant ahead of the clock, up to `t`
+        (this emulator's clock, e.g. the host's next tick), with the D/A held.
+
+        Exact as long as no frame arrives before `t`, and in the embedded rig none does: the
+        host sends nothing until its next SYNC. Scheduled faults, load steps and the watchdog
+        deadline split the integration at their own instants whatever the clock says. The
+        embedded rig calls it in the host's idle time, after the cycle: the next SYNC then
+        costs a sample instead of a millisecond of integration inside the part of the cycle
+        that must finish before its deadline.
+        """
+        if not self.lockstep:
+            self._advance_to(t - self._t0)
 
     def run(self, stop_event: threading.Event | None = None) -> None:
         """Serve the bus until stop_event is set, blocking in bus.recv(timeout) (never polling).
@@ -345,7 +359,11 @@ class Emulator:
     def _process(self, msg: can.Message) -> None:
         self.rx_frames += 1
         if not self.lockstep:
-            self._advance_to(self._clock() - self._t0)
+            # A SYNC samples the plant as of its last whole step, at most dt before the frame
+            # came (an A/D's sampling instant is no finer): a SYNC a few µs after the plant
+            # was brought to the host's tick then costs no integration. Every other frame acts
+            # on the plant at its exact arrival, so that no command takes effect early.
+            self._catch_up(whole_steps=msg.arbitration_id == self._id_sync)
             self._flush_deferred()
         if self._next_fault_time <= self.plant.time + _EPS:  # e.g. at_s = 0, before any advance
             self._update_faults(self.plant.time)
@@ -625,9 +643,21 @@ class Emulator:
 
     def _tick(self) -> None:
         """Real time: bring the plant to now and send what is due (deferred, periodic)."""
-        self._advance_to(self._clock() - self._t0)
+        self._catch_up(whole_steps=False)
         self._flush_deferred()
         self._periodic()
+
+    def _catch_up(self, whole_steps: bool) -> None:
+        """Real time: integrate the plant to now, or to its last whole integration step
+        before now (it then lags the clock by less than one step, dt)."""
+        plant = self.plant
+        target = self._clock() - self._t0
+        if whole_steps:
+            steps = math.floor((target - plant.time) / plant.dt)
+            if steps <= 0:
+                return
+            target = plant.time + steps * plant.dt
+        self._advance_to(target)
 
     def _recv_timeout(self) -> float:
         if self.lockstep:
