@@ -370,3 +370,28 @@ def test_pid_alive_sees_a_killed_child_before_it_is_reaped():
     assert not pid_alive(p.pid)
     p.join(60)
     assert not pid_alive(p.pid)
+
+
+def _rss_shmem() -> int:
+    with open("/proc/self/status") as status:
+        for line in status:
+            if line.startswith("RssShmem:"):
+                return int(line.split()[1]) * 1024
+    pytest.skip("no RssShmem in /proc/self/status")
+
+
+def test_a_new_ring_is_in_memory_before_the_first_publish():
+    # The cycle's first lap through a ring must not page-fault: its pages are written at
+    # creation, so publishing a lap of records maps nothing new.
+    before = _rss_shmem()
+    ring = Ring.create(FRAME_DTYPE, 1 << 17)
+    try:
+        size = ring.capacity * ring.record_size
+        created = _rss_shmem()
+        assert created - before >= size
+        for i in range(ring.capacity):
+            ring.publish(float(i), 0x11, 8, True, False, bytes(8))
+        assert _rss_shmem() == created
+    finally:
+        ring.close()
+        ring.unlink()

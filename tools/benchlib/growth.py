@@ -2,8 +2,8 @@
 
 Runs short, long, short; the long run's per-cycle time is compared with the median of the
 short ones. Memory is read from /proc/self/status after the stack is built (the Trace and the
-rings are allocated then) and after the cycles: anonymous memory must not grow with the run's
-length, and shared memory only by the rings' pages touched in their first lap.
+rings are allocated then, every page of the rings written once) and after the cycles: neither
+anonymous nor shared memory may grow with the run.
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ def run(short_s: float, long_s: float) -> dict[str, Any]:
             budget("per-cycle time long/short", ratio, BUDGET_RATIO, "<=", "×"),
             budget("anonymous memory growth (long run)", anon_excess / 2**20,
                    ANON_SLACK_BYTES / 2**20, "<=", "MiB"),
-            budget("shared memory growth beyond the rings", (long["shmem_growth"]
-                   - long["ring_bytes"]) / 2**20, 0.0, "<=", "MiB"),
+            budget("shared memory growth (long run)", long["shmem_growth"] / 2**20, 0.0,
+                   "<=", "MiB"),
         ],
     }
