@@ -7,6 +7,10 @@ from typing import Any
 from rich.table import Table
 
 
+def _misses_per_run(r: dict[str, Any], kinds: tuple[str, str]) -> str:
+    """Each run's deadline-miss count: at a few per run, the medians alone hide how few."""
+    return "; ".join(f"{kind} {[x['misses'] for x in r[kind + '_runs']]}" for kind in kinds)
+
 def _f(value: Any, digits: int = 1) -> str:
     if value is None:
         return "—"
@@ -61,8 +65,10 @@ def part_table(name: str, r: dict[str, Any]) -> Table:
                       _f(r["ratios"][key], 2))
         exits = "; ".join(f"{x['cycles']} cycles, {x['exit']}" for x in r["rig_runs"])
         drawn = ", ".join(str(x["dashboard_bytes"]) for x in r["rig_runs"])
-        t.caption = (f"p99 rig − bare (median of pairs) {r['p99_delta_us']:.1f} µs; dashboard "
-                     f"rendered: {r['dashboard_rendered']} ({drawn} bytes); rig run: {exits}")
+        misses = _misses_per_run(r, ("rig", "bare"))
+        t.caption = (f"p99 rig − bare (median of pairs) {r['p99_delta_us']:.1f} µs; misses per "
+                     f"run: {misses}; dashboard rendered: {r['dashboard_rendered']} ({drawn} "
+                     f"bytes); rig run: {exits}")
         return t
     if name == "helpers":
         t = _table(f"helpers: {r['pairs']} alternated pairs × {r['seconds']:g} s",
@@ -74,7 +80,9 @@ def part_table(name: str, r: dict[str, Any]) -> Table:
             digits = 5 if key == "miss_fraction" else 1
             t.add_row(label, _f(r["on"][key], digits), _f(r["off"][key], digits),
                       _f(r["ratios"][key], 2))
-        t.caption = f"p99 on − off (median of pairs) {r['p99_delta_us']:.1f} µs"
+        misses = _misses_per_run(r, ("on", "off"))
+        t.caption = (f"p99 on − off (median of pairs) {r['p99_delta_us']:.1f} µs; misses per "
+                     f"run: {misses}")
         return t
     if name == "lockstep":
         t = _table(f"lockstep: median of {r['rounds']} alternated rounds × {r['seconds']:g} s",
