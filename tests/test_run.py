@@ -149,7 +149,7 @@ def test_embedded_real_time_rig_takes_the_command_in_the_idle_time(channel):
         emulator = embedded.emulator
         driver.send_sync()
         assert driver.wait_feedback(time.monotonic() + 0.5)
-        driver.send_command(0.5, True, False, False)
+        driver.send_command(0.5, True, serve=False)
         assert emulator.commands == 0  # sent, not yet taken
         before = emulator.time
         embedded.idle(time.monotonic() + 0.05)  # the next tick, far enough for a slow machine

@@ -169,7 +169,7 @@ class Cycle:
                 u = 0.0
                 flags |= INTERLOCK
                 stop_reason = reason or "stop requested"
-            drv.send_command(u, stop_reason is None, False, idle is None)
+            drv.send_command(u, stop_reason is None, serve=idle is None)
             t_cmd = drv.command_sent_at
             cmd_offset = t_cmd - tick
             if cmd_offset > command_deadline and lockstep_timeout is None:
