@@ -35,7 +35,7 @@ import can
 import pytest
 
 from rig.config import load_rig
-from rig.protocol import Protocol, load_protocol
+from rig.protocol import COUNTER_MODULO, Protocol, load_protocol
 
 CHANNEL = "vcan0"  # the channel of this folder's conftest (vcan_channel)
 WAIT_S = 120.0  # bound for a process to start or to take one step under TCG; never asserted
@@ -427,7 +427,7 @@ def realtime_kill(work: Path) -> Outcome:
                 decoded(listener.frames[tripped]) if tripped is not None else None)
             # FEEDBACK only answers a SYNC: send one, as a host would, and read the bits.
             feedbacks = [m for m in listener.frames if m.arbitration_id == p.feedback.frame_id]
-            counter = (int(decoded(feedbacks[-1])["Counter"]) + 1) % 256
+            counter = (int(decoded(feedbacks[-1])["Counter"]) + 1) % COUNTER_MODULO
             start = len(listener.frames)
             listener.send(can.Message(arbitration_id=p.sync.frame_id, is_extended_id=False,
                                       data=p.sync.encode(counter)))
