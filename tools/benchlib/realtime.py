@@ -131,39 +131,53 @@ def _run_rig(seconds: float, out_dir: Path, extra: tuple[str, ...] = ()) -> dict
     }
 
 
+KEYS = ("miss_fraction", "lateness_p50_us", "lateness_p99_us", "lateness_p999_us")
+
+
+def _alternate(pairs: int, kinds: tuple[str, str], one) -> dict[str, list[dict[str, Any]]]:
+    """`pairs` rounds of the two kinds, alternated (A B, B A, ...); `one(kind, i)` runs one."""
+    runs: dict[str, list[dict[str, Any]]] = {kind: [] for kind in kinds}
+    for i in range(pairs):
+        for kind in kinds if i % 2 == 0 else kinds[::-1]:
+            runs[kind].append(one(kind, i))
+    return runs
+
+
+def _compare(runs: dict[str, list[dict[str, Any]]], miss_name: str,
+             p99_name: str) -> dict[str, Any]:
+    """Each kind's runs and medians, A's ratios to B, the pairs' p99 difference and the two
+    budgets (A and B in the order of `runs`)."""
+    a, b = runs
+    med = {kind: {k: median([r[k] for r in runs[kind]]) for k in KEYS} for kind in (a, b)}
+    ratios = {k: ratio(med[a][k], med[b][k]) for k in KEYS}
+    miss_value = ratios["miss_fraction"]
+    if med[b]["miss_fraction"] == 0:  # no misses to compare with: only none is as good
+        miss_value = 0.0 if med[a]["miss_fraction"] == 0 else math.inf
+    p99_delta = median([x["lateness_p99_us"] - y["lateness_p99_us"]
+                        for x, y in zip(runs[a], runs[b], strict=True)])
+    return {
+        f"{a}_runs": runs[a],
+        f"{b}_runs": runs[b],
+        a: med[a],
+        b: med[b],
+        "ratios": ratios,
+        "p99_delta_us": p99_delta,
+        "budgets": [
+            budget(miss_name, miss_value, BUDGET_MISS_RATIO, "<=", "×"),
+            budget(p99_name, p99_delta, BUDGET_P99_DELTA_US, "<=", "µs"),
+        ],
+    }
+
+
 def run(seconds: float, pairs: int) -> dict[str, Any]:
-    rig_runs, bare_runs = [], []
     with tempfile.TemporaryDirectory(prefix="rig-bench-rt-") as tmp:
-        for i in range(pairs):
-            order = ("rig", "bare") if i % 2 == 0 else ("bare", "rig")
-            for kind in order:
-                if kind == "rig":
-                    rig_runs.append(_run_rig(seconds, Path(tmp) / f"run-{i}"))
-                else:
-                    bare_runs.append(_run_bare(seconds))
-    keys = ("miss_fraction", "lateness_p50_us", "lateness_p99_us", "lateness_p999_us")
-    rig_med = {k: median([r[k] for r in rig_runs]) for k in keys}
-    bare_med = {k: median([r[k] for r in bare_runs]) for k in keys}
-    ratios = {k: ratio(rig_med[k], bare_med[k]) for k in keys}
-    p99_delta = median([a["lateness_p99_us"] - b["lateness_p99_us"]
-                        for a, b in zip(rig_runs, bare_runs, strict=True)])
-    miss_ok_value = ratios["miss_fraction"]
-    if bare_med["miss_fraction"] == 0:  # no misses to compare with: only none is as good
-        miss_ok_value = 0.0 if rig_med["miss_fraction"] == 0 else math.inf
+        runs = _alternate(pairs, ("rig", "bare"), lambda kind, i: (
+            _run_rig(seconds, Path(tmp) / f"run-{i}") if kind == "rig" else _run_bare(seconds)))
     return {
         "seconds": seconds,
         "pairs": pairs,
-        "rig_runs": rig_runs,
-        "bare_runs": bare_runs,
-        "rig": rig_med,
-        "bare": bare_med,
-        "ratios": ratios,
-        "p99_delta_us": p99_delta,
-        "dashboard_rendered": all(r["dashboard_rendered"] for r in rig_runs),
-        "budgets": [
-            budget("miss fraction rig/bare", miss_ok_value, BUDGET_MISS_RATIO, "<=", "×"),
-            budget("lateness p99 rig − bare", p99_delta, BUDGET_P99_DELTA_US, "<=", "µs"),
-        ],
+        **_compare(runs, "miss fraction rig/bare", "lateness p99 rig − bare"),
+        "dashboard_rendered": all(r["dashboard_rendered"] for r in runs["rig"]),
     }
 
 
@@ -174,39 +188,14 @@ def run_helpers(seconds: float, pairs: int) -> dict[str, Any]:
     """The same `rig run` with the dashboard and recorder on and off, alternated.
 
     The cycle's process is the same in both; only the two reader processes differ. If they
-    disturbed the cycle (they must not: they read shared memory and never lock), it would show
-    here as more misses or a longer tail with them on.
+    disturbed the cycle (they read shared memory and never lock, but they share the CPUs), it
+    would show here as more misses or a longer tail with them on.
     """
-    on_runs, off_runs = [], []
     with tempfile.TemporaryDirectory(prefix="rig-bench-helpers-") as tmp:
-        for i in range(pairs):
-            order = ("on", "off") if i % 2 == 0 else ("off", "on")
-            for kind in order:
-                out = Path(tmp) / f"{kind}-{i}"
-                if kind == "on":
-                    on_runs.append(_run_rig(seconds, out))
-                else:
-                    off_runs.append(_run_rig(seconds, out, HELPERS_OFF))
-    keys = ("miss_fraction", "lateness_p50_us", "lateness_p99_us", "lateness_p999_us")
-    on_med = {k: median([r[k] for r in on_runs]) for k in keys}
-    off_med = {k: median([r[k] for r in off_runs]) for k in keys}
-    ratios = {k: ratio(on_med[k], off_med[k]) for k in keys}
-    miss_value = ratios["miss_fraction"]
-    if off_med["miss_fraction"] == 0:
-        miss_value = 0.0 if on_med["miss_fraction"] == 0 else math.inf
-    p99_delta = median([a["lateness_p99_us"] - b["lateness_p99_us"]
-                        for a, b in zip(on_runs, off_runs, strict=True)])
+        runs = _alternate(pairs, ("on", "off"), lambda kind, i: _run_rig(
+            seconds, Path(tmp) / f"{kind}-{i}", () if kind == "on" else HELPERS_OFF))
     return {
         "seconds": seconds,
         "pairs": pairs,
-        "on_runs": on_runs,
-        "off_runs": off_runs,
-        "on": on_med,
-        "off": off_med,
-        "ratios": ratios,
-        "p99_delta_us": p99_delta,
-        "budgets": [
-            budget("miss fraction helpers on/off", miss_value, BUDGET_MISS_RATIO, "<=", "×"),
-            budget("lateness p99 on − off", p99_delta, BUDGET_P99_DELTA_US, "<=", "µs"),
-        ],
+        **_compare(runs, "miss fraction helpers on/off", "lateness p99 on − off"),
     }

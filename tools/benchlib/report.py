@@ -11,6 +11,20 @@ def _misses_per_run(r: dict[str, Any], kinds: tuple[str, str]) -> str:
     """Each run's deadline-miss count: at a few per run, the medians alone hide how few."""
     return "; ".join(f"{kind} {[x['misses'] for x in r[kind + '_runs']]}" for kind in kinds)
 
+
+def _paired_table(title: str, r: dict[str, Any], kinds: tuple[str, str],
+                  headers: tuple[str, str]) -> Table:
+    """The medians of two alternated kinds of real-time run and their ratios."""
+    t = _table(title, ("", *headers, "ratio"))
+    for key, label in (("miss_fraction", "deadline-miss fraction"),
+                       ("lateness_p50_us", "lateness p50 µs"),
+                       ("lateness_p99_us", "lateness p99 µs"),
+                       ("lateness_p999_us", "lateness p99.9 µs")):
+        digits = 5 if key == "miss_fraction" else 1
+        t.add_row(label, *(_f(r[kind][key], digits) for kind in kinds),
+                  _f(r["ratios"][key], 2))
+    return t
+
 def _f(value: Any, digits: int = 1) -> str:
     if value is None:
         return "—"
@@ -54,15 +68,8 @@ def part_table(name: str, r: dict[str, Any]) -> Table:
                      "most of it in 'loop (other)'")
         return t
     if name == "realtime":
-        t = _table(f"realtime: {r['pairs']} alternated pairs × {r['seconds']:g} s",
-                   ("", "rig run", "bare loop", "ratio"))
-        for key, label in (("miss_fraction", "deadline-miss fraction"),
-                           ("lateness_p50_us", "lateness p50 µs"),
-                           ("lateness_p99_us", "lateness p99 µs"),
-                           ("lateness_p999_us", "lateness p99.9 µs")):
-            digits = 5 if key == "miss_fraction" else 1
-            t.add_row(label, _f(r["rig"][key], digits), _f(r["bare"][key], digits),
-                      _f(r["ratios"][key], 2))
+        t = _paired_table(f"realtime: {r['pairs']} alternated pairs × {r['seconds']:g} s", r,
+                          ("rig", "bare"), ("rig run", "bare loop"))
         exits = "; ".join(f"{x['cycles']} cycles, {x['exit']}" for x in r["rig_runs"])
         drawn = ", ".join(str(x["dashboard_bytes"]) for x in r["rig_runs"])
         misses = _misses_per_run(r, ("rig", "bare"))
@@ -71,15 +78,8 @@ def part_table(name: str, r: dict[str, Any]) -> Table:
                      f"bytes); rig run: {exits}")
         return t
     if name == "helpers":
-        t = _table(f"helpers: {r['pairs']} alternated pairs × {r['seconds']:g} s",
-                   ("", "dashboard + recorder on", "off", "ratio"))
-        for key, label in (("miss_fraction", "deadline-miss fraction"),
-                           ("lateness_p50_us", "lateness p50 µs"),
-                           ("lateness_p99_us", "lateness p99 µs"),
-                           ("lateness_p999_us", "lateness p99.9 µs")):
-            digits = 5 if key == "miss_fraction" else 1
-            t.add_row(label, _f(r["on"][key], digits), _f(r["off"][key], digits),
-                      _f(r["ratios"][key], 2))
+        t = _paired_table(f"helpers: {r['pairs']} alternated pairs × {r['seconds']:g} s", r,
+                          ("on", "off"), ("dashboard + recorder on", "off"))
         misses = _misses_per_run(r, ("on", "off"))
         t.caption = (f"p99 on − off (median of pairs) {r['p99_delta_us']:.1f} µs; misses per "
                      f"run: {misses}")
