@@ -173,9 +173,7 @@ def _one(kind: str, seconds: float) -> dict[str, Any]:
             _retime(stack.reference, {"sample": (STAGES.index("reference"), -1)}, meter)
         meter.reset()
         gc.collect()
-        t0 = time.perf_counter()
-        result = stack.run_cycles()
-        wall = time.perf_counter() - t0
+        result, wall = stack.run_cycles()
     finally:
         stack.close()
     if result.stop_reason is not None:

@@ -9,7 +9,6 @@ anonymous nor shared memory may grow with the run.
 from __future__ import annotations
 
 import gc
-import time
 from typing import Any
 
 from benchlib.stack import build
@@ -24,9 +23,7 @@ def _one(seconds: float) -> dict[str, Any]:
     try:
         gc.collect()
         before = vm_status()
-        t0 = time.perf_counter()
-        result = stack.run_cycles()
-        wall = time.perf_counter() - t0
+        result, wall = stack.run_cycles()
         gc.collect()
         after = vm_status()
         rings = (stack.cycles_ring.capacity * stack.cycles_ring.record_size

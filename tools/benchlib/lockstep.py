@@ -8,7 +8,6 @@ COMMAND on a virtual bus, with a minimal host). Rounds alternate the two.
 from __future__ import annotations
 
 import gc
-import time
 from typing import Any
 
 from bench_emulator import bench_emulator
@@ -25,9 +24,7 @@ def full_stack_us(seconds: float) -> float:
     stack = build(seconds)
     try:
         gc.collect()
-        t0 = time.perf_counter()
-        result = stack.run_cycles()
-        wall = time.perf_counter() - t0
+        result, wall = stack.run_cycles()
     finally:
         stack.close()
     if result.stop_reason is not None or result.cycles == 0:

@@ -10,6 +10,7 @@ cycle (recorder and dashboard processes, summary) is left out: it is not in the 
 from __future__ import annotations
 
 import tempfile
+import time
 from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass
@@ -40,10 +41,12 @@ class Stack:
     n_cycles: int
     stack: ExitStack
 
-    def run_cycles(self) -> CycleResult:
-        """The enabled cycles: the only thing the benchmarks time."""
-        return self.cycle.run(self.reference, self.scheduler.cycle, self.n_cycles, self.trace,
-                              self.command_deadline)
+    def run_cycles(self) -> tuple[CycleResult, float]:
+        """The enabled cycles, the only thing the benchmarks time, and their wall time [s]."""
+        t0 = time.perf_counter()
+        result = self.cycle.run(self.reference, self.scheduler.cycle, self.n_cycles,
+                                self.trace, self.command_deadline)
+        return result, time.perf_counter() - t0
 
     def close(self) -> None:
         self.driver.safe_stop()
