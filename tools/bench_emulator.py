@@ -6,7 +6,8 @@ value, then the rest with the new one), the whole emulator step as the host driv
 (serve_pending after SYNC and after COMMAND on a python-can virtual bus: receive, decode,
 plant, sensors with noise, encode, send FEEDBACK and the slow frames), and the whole lockstep
 loop including a minimal host (send SYNC, drain FEEDBACK, send COMMAND). Each figure is the
-median of several repeats, because the machine is shared and noisy (DESIGN.md "Measured").
+median of several repeats, because the machine is shared and noisy (docs/architecture.md,
+"Measured on these machines").
 
     python tools/bench_emulator.py [--cycles 3000] [--repeats 5]
 """

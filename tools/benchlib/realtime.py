@@ -6,7 +6,8 @@ and stdout are terminals); the bytes it drew are counted. B: a process that runs
 Scheduler with the same settings and does nothing in the cycle. They alternate (A B, B A, ...),
 each for the same number of seconds, and both report the Scheduler's own DeadlineMonitor
 figures, so the comparison is like for like. The machine's tail moves 10-100x between runs
-(DESIGN.md "Measured"), which is why only alternated pairs are compared.
+(docs/architecture.md, "Measured on these machines"), which is why only alternated pairs are
+compared.
 """
 
 from __future__ import annotations
