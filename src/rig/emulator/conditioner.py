@@ -37,11 +37,11 @@ Behaviour (the DBC comments are the specification):
   counter (see `_config`). FIRMWARE_VERSION reads as major·256 + minor.
 
 Timing (docs/architecture.md, "The three ways to pace a run"): in lockstep the plant is at
-exactly k·T when SYNC k
-arrives (k counted from the first SYNC); the COMMAND of the cycle advances the plant by
-dead_time_s with the old D/A value, applies the new one and advances to (k+1)·T; a cycle
-without a command is completed with the held value by the next SYNC. In real time the plant
-follows time.monotonic (or the `clock` given) across every bus event and receive timeout.
+exactly k·T when SYNC k arrives (k counted from the first SYNC); the COMMAND of the cycle
+advances the plant by dead_time_s with the old D/A value, applies the new one and advances to
+(k+1)·T; a cycle without a command is completed with the held value by the next SYNC. In real
+time the plant follows time.monotonic (or the `clock` given) across every bus event and receive
+timeout.
 """
 
 from __future__ import annotations
