@@ -172,8 +172,12 @@ def build_parser() -> argparse.ArgumentParser:
     compare.set_defaults(func=_cmd_compare)
 
     from rig.bench import register as register_bench
+    from rig.export import register as register_export
+    from rig.runs import register as register_runs
 
     register_bench(sub)
+    register_export(sub)
+    register_runs(sub)
     return parser
 
 

@@ -159,3 +159,42 @@ def make_cycle_records(rows: Iterable[Mapping[str, float]]) -> np.ndarray:
         for row in rows
     ]
     return np.array(values, dtype=CYCLE_DTYPE)
+
+
+#: Unit and description of every cycle field, for files read by other tools (MDF4, CSV).
+CYCLE_UNITS: dict[str, tuple[str, str]] = {
+    "seq": ("", "cycle counter k"),
+    "t": ("s", "time since the run's start, t_k - t_0"),
+    "xd": ("m", "reference position"),
+    "xd1": ("m/s", "reference velocity"),
+    "y": ("m", "measured position (calibrated)"),
+    "x1": ("m", "estimated position"),
+    "x2": ("m/s", "estimated velocity"),
+    "x3": ("m/s^2", "estimated acceleration"),
+    "pA": ("Pa", "chamber A pressure"),
+    "pB": ("Pa", "chamber B pressure"),
+    "PL": ("Pa", "load pressure pA - pB"),
+    "u": ("V", "valve voltage applied, after saturation"),
+    "u_raw": ("V", "controller output before saturation"),
+    "sat": ("", "1 when the valve voltage was clipped"),
+    "sigma": ("", "sliding variable"),
+    "F_hat": ("m/s^3", "ABSMC's estimate of the lumped uncertainty F"),
+    "f_load": ("N", "load force (load cell or emulator), NaN when unknown"),
+    "lateness": ("s", "wake-up lateness after t_k"),
+    "fb_latency": ("s", "SYNC sent to FEEDBACK received"),
+    "compute": ("s", "estimate, control and encode time"),
+    "cmd_offset": ("s", "COMMAND sent, relative to t_k"),
+    "flags": ("", "CycleFlag bits: 1 feedback missing, 2 deadline miss, 4 CRC error, "
+                  "8 counter error, 16 saturated, 32 interlock"),
+    "cond_state": ("", "conditioner state: 0 BOOT, 1 DISABLED, 2 ENABLED, 3 FAULT"),
+    "cond_fault": ("", "conditioner fault code (DBC value table)"),
+    "tx_frames": ("", "frames sent since the run's start"),
+    "rx_frames": ("", "frames received since the run's start"),
+    "crc_errors": ("", "CRC errors since the run's start"),
+    "counter_errors": ("", "rolling-counter errors since the run's start"),
+    "error_frames": ("", "CAN error frames since the run's start"),
+    "deadline_misses": ("", "deadline misses since the run's start"),
+    "longest_miss_streak": ("", "longest run of consecutive deadline misses"),
+    "feedback_missing": ("", "cycles without valid feedback since the run's start"),
+    "trips": ("", "interlock trips since the run's start"),
+}
