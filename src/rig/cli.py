@@ -35,10 +35,11 @@ def _positive(text: str) -> float:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from rig.config import load_experiment, load_rig
+    from rig.experiments import resolve_experiment
     from rig.run import RunRequest, run_experiment
 
     rig = load_rig(args.rig)
-    experiment = load_experiment(args.experiment)
+    experiment = load_experiment(resolve_experiment(args.experiment))
     interactive = sys.stdout.isatty() and sys.stdin.isatty()
     request = RunRequest(
         rig=rig, experiment=experiment, lockstep=True if args.lockstep else None,
@@ -129,7 +130,9 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser(
         "run", help="run an experiment (default: the paper's sine, ABSMC, simulated rig)"
     )
-    run.add_argument("experiment", nargs="?", help="experiment TOML (default: the paper's sine)")
+    run.add_argument("experiment", nargs="?",
+                     help="experiment TOML, or the name of a shipped one such as sine or step "
+                          "(default: sine)")
     run.add_argument("--rig", help="rig profile TOML (default: the embedded simulated rig)")
     run.add_argument("--controller", choices=("absmc", "smc", "pid"))
     run.add_argument("--duration", type=_positive, help="seconds (overrides the experiment)")

@@ -1,0 +1,54 @@
+"""What `rig run EXPERIMENT` finds: the shipped experiments by name, the default sine."""
+
+from __future__ import annotations
+
+import pathlib
+
+import pytest
+
+from rig.cli import main
+from rig.config import load_experiment
+from rig.errors import ConfigError
+from rig.experiments import resolve_experiment, shipped_experiments
+
+HIL = pathlib.Path(__file__).resolve().parents[1] / "hil" / "experiments"
+
+
+def test_the_clone_and_the_package_ship_the_same_experiments():
+    assert shipped_experiments() == sorted(p.stem for p in HIL.glob("*.toml"))
+    assert {"sine", "step", "el-centro"} <= set(shipped_experiments())
+
+
+def test_no_argument_is_exactly_the_shipped_sine():
+    default = load_experiment(resolve_experiment(None))
+    shipped = load_experiment(HIL / "sine.toml")
+    for field in ("name", "duration_s", "controller", "gain_set", "gains", "trajectory",
+                  "observer", "observer_bandwidth_hz", "metrics_start_s", "disturbance"):
+        assert getattr(default, field) == getattr(shipped, field), field
+    assert default.metrics_start_s > 0  # scored after the ramp, as the file says
+
+
+@pytest.mark.parametrize("name", ["step", "el-centro", "quasi-sine-1hz"])
+def test_a_bare_name_finds_the_shipped_experiment(name, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # from anywhere, not only a clone's root
+    assert resolve_experiment(name).read_bytes() == (HIL / f"{name}.toml").read_bytes()
+
+
+def test_a_file_in_the_working_directory_wins_over_a_shipped_name(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "step").write_text('name = "mine"\n')
+    assert resolve_experiment("step") == pathlib.Path("step")
+
+
+@pytest.mark.parametrize("argument, reason", [("sinx", "not a shipped experiment"),
+                                              ("nope/sine.toml", "no such file")])
+def test_an_unknown_experiment_names_the_shipped_ones(argument, reason):
+    with pytest.raises(ConfigError, match=reason) as info:
+        resolve_experiment(argument)
+    assert "hil/experiments" in str(info.value) and "sine, sine-disturbance" in str(info.value)
+
+
+def test_rig_run_with_an_unknown_name_is_one_line_and_exit_2(capsys):
+    assert main(["run", "sinx", "--lockstep", "--no-dashboard"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("rig: error: sinx:")
