@@ -32,6 +32,7 @@ def test_offsets_are_written_with_a_backup_and_shift_what_the_run_sees(channel, 
     rig = cal_rig(channel, tmp_path)
     path = tmp_path / "cal.toml"
     assert rig.calibration_file == path
+    save_calibration(path, Calibration(0.0, 0.0, 0.0))  # a named file must exist to run
     before = first_cycles(rig, tmp_path / "before")
     assert np.mean(before["y"]) == pytest.approx(Y0, abs=2e-5)  # uncalibrated: raw 5 mm
     save_calibration(path, Calibration(0.0, 123.0, 456.0))

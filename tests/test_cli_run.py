@@ -27,7 +27,7 @@ max_misses_per_s = 1000
 [limits]
 # The test asserts the SIGINT path: a loaded shared machine must not stop the run first.
 feedback_missing_max = 100000
-tracking_error_max_m = 1.0
+tracking_error_max_m = 0.25  # the whole stroke
 [emulator]
 plant = "bench"
 watchdog_s = 5.0
@@ -57,7 +57,8 @@ def rig_file(tmp_path, channel) -> Path:
          "amplitde_m"),
         ('name = "x"\nduration_s = -1\n', "duration_s"),
         ('name = "x"\n[controller]\nname = "lqr"\n', "controller.name"),
-        ('name = "x"\n[controller]\nname = "absmc"\n[controller.gains]\nfoo = 1.0\n', "foo"),
+        ('name = "x"\n[trajectory]\nkind = "sine"\n[controller]\nname = "absmc"\n'
+         '[controller.gains]\nfoo = 1.0\n', "foo"),
         ('name = "x"\nduration_s = [1\n', "malformed TOML"),
         ('name = "x"\nspeed = 3\n', "speed: unknown key"),
     ],

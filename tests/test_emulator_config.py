@@ -51,15 +51,15 @@ def test_a_profile_table_parses_into_the_config():
 
 
 @pytest.mark.parametrize(("table", "message"), [
-    ({"wathcdog_s": 0.1}, "hil/x.toml: [emulator] wathcdog_s: unknown key"),
-    ({"seed": 1.5}, "hil/x.toml: [emulator] seed: must be an integer"),
-    ({"watchdog_s": "20ms"}, "hil/x.toml: [emulator] watchdog_s: must be a number"),
-    ({"mode": "fast"}, "hil/x.toml: [emulator] mode: must be one of lockstep, realtime"),
-    ({"dead_time_s": 0.002}, "hil/x.toml: [emulator] dead_time_s: must be shorter"),
-    ({"faults": [{"kind": "boom"}]}, "[[emulator.faults]] #1: kind: unknown fault 'boom'"),
+    ({"wathcdog_s": 0.1}, "hil/x.toml: emulator.wathcdog_s: unknown key"),
+    ({"seed": 1.5}, "hil/x.toml: emulator.seed: expected a whole number"),
+    ({"watchdog_s": "20ms"}, "hil/x.toml: emulator.watchdog_s: expected a number in s"),
+    ({"mode": "fast"}, "hil/x.toml: emulator.mode: 'fast' is not one of lockstep, realtime"),
+    ({"dead_time_s": 0.002}, "hil/x.toml: emulator.dead_time_s: must be shorter"),
+    ({"faults": [{"kind": "boom"}]}, "emulator.faults[0]: kind: unknown fault 'boom'"),
     ({"faults": [{"kind": "estop", "count": 2}]}, "estop: count: unknown parameter"),
-    ({"faults": [{"kind": "drop_feedback", "count": 0}]}, "drop_feedback: count: must be >= 1"),
-    ({"faults": [{"kind": "corrupt_crc", "frames": ["SYNC"]}]}, "'SYNC' is not sent by"),
+    ({"faults": [{"kind": "drop_feedback", "count": 0}]}, "drop_feedback: count: 0 is outside"),
+    ({"faults": [{"kind": "corrupt_crc", "frames": ["SYNC"]}]}, "'SYNC' is not one of FEEDBACK"),
     ({"faults": {"kind": "estop"}}, "faults: must be an array of tables"),
 ])
 def test_bad_tables_raise_one_line_naming_source_and_key(table, message):

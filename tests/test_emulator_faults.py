@@ -257,6 +257,6 @@ def test_inject_refuses_unknown_kinds_and_parameters(make_host):
         host.emu.inject("explode")
     with pytest.raises(EmulatorConfigError, match="drop_feedback: colour: unknown parameter"):
         host.emu.inject("drop_feedback", colour=1)
-    with pytest.raises(EmulatorConfigError, match="sensor: unknown sensor"):
+    with pytest.raises(EmulatorConfigError, match="sensor: 'thermometer' is not one of"):
         host.emu.inject("freeze_sensor", sensor="thermometer")
 

@@ -70,14 +70,15 @@ def test_integers_are_accepted_as_numbers(tmp_path):
         ("", "stiffnes = 3.0", "stiffnes", "unknown key"),
         ("Vt", "", "Vt", "missing key"),
         ("name", "", "name", "missing key"),
-        ("beta_e", 'beta_e = "5e8"', "beta_e", "must be a number"),
-        ("Ps", "Ps = true", "Ps", "must be a number"),
+        ("beta_e", 'beta_e = "5e8"', "beta_e", "expected a number"),
+        ("Ps", "Ps = true", "Ps", "expected a number"),
         ("name", "name = 3", "name", "non-empty string"),
-        ("m", "m = 0.0", "m", "must be > 0"),
-        ("A", "A = -3.14e-4", "A", "must be > 0"),
-        ("Ct", "Ct = -1e-12", "Ct", "must be >= 0"),
-        ("rho", "rho = nan", "rho", "must be finite"),
-        ("stroke", "stroke = inf", "stroke", "must be finite"),
+        ("m", "m = 0.0", "m", "is outside (0, 100000] kg"),
+        ("A", "A = -3.14e-4", "A", "is outside (0, 0.1] m²"),
+        ("Ct", "Ct = -1e-12", "Ct", "is outside [0, 1e-06]"),
+        ("rho", "rho = nan", "rho", "must be a finite number"),
+        ("stroke", "stroke = inf", "stroke", "must be a finite number"),
+        ("m", "m = 1e300", "m", "is outside (0, 100000] kg"),
     ],
 )
 def test_bad_file_names_file_and_key(tmp_path, drop, extra, key, reason):
@@ -91,11 +92,11 @@ def test_bad_file_names_file_and_key(tmp_path, drop, extra, key, reason):
 
 
 def test_unreadable_and_malformed_files(tmp_path):
-    with pytest.raises(PlantConfigError, match=r"nowhere\.toml: cannot read"):
+    with pytest.raises(PlantConfigError, match=r"nowhere\.toml: no such file"):
         load_plant(str(tmp_path / "nowhere.toml"))
     broken = tmp_path / "broken.toml"
     broken.write_text("m = = 3\n", encoding="utf-8")
-    with pytest.raises(PlantConfigError, match=r"broken\.toml: invalid TOML") as info:
+    with pytest.raises(PlantConfigError, match=r"broken\.toml: malformed TOML") as info:
         load_plant(str(broken))
     assert "\n" not in str(info.value)
     with pytest.raises(PlantConfigError, match=r"no shipped plant.*paper"):
@@ -103,7 +104,7 @@ def test_unreadable_and_malformed_files(tmp_path):
 
 
 def test_params_built_in_code_are_checked_too():
-    with pytest.raises(PlantConfigError, match=r"plant 'x': Vt: must be > 0"):
+    with pytest.raises(PlantConfigError, match=r"plant 'x': Vt: 0 m³ is outside"):
         dataclasses.replace(load_plant("paper"), name="x", Vt=0.0)
-    with pytest.raises(PlantConfigError, match="delay_s: must be finite"):
+    with pytest.raises(PlantConfigError, match="delay_s: must be a finite number"):
         dataclasses.replace(load_plant("paper"), delay_s=math.inf)

@@ -15,6 +15,8 @@ from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
+from rig.errors import ConfigError
+from rig.schema import number, register, section, text
 from rig.tomlschema import Table, read_toml
 
 
@@ -35,19 +37,58 @@ class Calibration:
 
 
 FIELDS = ("position_offset_m", "pressure_a_offset_pa", "pressure_b_offset_pa")
+# An offset is a sensor mounted a little off its nominal zero: more than this fraction of the
+# channel's span is a wrong file or a transducer that has moved, not a calibration.
+OFFSET_FRACTION = 0.05
+SCHEMA = register("calibration", section(
+    number("position_offset_m", "m", -0.1, 0.1, "position zero offset (5 % of the span)",
+           default=0.0),
+    number("pressure_a_offset_pa", "Pa", -5e6, 5e6, "chamber A zero offset (5 % of the span)",
+           default=0.0),
+    number("pressure_b_offset_pa", "Pa", -5e6, 5e6, "chamber B zero offset (5 % of the span)",
+           default=0.0),
+    text("written", "when `rig calibrate` wrote it", default=""),
+))
+_CHANNEL = {"position_offset_m": "Position", "pressure_a_offset_pa": "PressureA",
+            "pressure_b_offset_pa": "PressureB"}
 
 
-def load_calibration(path: Path | None) -> Calibration:
-    """The calibration file the profile names; none named means zero offsets."""
+def load_calibration(path: Path | None, missing_ok: bool = False) -> Calibration:
+    """The calibration file the profile names; none named means zero offsets.
+
+    A file that is named but absent is an error (a bench run on zero offsets by accident is
+    what a calibration file is there to prevent); only `rig calibrate`, which writes it,
+    passes missing_ok.
+    """
     if path is None:
         return Calibration()
-    if not path.exists():
+    if missing_ok and not path.exists():
         return Calibration(source=f"{path} (not yet written: zero offsets)")
-    t = Table(read_toml(path), str(path))
-    values = {key: t.float(key, 0.0) for key in FIELDS}
-    t.str("written", "")
+    try:
+        data = read_toml(path)
+    except ConfigError as exc:
+        if str(exc).endswith(": no such file"):
+            raise ConfigError(f"{path}: no such file (the rig profile's calibration.file; "
+                              "write it with `rig calibrate`)") from None
+        raise
+    t = Table(data, str(path))
+    values = t.fields(SCHEMA)
+    values.pop("written")
     t.done()
+    _check_spans(values, t)
     return Calibration(**values, source=str(path))
+
+
+def _check_spans(values: dict[str, float], t: Table) -> None:
+    from rig.protocol import load_protocol
+
+    signals = load_protocol().feedback.signals
+    for key, channel in _CHANNEL.items():
+        spec = signals[channel]
+        bound = OFFSET_FRACTION * (float(spec.maximum) - float(spec.minimum))
+        if abs(values[key]) > bound:
+            raise t.error(key, f"{values[key]:g} is more than {OFFSET_FRACTION:.0%} of the "
+                          f"sensor's span (±{bound:g})")
 
 
 def save_calibration(path: Path, calibration: Calibration) -> Path | None:

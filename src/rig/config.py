@@ -8,11 +8,27 @@ validated completely before anything is sent to the bus.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from rig.checks import check_bus_options, check_rig
+from rig.schema import (
+    NAME_MAX,
+    count,
+    flag,
+    integer,
+    limit,
+    name,
+    number,
+    path,
+    positive,
+    register,
+    section,
+    text,
+)
 from rig.tomlschema import Table, read_toml
 
 U_MAX = 24.0
@@ -103,18 +119,72 @@ class RigProfile:
         return self.emulator is not None and self.bus.interface == "virtual"
 
 
+_RIG = register("rig", section(
+    name("name", "the rig's name (part of run folder names)", default=None),
+))
+_BUS = register("rig.bus", section(
+    text("interface", "python-can interface", default=BusSettings.interface),
+    text("channel", "python-can channel", default=BusSettings.channel),
+    integer("bitrate", 10_000, 1_000_000, "bit/s", default=BusSettings.bitrate),
+))
+_CYCLE = register("rig.cycle", section(
+    number("period_s", "s", 1e-4, 0.1, "the host's cycle period", default=1e-3),
+    positive("feedback_deadline_s", "s", 0.1, "FEEDBACK later than this is missing",
+             default=CycleSettings.feedback_deadline_s),
+    positive("command_deadline_s", "s", 0.1, "COMMAND later than this is late",
+             default=CycleSettings.command_deadline_s),
+    text("policy", "overrun policy", default="skip", choices=POLICIES),
+    integer("max_consecutive_misses", 1, 100_000, "misses in a row before a stop", default=20),
+    integer("max_misses_per_s", 1, 100_000, "misses in one second before a stop", default=100),
+    number("spin_s", "s", 0.0, 0.05, "busy-wait before each tick", default=2e-4),
+    positive("lockstep_timeout_s", "s", 60.0, "lockstep wait per SYNC over a bus", default=2.0),
+    number("preroll_s", "s", 0.0, 10.0, "disabled cycles before enabling", default=0.3),
+))
+_REALTIME = register("rig.realtime", section(
+    flag("enabled", "SCHED_FIFO and the rest in real time", default=False),
+    integer("priority", 1, 99, "SCHED_FIFO priority", default=80),
+    integer("cpu", -1, 1023, "CPU to pin to (-1: none)", default=-1),
+    flag("lock_memory", "mlockall", default=False),
+    flag("freeze_gc", "gc.freeze before the cycles", default=True),
+))
+_LIMITS = register("rig.limits", section(
+    limit("position_min_m", "m", -1.0, 1.0, "lower soft limit (inside the plant's stroke)"),
+    limit("position_max_m", "m", -1.0, 1.0, "upper soft limit (inside the plant's stroke)"),
+    limit("pressure_max_pa", "Pa", 0.0, 1e8, "chamber pressure (within the sensor's range)",
+          above=True),
+    limit("tracking_error_max_m", "m", 0.0, 1.0, "|xd − y| (within the stroke)", above=True),
+    count("feedback_missing_max", "periods", 1, 100_000, "periods in a row without FEEDBACK"),
+    limit("saturation_max_s", "s", 0.0, 100.0, "valve held at ±u_max this long", above=True),
+    limit("supply_min_pa", "Pa", 0.0, 1e8, "supply pressure (within the sensor and Ps)"),
+    limit("sensor_frozen_s", "s", 0.0, 60.0, "a channel repeating its exact code", above=True),
+    positive("u_max_v", "V", U_MAX, "valve voltage limit", default=U_MAX),
+))
+_CONDITIONER = register("rig.conditioner", section(
+    integer("protocol_version", 0, 255, "the DBC's ProtocolVersion", default=1),
+    text("firmware_min", "oldest firmware accepted, MAJOR.MINOR", default="1.0"),
+    positive("heartbeat_timeout_s", "s", 10.0, "STATUS older than this is a stop "
+             "(STATUS comes every 100 ms)", default=0.35),
+))
+_MODEL = register("rig.model", section(
+    text("plant", "the host's plant model: 'paper', 'bench' or a TOML path", default="paper"),
+))
+_CALIBRATION = register("rig.calibration", section(
+    path("file", "sensor zero offsets written by `rig calibrate`"),
+))
+# STATUS comes every 100 ms: a heartbeat timeout must wait for more than one of them.
+STATUS_PERIOD_S = 0.1
+# A frozen-sensor limit shorter than this many cycles trips on a still piston's A/D code.
+FROZEN_MIN_CYCLES = 10
+_LIMIT_KEYS = ("position_min_m", "position_max_m", "pressure_max_pa", "tracking_error_max_m",
+               "feedback_missing_max", "saturation_max_s", "supply_min_pa", "sensor_frozen_s")
+
+
 def _limit(t: Table, key: str, default: Limit) -> Limit:
     if not t.has(key):
+        t.raw(key)
         return default
-    value = t.raw(key)
-    if isinstance(value, dict):
-        sub = Table(value, t.source, f"{t.prefix}.{key}")
-        limit = Limit(sub.float("value"), sub.str("action", default.action, ACTIONS))
-        sub.done()
-        return limit
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise t.error(key, f"expected a number or {{value, action}}, got {value!r}")
-    return Limit(float(value), default.action)
+    value, action = t.field(_LIMITS[key])
+    return Limit(float(value), action or default.action)
 
 
 def _relative(base: Path | None, value: str) -> Path:
@@ -122,102 +192,106 @@ def _relative(base: Path | None, value: str) -> Path:
     return p if p.is_absolute() or base is None else (base.parent / p)
 
 
+def _bus(top: Table) -> BusSettings:
+    b = top.table("bus")
+    if b is None:
+        return BusSettings()
+    values = b.fields(_BUS)
+    options = b.raw("options", {})
+    if not isinstance(options, dict):
+        raise b.error("options", "expected a table of python-can keyword arguments")
+    check_bus_options(values["interface"], options, b)
+    b.done()
+    return BusSettings(options=dict(options), **values)
+
+
+def _cycle(top: Table) -> CycleSettings:
+    c = top.table("cycle")
+    if c is None:
+        return CycleSettings()
+    cycle = CycleSettings(**c.fields(_CYCLE))
+    period = cycle.period_s
+    for key in ("feedback_deadline_s", "command_deadline_s"):
+        if getattr(cycle, key) > period:
+            raise c.error(key, f"{getattr(cycle, key):g} s is beyond period_s ({period:g} s)")
+    if cycle.feedback_deadline_s > cycle.command_deadline_s:
+        raise c.error("feedback_deadline_s", "must not be after command_deadline_s")
+    if cycle.spin_s > period / 2:
+        raise c.error("spin_s", f"{cycle.spin_s:g} s is more than half of period_s")
+    c.done()
+    return cycle
+
+
+def _limits(top: Table, period: float) -> LimitSettings:
+    lt = top.table("limits")
+    if lt is None:
+        return LimitSettings()
+    defaults = LimitSettings()
+    limits = LimitSettings(
+        **{key: _limit(lt, key, getattr(defaults, key)) for key in _LIMIT_KEYS},
+        u_max_v=lt.field(_LIMITS["u_max_v"]),
+    )
+    if limits.position_min_m.value >= limits.position_max_m.value:
+        raise lt.error("position_min_m", "must be below position_max_m")
+    if limits.saturation_max_s.value < period:
+        raise lt.error("saturation_max_s", f"{limits.saturation_max_s.value:g} s is shorter "
+                       f"than one period ({period:g} s)")
+    frozen_min = FROZEN_MIN_CYCLES * period
+    if limits.sensor_frozen_s.value < frozen_min:
+        raise lt.error("sensor_frozen_s", f"{limits.sensor_frozen_s.value:g} s is shorter than "
+                       f"{FROZEN_MIN_CYCLES} periods ({frozen_min:g} s)")
+    lt.done()
+    return limits
+
+
+def _conditioner(top: Table) -> ConditionerSettings:
+    cd = top.table("conditioner")
+    if cd is None:
+        return ConditionerSettings()
+    values = cd.fields(_CONDITIONER)
+    fw = values.pop("firmware_min")
+    try:
+        major, minor = (int(x) for x in fw.split("."))
+    except ValueError:
+        raise cd.error("firmware_min", f"expected MAJOR.MINOR, got {fw!r}") from None
+    if not (0 <= major <= 15 and 0 <= minor <= 15):
+        raise cd.error("firmware_min", f"{fw!r}: MAJOR and MINOR are 0..15 (4 bits in STATUS)")
+    if values["heartbeat_timeout_s"] <= STATUS_PERIOD_S:
+        raise cd.error("heartbeat_timeout_s", f"{values['heartbeat_timeout_s']:g} s is not "
+                       f"longer than the STATUS period ({STATUS_PERIOD_S:g} s)")
+    cd.done()
+    return ConditionerSettings(firmware_min=(major, minor), **values)
+
+
 def parse_rig(data: dict[str, Any], source: str, path: Path | None = None) -> RigProfile:
-    """Build a RigProfile from a parsed TOML document."""
+    """Build a RigProfile from a parsed TOML document (single fields checked; `check_rig`
+    does the cross-checks against the plant)."""
     top = Table(data, source)
-    name = top.str("name", path.stem if path else "rig")
-    bus = BusSettings()
-    if (b := top.table("bus")) is not None:
-        options = b.raw("options", {})
-        if not isinstance(options, dict):
-            raise b.error("options", "expected a table of python-can keyword arguments")
-        bus = BusSettings(
-            interface=b.str("interface", bus.interface),
-            channel=b.str("channel", bus.channel),
-            bitrate=b.int("bitrate", bus.bitrate, minimum=10_000, maximum=1_000_000),
-            options=dict(options),
-        )
-        b.done()
-    cycle = CycleSettings()
-    if (c := top.table("cycle")) is not None:
-        period = c.float("period_s", cycle.period_s, minimum=1e-4, maximum=0.1)
-        cycle = CycleSettings(
-            period_s=period,
-            feedback_deadline_s=c.float("feedback_deadline_s", cycle.feedback_deadline_s,
-                                        positive=True, maximum=period),
-            command_deadline_s=c.float("command_deadline_s", cycle.command_deadline_s,
-                                       positive=True, maximum=period),
-            policy=c.str("policy", cycle.policy, POLICIES),
-            max_consecutive_misses=c.int("max_consecutive_misses", cycle.max_consecutive_misses,
-                                         minimum=1),
-            max_misses_per_s=c.int("max_misses_per_s", cycle.max_misses_per_s, minimum=1),
-            spin_s=c.float("spin_s", cycle.spin_s, minimum=0.0, maximum=period / 2),
-            lockstep_timeout_s=c.float("lockstep_timeout_s", cycle.lockstep_timeout_s,
-                                       positive=True),
-            preroll_s=c.float("preroll_s", cycle.preroll_s, minimum=0.0, maximum=10.0),
-        )
-        if cycle.feedback_deadline_s > cycle.command_deadline_s:
-            raise c.error("feedback_deadline_s", "must not be after command_deadline_s")
-        c.done()
+    rig_name = top.field(_RIG["name"]) or _sanitised(path.stem if path else "rig")
+    bus = _bus(top)
+    cycle = _cycle(top)
     realtime = RealtimeSettings()
     if (r := top.table("realtime")) is not None:
-        realtime = RealtimeSettings(
-            enabled=r.bool("enabled", realtime.enabled),
-            priority=r.int("priority", realtime.priority, minimum=1, maximum=99),
-            cpu=r.int("cpu", realtime.cpu, minimum=-1),
-            lock_memory=r.bool("lock_memory", realtime.lock_memory),
-            freeze_gc=r.bool("freeze_gc", realtime.freeze_gc),
-        )
+        realtime = RealtimeSettings(**r.fields(_REALTIME))
         r.done()
-    limits = LimitSettings()
-    if (lt := top.table("limits")) is not None:
-        u_max = lt.float("u_max_v", limits.u_max_v, positive=True)
-        if u_max > U_MAX:
-            raise lt.error("u_max_v", f"{u_max} V is beyond the valve's ±{U_MAX:g} V")
-        limits = LimitSettings(
-            **{
-                key: _limit(lt, key, getattr(limits, key))
-                for key in (
-                    "position_min_m", "position_max_m", "pressure_max_pa",
-                    "tracking_error_max_m", "feedback_missing_max", "saturation_max_s",
-                    "supply_min_pa", "sensor_frozen_s",
-                )
-            },
-            u_max_v=u_max,
-        )
-        if limits.position_min_m.value >= limits.position_max_m.value:
-            raise lt.error("position_min_m", "must be below position_max_m")
-        lt.done()
-    conditioner = ConditionerSettings()
-    if (cd := top.table("conditioner")) is not None:
-        fw = cd.str("firmware_min", "1.0")
-        try:
-            major, minor = (int(x) for x in fw.split("."))
-        except ValueError:
-            raise cd.error("firmware_min", f"expected MAJOR.MINOR, got {fw!r}") from None
-        conditioner = ConditionerSettings(
-            protocol_version=cd.int("protocol_version", conditioner.protocol_version, minimum=0),
-            firmware_min=(major, minor),
-            heartbeat_timeout_s=cd.float("heartbeat_timeout_s", conditioner.heartbeat_timeout_s,
-                                         positive=True),
-        )
-        cd.done()
+    limits = _limits(top, cycle.period_s)
+    conditioner = _conditioner(top)
     model_plant = "paper"
     if (m := top.table("model")) is not None:
-        model_plant = m.str("plant", model_plant)
+        model_plant = m.field(_MODEL["plant"])
         if model_plant not in ("paper", "bench"):
             model_plant = str(_relative(path, model_plant))
         m.done()
     calibration = None
     if (cal := top.table("calibration")) is not None:
-        calibration = _relative(path, cal.str("file"))
+        calibration = _relative(path, cal.field(_CALIBRATION["file"]))
         cal.done()
     emulator = top.raw("emulator")
     if emulator is not None and not isinstance(emulator, dict):
         raise top.error("emulator", "expected a table")
     top.done()
     return RigProfile(
-        name=name, source=path, bus=bus, cycle=cycle, realtime=realtime, limits=limits,
+        name=rig_name, source=path, bus=bus, cycle=cycle, realtime=realtime, limits=limits,
         conditioner=conditioner, model_plant=model_plant, calibration_file=calibration,
         emulator=emulator,
     )
@@ -231,7 +305,9 @@ def embedded_rig_path() -> Path:
 def load_rig(path: str | Path | None) -> RigProfile:
     """Load a rig profile; None is the embedded simulated rig (virtual bus, emulator in-process)."""
     p = Path(path) if path is not None else embedded_rig_path()
-    return parse_rig(read_toml(p), str(p), p)
+    rig = parse_rig(read_toml(p), str(p), p)
+    check_rig(rig)
+    return rig
 
 
 @dataclass(frozen=True)
@@ -251,37 +327,66 @@ class Experiment:
 
 
 CONTROLLERS = ("absmc", "smc", "pid")
+_EXPERIMENT = register("experiment", section(
+    name("name", "the experiment's name (part of run folder names)", default=None),
+    positive("duration_s", "s", 86400.0, "enabled time", default=10.0),
+    flag("lockstep", "plant time advanced per cycle", default=None),
+))
+_CONTROLLER = register("experiment.controller", section(
+    text("name", "controller", default="absmc", choices=CONTROLLERS),
+    text("gain_set", "shipped gain set ('paper', 'bench') or a TOML path", default="bench"),
+))
+_OBSERVER = register("experiment.observer", section(
+    text("kind", "state estimator", default="observer", choices=("observer", "ideal")),
+    positive("bandwidth_hz", "Hz", 500.0, "observer bandwidth", default=40.0),
+))
+_METRICS = register("experiment.metrics", section(
+    number("start_s", "s", 0.0, 86400.0, "start of the scoring window", default=0.0),
+))
+# What an experiment file must say at least: which reference to follow.
+EXPERIMENT_MINIMUM = "an experiment names at least its reference: [trajectory] kind = \"sine\""
+
+
+def _sanitised(text_: str) -> str:
+    """A default name from a file name: only the characters a folder name may have."""
+    clean = re.sub(r"[^A-Za-z0-9._-]+", "-", text_).lstrip(".-") or "run"
+    return clean[:NAME_MAX]
+
+
+def _controller(top: Table, source: str) -> tuple[str, str, dict[str, Any]]:
+    c = top.table("controller")
+    if c is None:
+        return "absmc", "bench", {}
+    values = c.fields(_CONTROLLER)
+    gain_set = values["gain_set"]
+    raw_gains = c.raw("gains", {})
+    g = Table(raw_gains, source, "controller.gains")
+    gains = {key: g.raw(key) for key in raw_gains}  # checked by the gain schema (gains.py)
+    g.done()
+    c.done()
+    return values["name"], gain_set, gains
 
 
 def parse_experiment(data: dict[str, Any], source: str, path: Path | None = None) -> Experiment:
     top = Table(data, source)
-    name = top.str("name", path.stem if path else "sine")
-    duration = top.float("duration_s", 10.0, positive=True, maximum=86400.0)
-    lockstep = top.bool("lockstep", None)
-    controller, gain_set, gains = "absmc", "bench", {}
-    if (c := top.table("controller")) is not None:
-        controller = c.str("name", controller, CONTROLLERS)
-        gain_set = c.str("gain_set", gain_set)
-        raw_gains = c.raw("gains", {})
-        g = Table(raw_gains, source, "controller.gains")
-        gains = {key: g.float(key) for key in raw_gains}
-        g.done()
-        c.done()
+    values = top.fields(_EXPERIMENT)
+    exp_name = values["name"] or _sanitised(path.stem if path else "sine")
+    duration = values["duration_s"]
+    controller, gain_set, gains = _controller(top, source)
     trajectory: dict[str, Any] = {"kind": "sine", "amplitude_m": 0.06, "frequency_hz": 1.0}
     if (t := top.table("trajectory")) is not None:
         trajectory = dict(t.data)
         t.str("kind")
         for key in trajectory:
-            t.raw(key)
+            t.raw(key)  # checked by the reference schema (trajectory/factory.py)
         t.done()
     observer, bandwidth = "observer", 40.0
     if (o := top.table("observer")) is not None:
-        observer = o.str("kind", observer, ("observer", "ideal"))
-        bandwidth = o.float("bandwidth_hz", bandwidth, positive=True, maximum=500.0)
+        observer, bandwidth = o.fields(_OBSERVER).values()
         o.done()
     metrics_start = 0.0
     if (m := top.table("metrics")) is not None:
-        metrics_start = m.float("start_s", metrics_start, minimum=0.0)
+        metrics_start = m.field(_METRICS["start_s"])
         m.done()
     if metrics_start >= duration:
         raise top.error("metrics.start_s", f"{metrics_start} s is not before duration_s")
@@ -289,11 +394,13 @@ def parse_experiment(data: dict[str, Any], source: str, path: Path | None = None
     if disturbance is not None and not isinstance(disturbance, dict):
         raise top.error("disturbance", "expected a table of load-force parameters")
     top.done()
+    if path is not None and "trajectory" not in data:
+        raise top.error("trajectory", f"missing table ({EXPERIMENT_MINIMUM})")
     return Experiment(
-        name=name, source=path, duration_s=duration, controller=controller, gain_set=gain_set,
-        gains=gains, trajectory=trajectory, observer=observer,
+        name=exp_name, source=path, duration_s=duration, controller=controller,
+        gain_set=gain_set, gains=gains, trajectory=trajectory, observer=observer,
         observer_bandwidth_hz=bandwidth, metrics_start_s=metrics_start,
-        disturbance=disturbance, lockstep=lockstep,
+        disturbance=disturbance, lockstep=values["lockstep"],
     )
 
 

@@ -48,7 +48,13 @@ from rig.record import CYCLE_DTYPE, FRAME_DTYPE, Ring, RunControl, RunState
 from rig.safety import Interlocks
 from rig.scheduler import Scheduler, apply_realtime, restore_realtime
 from rig.sim import EmbeddedRig
-from rig.trajectory import TrajectoryConfigError, check_feasibility, make_reference
+from rig.trajectory import (
+    Envelope,
+    TrajectoryConfigError,
+    feasibility_warnings,
+    make_reference,
+    reference_envelope,
+)
 
 RING_SECONDS = 8.0
 FRAME_RING_FACTOR = 8
@@ -127,6 +133,17 @@ def _unchecked(where: str, exc: BaseException) -> ConfigError:
                        f"({type(exc).__name__}: {reason[:200]})")
 
 
+def _check_soft_limits(envelope: Envelope, rig: RigProfile, where: str) -> None:
+    """Refuse a reference whose position leaves the soft limits: the interlock would stop the
+    run there anyway, after driving the piston to the limit at the reference's speed."""
+    lo, hi = rig.limits.position_min_m.value, rig.limits.position_max_m.value
+    if envelope.x_min < lo or envelope.x_max > hi:
+        raise ConfigError(
+            f"{where}: trajectory: xd spans [{envelope.x_min * 1e3:.1f}, "
+            f"{envelope.x_max * 1e3:.1f}] mm, outside the soft limits [{lo * 1e3:.1f}, "
+            f"{hi * 1e3:.1f}] mm of {rig.source or 'the rig'}")
+
+
 def _default_out_dir(experiment: str, controller: str) -> Path:
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     return Path("runs") / f"{stamp}-{experiment}-{controller}"
@@ -178,10 +195,13 @@ class Run:
                               f"{rig.calibration_file}: {exc.strerror or exc}") from None
         self.embedded = EmbeddedRig.from_profile(rig, exp, self.lockstep) if rig.emulated else None
         try:
-            self.warnings = check_feasibility(self.reference, self.model, self.duration_s,
-                                              dt=period)
+            envelope = reference_envelope(self.reference, self.model, self.duration_s, dt=period)
         except UNCHECKED as exc:
             raise _unchecked(f"{where}: trajectory", exc) from None
+        _check_soft_limits(envelope, rig, where)
+        # Force, velocity and voltage stay warnings: the paper's printed quasi-sine needs more
+        # than the cylinder has, and running it is the point of that experiment.
+        self.warnings = feasibility_warnings(envelope, self.model)
         self.out_dir = request.out_dir or _default_out_dir(exp.name, self.controller_name)
         self.n_cycles = round(self.duration_s / period)
         self.summary: dict[str, Any] = {}

@@ -13,29 +13,49 @@ from pathlib import Path
 from typing import Any
 
 from rig.errors import ConfigError
+from rig.schema import REQUIRED, Field
 
 try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
-_MISSING = object()
+_MISSING = REQUIRED
+
+
+# A configuration file is a few kB; anything far larger is not one (and tomllib would hold it all).
+MAX_TOML_BYTES = 4 * 1024 * 1024
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
-    """Parse a TOML file; missing or malformed files are a one-line ConfigError."""
+    """Parse a TOML file; missing, unreadable or malformed files are a one-line ConfigError."""
     p = Path(path)
     try:
         with p.open("rb") as fh:
-            return tomllib.load(fh)
+            data = fh.read(MAX_TOML_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(f"{p}: no such file") from None
     except IsADirectoryError:
         raise ConfigError(f"{p}: is a directory, expected a TOML file") from None
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{p}: cannot read: {' '.join(str(exc).split())[:200]}") from None
+    if len(data) > MAX_TOML_BYTES:
+        raise ConfigError(f"{p}: larger than {MAX_TOML_BYTES // 1024} kB: not a TOML file")
+    return parse_toml(data, str(p))
+
+
+def parse_toml(data: bytes | str, source: str) -> dict[str, Any]:
+    """Parse TOML text or bytes; invalid UTF-8, bad syntax or absurd nesting are one line."""
+    try:
+        text = data.decode("utf-8") if isinstance(data, bytes) else data
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{source}: not UTF-8 text (byte {exc.start}): not a TOML file") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: malformed TOML: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{p}: cannot read: {exc}") from None
+        raise ConfigError(f"{source}: malformed TOML: {' '.join(str(exc).split())}") from None
+    except RecursionError:
+        raise ConfigError(f"{source}: malformed TOML: nested too deeply") from None
 
 
 class Table:
@@ -122,6 +142,18 @@ class Table:
         if not isinstance(value, bool):
             raise self.error(key, f"expected true or false, got {value!r}")
         return value
+
+    def field(self, f: Field) -> Any:
+        """The value of `f` checked against its schema (type, finiteness, range), or its
+        default when absent (a required field that is absent is an error)."""
+        value = self._get(f.key, f.default)
+        if f.key not in self.data:
+            return value
+        return f.check(value, self.where(f.key))
+
+    def fields(self, fields: dict[str, Field]) -> dict[str, Any]:
+        """Every field of a section read and checked (a required one absent is an error)."""
+        return {k: self.field(f) for k, f in fields.items()}
 
     def table(self, key: str, required: bool = False) -> Table | None:
         if key not in self.data:

@@ -350,18 +350,18 @@ feedback_deadline_s = 0.008
 command_deadline_s = 0.009
 spin_s = 0.0005
 policy = "skip"
-max_consecutive_misses = 1000000000
-max_misses_per_s = 1000000000
+max_consecutive_misses = 100000
+max_misses_per_s = 100000
 preroll_s = 5.0
 [limits]
-position_min_m = -1.0
-position_max_m = 1.0
-pressure_max_pa = 1e9
-tracking_error_max_m = 10.0
-feedback_missing_max = 1e9
-saturation_max_s = 1e9
+position_min_m = -0.125
+position_max_m = 0.125
+pressure_max_pa = 2.6e7
+tracking_error_max_m = 0.25
+feedback_missing_max = 100000
+saturation_max_s = 100.0
 [conditioner]
-heartbeat_timeout_s = 600.0
+heartbeat_timeout_s = 10.0
 [emulator]
 mode = "realtime"
 plant = "paper"
@@ -370,7 +370,7 @@ watchdog_s = 1.0
 error_limit = 100000
 position_min_m = -1.0
 position_max_m = 1.0
-pressure_max_Pa = 1e9
+pressure_max_Pa = 1e8
 """
 # A gentle loop for that period: proportional only (crossover ~1.5 rad/s, so the VM's delays of
 # up to a few hundred ms cannot make it oscillate; kp = 100 did, end stop to end stop), an

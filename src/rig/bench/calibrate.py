@@ -53,7 +53,7 @@ def measure(rig: RigProfile, *, seconds: float = 2.0, at_m: float = 0.0,
             f'file = "{rig.name}-calibration.toml" to {rig.source or "the profile"})')
     if not seconds > 0:
         raise CalibrationError(f"--seconds: must be > 0, got {seconds}")
-    old = load_calibration(path)
+    old = load_calibration(path, missing_ok=True)
     with BenchSession(rig, lockstep=lockstep) as session:
         drv = session.driver
         session.idle(SETTLE_S)

@@ -7,100 +7,94 @@ of running a controller with a silently wrong gain.
 
 from __future__ import annotations
 
-import math
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from rig.errors import ConfigError
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
+from rig.schema import Field, number, positive, register, section
+from rig.tomlschema import parse_toml, read_toml
 
 
 class ControlConfigError(ConfigError, ValueError):
     """A controller name, gain set or gain is bad; the message is one line naming it."""
 
 
-# controller -> gain -> (unit, rule); rule ">0" strictly positive, ">=0" non-negative.
-_SURFACE = {
-    "c1": ("1/s", ">0"),
-    "c2": ("1/s", ">0"),
-    "k1": ("1/s²", ">0"),
-    "k2": ("1/s", ">0"),
-}
-GAIN_SPECS: dict[str, dict[str, tuple[str, str]]] = {
-    "absmc": {
-        **_SURFACE,
-        "h": ("1/s", ">0"),
-        "beta": ("m/s²", ">=0"),
-        "phi": ("m/s²", ">0"),
-        "gamma": ("1/s²", ">=0"),
-        "F_max": ("m/s³", ">=0"),
-        "b0_floor": ("fraction of Ps", ">0"),
-    },
-    "smc": {
-        **_SURFACE,
-        "k_z1": ("1/s³", ">=0"),
-        "k_z3": ("1/s", ">0"),
-        "k_sw": ("m/s³", ">=0"),
-        "phi": ("m/s²", ">0"),
-        "b0_floor": ("fraction of Ps", ">0"),
-    },
-    "pid": {
-        "kp": ("V/m", ">0"),
-        "ki": ("V/(m·s)", ">=0"),
-        "kd": ("V·s/m", ">=0"),
-    },
+# controller -> gain -> Field: unit and range. The upper bounds are ~100x the largest shipped
+# value (src/rig/data/gains/*.toml): a gain beyond them is a typo or a unit slip, not a tuning.
+_SURFACE = section(
+    positive("c1", "1/s", 1e4, "z2 = ż1 + c1·z1"),
+    positive("c2", "1/s", 1e4, "z3 = ż2 + z1 + c2·z2"),
+    positive("k1", "1/s²", 1e4, "σ weight of z1"),
+    positive("k2", "1/s", 1e4, "σ weight of z2"),
+)
+_PHI = positive("phi", "m/s²", 100.0, "boundary layer of sat(σ/φ)")
+_FLOOR = positive("b0_floor", "fraction of Ps", 1.0, "floor on Ps − sgn(u)·PL in b0")
+GAIN_SPECS: dict[str, dict[str, Field]] = {
+    "absmc": register("gains.absmc", {**_SURFACE, **section(
+        positive("h", "1/s", 1e5, "σ pole of the reaching law"),
+        number("beta", "m/s²", 0.0, 100.0, "switching amplitude"),
+        _PHI,
+        number("gamma", "1/s²", 0.0, 1e8, "adaptation gain"),
+        number("F_max", "m/s³", 0.0, 1e7, "projection bound on F̂"),
+        _FLOOR,
+    )}),
+    "smc": register("gains.smc", {**_SURFACE, **section(
+        number("k_z1", "1/s³", 0.0, 1e6, "weight of z1"),
+        positive("k_z3", "1/s", 1e5, "weight of z3"),
+        number("k_sw", "m/s³", 0.0, 1e6, "switching gain"),
+        _PHI,
+        _FLOOR,
+    )}),
+    "pid": register("gains.pid", section(
+        positive("kp", "V/m", 1e5, "proportional gain"),
+        number("ki", "V/(m·s)", 0.0, 1e6, "integral gain"),
+        number("kd", "V·s/m", 0.0, 1e3, "derivative gain"),
+    )),
 }
 CONTROLLERS = tuple(GAIN_SPECS)
 
 
-def _check(source: str, section: str, key: str, value: Any) -> float:
-    spec = GAIN_SPECS[section]
+def _check(source: str, section_: str, key: str, value: Any) -> float:
+    spec = GAIN_SPECS[section_]
     if key not in spec:
         raise ControlConfigError(
-            f"{source}: [{section}] {key}: unknown gain (known: {', '.join(spec)})"
+            f"{source}: {section_}.{key}: unknown gain (known: {', '.join(spec)})"
         )
-    unit, rule = spec[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ControlConfigError(f"{source}: [{section}] {key}: expected a number in {unit}")
-    if (rule == ">0" and value <= 0) or (rule == ">=0" and value < 0):
-        raise ControlConfigError(f"{source}: [{section}] {key}: must be {rule[1:]} 0 ({unit})")
-    return float(value)
+    try:
+        return spec[key].check(value, f"{source}: {section_}.{key}")
+    except ConfigError as exc:
+        raise ControlConfigError(str(exc)) from None
 
 
 def load_gain_set(gain_set: str) -> dict[str, dict[str, float]]:
     """Read a gain set: a shipped name ('paper', 'bench') or a path to a TOML file of that form."""
     path = Path(gain_set)
-    if path.suffix == ".toml":
-        source = str(path)
-        try:
-            text = path.read_text("utf-8")
-        except OSError as exc:
-            raise ControlConfigError(f"{source}: cannot read gain file ({exc.strerror})") from None
-    else:
-        source = f"gain set {gain_set!r}"
-        res = resources.files("rig").joinpath("data", "gains", f"{gain_set}.toml")
-        if not res.is_file():
-            raise ControlConfigError(f"{source}: no such shipped gain set (try 'paper', 'bench')")
-        text = res.read_text("utf-8")
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ControlConfigError(f"{source}: invalid TOML ({exc})") from None
+        if path.suffix == ".toml":
+            source = str(path)
+            data = read_toml(path)
+        else:
+            source = f"gain set {gain_set!r}"
+            res = resources.files("rig").joinpath("data", "gains", f"{gain_set}.toml")
+            if "/" in gain_set or not res.is_file():
+                raise ControlConfigError(
+                    f"{source}: no such shipped gain set (try 'paper', 'bench' or a .toml path)")
+            data = parse_toml(res.read_text("utf-8"), source)
+    except ControlConfigError:
+        raise
+    except ConfigError as exc:
+        raise ControlConfigError(str(exc)) from None
     out: dict[str, dict[str, float]] = {}
-    for section, table in data.items():
-        if section not in GAIN_SPECS or not isinstance(table, dict):
+    for ctrl, table in data.items():
+        if ctrl not in GAIN_SPECS or not isinstance(table, dict):
             raise ControlConfigError(
-                f"{source}: [{section}]: unknown controller (known: {', '.join(CONTROLLERS)})"
+                f"{source}: {ctrl}: unknown controller (known: {', '.join(CONTROLLERS)})"
             )
-        out[section] = {k: _check(source, section, k, v) for k, v in table.items()}
-        missing = [k for k in GAIN_SPECS[section] if k not in out[section]]
+        out[ctrl] = {k: _check(source, ctrl, k, v) for k, v in table.items()}
+        missing = [k for k in GAIN_SPECS[ctrl] if k not in out[ctrl]]
         if missing:
-            raise ControlConfigError(f"{source}: [{section}] {missing[0]}: missing gain")
+            raise ControlConfigError(f"{source}: {ctrl}.{missing[0]}: missing gain")
     return out
 
 

@@ -7,11 +7,12 @@ plant loader: a misspelt key would silently give a different emulator than the o
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 from rig.emulator.faults import EmulatorConfigError, FaultEvent, fault_event
+from rig.errors import ConfigError
+from rig.schema import integer, number, positive, register, section, text
 
 MODES = ("lockstep", "realtime")
 
@@ -53,70 +54,67 @@ class EmulatorConfig:
         check_config(self, "EmulatorConfig")
 
 
-_POSITIVE = ("period_s", "watchdog_s", "plant_dt")
-_NON_NEGATIVE = ("dead_time_s", "position_noise_m", "pressure_noise_Pa", "pressure_max_Pa",
-                 "supply_min_Pa")
+FIELDS = register("emulator", section(
+    text("plant", "emulated plant: 'paper', 'bench' or a TOML path", default="bench"),
+    text("mode", "lockstep or realtime", default="realtime", choices=MODES),
+    integer("seed", 0, 2**63 - 1, "sensor-noise seed", default=0),
+    positive("period_s", "s", 0.1, "the host's cycle (must equal cycle.period_s)", default=0.001),
+    number("dead_time_s", "s", 0.0, 0.1, "sample-to-actuation delay (lockstep)", default=3e-4),
+    positive("watchdog_s", "s", 10.0, "command watchdog", default=0.020),
+    number("position_noise_m", "m", 0.0, 1e-3, "sensor noise (std)", default=4e-6),
+    number("pressure_noise_Pa", "Pa", 0.0, 1e6, "sensor noise (std)", default=400.0),
+    integer("error_limit", 1, 100_000, "CRC/counter errors in 1 s that latch", default=10),
+    positive("plant_dt", "s", 0.01, "RK4 step (at most the cycle)", default=1e-4),
+    number("y0", "m", -1.0, 1.0, "initial position (inside the plant's stroke)", default=0.0),
+    number("oil_temperature_C", "°C", -40.0, 150.0, "reported oil temperature", default=40.0),
+    number("position_min_m", "m", -1.0, 1.0, "plausibility limit", default=-0.130),
+    number("position_max_m", "m", -1.0, 1.0, "plausibility limit", default=0.130),
+    number("pressure_max_Pa", "Pa", 0.0, 1e8, "plausibility limit", default=25.0e6),
+    number("supply_min_Pa", "Pa", 0.0, 1e8, "SUPPLY_LOW below this", default=5.0e6),
+))
 
 
 def check_config(config: EmulatorConfig, source: str) -> None:
     """Raise EmulatorConfigError for a value no conditioner could have."""
-    if config.mode not in MODES:
-        raise EmulatorConfigError(
-            f"{source}: mode: must be one of {', '.join(MODES)}, got {config.mode!r}")
-    for key in _POSITIVE + _NON_NEGATIVE:
-        value = getattr(config, key)
-        if not math.isfinite(value) or value < 0.0 or (key in _POSITIVE and value == 0.0):
-            bound = "> 0" if key in _POSITIVE else ">= 0"
-            raise EmulatorConfigError(f"{source}: {key}: must be finite and {bound}, got {value!r}")
+    try:
+        for key, f in FIELDS.items():
+            f.check(getattr(config, key), f"{source}: {key}")
+    except ConfigError as exc:
+        raise EmulatorConfigError(str(exc)) from None
     if config.dead_time_s >= config.period_s:
         raise EmulatorConfigError(
             f"{source}: dead_time_s: must be shorter than period_s ({config.period_s})")
-    if config.error_limit < 1:
-        raise EmulatorConfigError(f"{source}: error_limit: must be >= 1")
     if not config.position_min_m < config.position_max_m:
         raise EmulatorConfigError(f"{source}: position_min_m: must be below position_max_m")
-
-
-_FIELDS = {f.name: f for f in fields(EmulatorConfig)}
-_INTS = ("seed", "error_limit")
-_STRS = ("plant", "mode")
 
 
 def emulator_config_from_table(table: dict[str, Any], source: str) -> EmulatorConfig:
     """Parse an `[emulator]` table (already read by tomllib) into an EmulatorConfig.
 
     source names the file for messages, e.g. "hil/bench.toml"; every error is an
-    EmulatorConfigError "source: [emulator] key: reason".
+    EmulatorConfigError "source: emulator.key: reason".
     """
-    where = f"{source}: [emulator]"
+    where = f"{source}: emulator"
     if not isinstance(table, dict):
         raise EmulatorConfigError(f"{where}: must be a table")
     values: dict[str, Any] = {}
     for key, value in table.items():
-        if key not in _FIELDS:
-            raise EmulatorConfigError(
-                f"{where} {key}: unknown key (expected one of: {', '.join(_FIELDS)})")
         if key == "faults":
             if not isinstance(value, list):
-                raise EmulatorConfigError(f"{where} faults: must be an array of tables")
+                raise EmulatorConfigError(f"{where}.faults: must be an array of tables")
             values[key] = tuple(
-                fault_event(item, f"{source}: [[emulator.faults]] #{i + 1}")
+                fault_event(item, f"{source}: emulator.faults[{i}]")
                 for i, item in enumerate(value))
-        elif key in _STRS:
-            if not isinstance(value, str) or not value:
-                raise EmulatorConfigError(f"{where} {key}: must be a non-empty string")
-            values[key] = value
-        elif key in _INTS:
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise EmulatorConfigError(
-                    f"{where} {key}: must be an integer, got {type(value).__name__}")
-            values[key] = value
+        elif key in FIELDS:
+            try:
+                values[key] = FIELDS[key].check(value, f"{where}.{key}")
+            except ConfigError as exc:
+                raise EmulatorConfigError(str(exc)) from None
         else:
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise EmulatorConfigError(
-                    f"{where} {key}: must be a number (SI units), got {type(value).__name__}")
-            values[key] = float(value)
+            raise EmulatorConfigError(
+                f"{where}.{key}: unknown key (expected one of: {', '.join(FIELDS)}, faults)")
     try:
         return EmulatorConfig(**values)
     except EmulatorConfigError as exc:
-        raise EmulatorConfigError(str(exc).replace("EmulatorConfig:", where, 1)) from None
+        raise EmulatorConfigError(str(exc).replace("EmulatorConfig:", f"{where}.", 1)
+                                  .replace(f"{where}. ", f"{where}.")) from None

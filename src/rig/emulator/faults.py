@@ -33,40 +33,58 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from rig.errors import ConfigError
+from rig.schema import Field, integer, number, positive, register, section, text
 
-class EmulatorConfigError(ValueError):
+
+class EmulatorConfigError(ConfigError, ValueError):
     """An emulator setting or fault event is malformed; one line naming the source and key."""
 
 
-# Parameter types: "number" (float, ints accepted), "int", "str", "names" (list of str).
-_COMMON = {"duration_s": "number"}
-_COUNTED = {"duration_s": "number", "count": "int"}
 _SENSORS = ("position", "pressure_a", "pressure_b")
+#: Frames a corrupt_crc event may name (those the conditioner sends).
+TX_FRAMES = ("FEEDBACK", "AUX", "STATUS", "DIAG", "CONFIG_REPLY")
+_DAY = 86400.0
+_DURATION = positive("duration_s", "s", _DAY, "how long the fault lasts")
+_COUNT = integer("count", 1, 10**6, "frames affected")
+AT_S = register("fault", section(number("at_s", "s", 0.0, _DAY, "when the fault starts")))
+_COMMON = section(_DURATION)
+_COUNTED = section(_DURATION, _COUNT)
+_FORCE = 1e6  # N: far beyond any load cell; the disturbance check holds it to the AUX range
 
-#: kind -> {parameter: type}; every kind also takes at_s (event time) in a schedule.
-KINDS: dict[str, dict[str, str]] = {
+#: kind -> {parameter: Field}; every kind also takes at_s (event time) in a schedule.
+KINDS: dict[str, dict[str, Field]] = {
     "drop_feedback": dict(_COUNTED),
-    "delay_feedback": {**_COUNTED, "delay_s": "number"},
-    "corrupt_crc": {**_COUNTED, "frames": "names"},
-    "freeze_sensor": {**_COMMON, "sensor": "str"},
-    "sensor_out_of_range": {**_COMMON, "sensor": "str", "value": "number"},
-    "load_force": {
-        **_COMMON, "profile": "str", "force_N": "number", "step_s": "number",
-        "amplitude_N": "number", "frequency_hz": "number", "offset_N": "number",
-    },
+    "delay_feedback": {**_COUNTED, **section(
+        number("delay_s", "s", 0.0, 1.0, "FEEDBACK sent this much later"))},
+    "corrupt_crc": {**_COUNTED, **section(
+        Field("frames", "names", doc="frames sent with a bad CRC", choices=TX_FRAMES))},
+    "freeze_sensor": {**_COMMON, **section(text("sensor", "channel", choices=_SENSORS))},
+    "sensor_out_of_range": {**_COMMON, **section(
+        text("sensor", "channel", choices=_SENSORS),
+        number("value", "SI", -1e9, 1e9, "reading forced on the channel"))},
+    "load_force": {**_COMMON, **section(
+        text("profile", "force profile", choices=("constant", "step", "sine", "combined")),
+        number("force_N", "N", -_FORCE, _FORCE, "step or constant force"),
+        number("step_s", "s", 0.0, _DAY, "step time after the start"),
+        number("amplitude_N", "N", -_FORCE, _FORCE, "sine amplitude"),
+        number("frequency_hz", "Hz", 0.0, 5000.0, "sine frequency"),
+        number("offset_N", "N", -_FORCE, _FORCE, "constant part"))},
     "silent": dict(_COMMON),
-    "supply_loss": {**_COMMON, "pressure_Pa": "number"},
+    "supply_loss": {**_COMMON, **section(
+        number("pressure_Pa", "Pa", 0.0, 1e8, "supply pressure during the loss"))},
     "estop": dict(_COMMON),
-    "wrong_protocol_version": {**_COMMON, "version": "int"},
+    "wrong_protocol_version": {**_COMMON, **section(
+        integer("version", 0, 255, "ProtocolVersion reported"))},
     "no_heartbeat": dict(_COUNTED),
     "duplicate_feedback": dict(_COUNTED),
     "reorder_feedback": dict(_COUNTED),
     "disable_watchdog": dict(_COMMON),
-    "slow_feedback": {**_COUNTED, "latency_s": "number"},
+    "slow_feedback": {**_COUNTED, **section(
+        number("latency_s", "s", 0.0, 1.0, "A/D sampled this long after the SYNC"))},
 }
-
-#: Frames a corrupt_crc event may name (those the conditioner sends).
-TX_FRAMES = ("FEEDBACK", "AUX", "STATUS", "DIAG", "CONFIG_REPLY")
+for _kind, _fields in KINDS.items():
+    register(f"fault.{_kind}", _fields)
 
 _DEFAULTS: dict[str, dict[str, Any]] = {
     "delay_feedback": {"delay_s": 0.0005},
@@ -93,27 +111,11 @@ class FaultEvent:
     params: dict[str, Any] = field(default_factory=dict)
 
 
-def _typed(value: Any, kind: str, where: str) -> Any:
-    if kind == "number":
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise EmulatorConfigError(f"{where}: must be a number, got {type(value).__name__}")
-        value = float(value)
-        if not math.isfinite(value):
-            raise EmulatorConfigError(f"{where}: must be finite, got {value!r}")
-        return value
-    if kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise EmulatorConfigError(f"{where}: must be an integer, got {type(value).__name__}")
-        return value
-    if kind == "str":
-        if not isinstance(value, str):
-            raise EmulatorConfigError(f"{where}: must be a string, got {type(value).__name__}")
-        return value
-    if isinstance(value, str):
-        value = [value]
-    if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
-        raise EmulatorConfigError(f"{where}: must be a list of frame names")
-    return tuple(v.upper() for v in value)
+def _typed(f: Field, value: Any, where: str) -> Any:
+    try:
+        return f.check(value, where)
+    except ConfigError as exc:
+        raise EmulatorConfigError(str(exc)) from None
 
 
 def fault_event(table: dict[str, Any], source: str) -> FaultEvent:
@@ -135,48 +137,19 @@ def fault_event(table: dict[str, Any], source: str) -> FaultEvent:
         if key == "kind":
             continue
         if key == "at_s":
-            at_s = _typed(value, "number", f"{where}: at_s")
-            if at_s < 0.0:
-                raise EmulatorConfigError(f"{where}: at_s: must be >= 0, got {at_s!r}")
+            at_s = _typed(AT_S["at_s"], value, f"{where}: at_s")
             continue
         if key not in spec:
             raise EmulatorConfigError(
                 f"{where}: {key}: unknown parameter (expected: at_s, {', '.join(spec)})")
-        value = _typed(value, spec[key], f"{where}: {key}")
+        value = _typed(spec[key], value, f"{where}: {key}")
         if key == "duration_s":
-            if value <= 0.0:
-                raise EmulatorConfigError(f"{where}: duration_s: must be > 0, got {value!r}")
             duration = value
         elif key == "count":
-            if value < 1:
-                raise EmulatorConfigError(f"{where}: count: must be >= 1, got {value!r}")
             count = value
         else:
             params[key] = value
-    _check_params(kind, params, where)
     return FaultEvent(kind, at_s, duration, count, params)
-
-
-def _check_params(kind: str, params: dict[str, Any], where: str) -> None:
-    sensor = params.get("sensor")
-    if sensor is not None and sensor not in _SENSORS:
-        raise EmulatorConfigError(
-            f"{where}: sensor: unknown sensor {sensor!r} (known: {', '.join(_SENSORS)})")
-    for frame in params.get("frames", ()):
-        if frame not in TX_FRAMES:
-            raise EmulatorConfigError(
-                f"{where}: frames: {frame!r} is not sent by the conditioner "
-                f"(known: {', '.join(TX_FRAMES)})")
-    profile = params.get("profile")
-    if profile is not None and profile not in ("constant", "step", "sine", "combined"):
-        raise EmulatorConfigError(
-            f"{where}: profile: unknown profile {profile!r} "
-            "(known: constant, step, sine, combined)")
-    for key in ("delay_s", "latency_s", "pressure_Pa", "step_s", "frequency_hz"):
-        if key in params and params[key] < 0.0:
-            raise EmulatorConfigError(f"{where}: {key}: must be >= 0, got {params[key]!r}")
-    if "version" in params and not 0 <= params["version"] <= 255:
-        raise EmulatorConfigError(f"{where}: version: must be in 0..255")
 
 
 class ActiveFault:

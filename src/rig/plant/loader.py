@@ -12,12 +12,9 @@ from dataclasses import MISSING, fields
 from importlib import resources
 from pathlib import Path
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
-
-from rig.plant.params import PlantConfigError, PlantParams, check_values
+from rig.errors import ConfigError
+from rig.plant.params import FIELDS, PlantConfigError, PlantParams, check_values
+from rig.tomlschema import parse_toml, read_toml
 
 _FIELDS = {f.name: f for f in fields(PlantParams)}
 _REQUIRED = tuple(name for name, f in _FIELDS.items() if f.default is MISSING)
@@ -45,17 +42,21 @@ def load_plant(name_or_path: str) -> PlantParams:
         return _parse(resource.read_text(encoding="utf-8"), f"{text}.toml (shipped)")
     path = Path(text)
     try:
-        source = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise PlantConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    return _parse(source, str(path))
+        table = read_toml(path)
+    except ConfigError as exc:
+        raise PlantConfigError(str(exc)) from None
+    return _from_table(table, str(path))
 
 
 def _parse(source: str, where: str) -> PlantParams:
     try:
-        table = tomllib.loads(source)
-    except tomllib.TOMLDecodeError as exc:
-        raise PlantConfigError(f"{where}: invalid TOML: {exc}".replace("\n", " ")) from None
+        table = parse_toml(source, where)
+    except ConfigError as exc:
+        raise PlantConfigError(str(exc)) from None
+    return _from_table(table, where)
+
+
+def _from_table(table: dict, where: str) -> PlantParams:
     for key in table:
         if key not in _FIELDS:
             raise PlantConfigError(
@@ -63,20 +64,7 @@ def _parse(source: str, where: str) -> PlantParams:
     for key in _REQUIRED:
         if key not in table:
             raise PlantConfigError(f"{where}: {key}: missing key")
-    values: dict[str, object] = {}
-    for name, f in _FIELDS.items():
-        if name not in table:
-            values[name] = f.default
-            continue
-        value = table[name]
-        if name == "name":
-            if not isinstance(value, str) or not value:
-                raise PlantConfigError(f"{where}: name: must be a non-empty string")
-        elif isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise PlantConfigError(
-                f"{where}: {name}: must be a number (SI units), got {type(value).__name__}")
-        else:
-            value = float(value)
-        values[name] = value
+    values = {key: table.get(key, f.default) for key, f in _FIELDS.items()}
     check_values(values, where)
+    values = {key: FIELDS[key].check(v, key) for key, v in values.items()}
     return PlantParams(**values)

@@ -10,33 +10,49 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+from rig.errors import ConfigError
+from rig.schema import number, positive, register, section, text
 
-class PlantConfigError(ValueError):
+
+class PlantConfigError(ConfigError, ValueError):
     """A plant parameter set is malformed; the message is one line naming the source and key."""
 
 
-# Fields that must be strictly positive (a zero or negative value has no physical meaning or makes
-# the model singular) and fields that may be zero (a spring-less load, no leakage, an ideal valve,
-# no friction, no delay are all meaningful).
-_POSITIVE = ("m", "A", "beta_e", "Vt", "Cd", "w", "ksv", "rho", "Ps", "stroke", "valve_zeta",
-             "u_max")
-_NON_NEGATIVE = ("B", "K", "Ct", "coulomb", "valve_bw_hz", "delay_s")
+FIELDS = register("plant", section(
+    text("name", "label of the parameter set"),
+    positive("m", "kg", 1e5, "moving mass"),
+    positive("A", "m²", 0.1, "piston area"),
+    number("B", "N·s/m", 0.0, 1e7, "viscous damping"),
+    number("K", "N/m", 0.0, 1e9, "load spring"),
+    number("beta_e", "Pa", 1e6, 1e10, "effective bulk modulus"),
+    positive("Vt", "m³", 0.1, "total trapped volume"),
+    number("Ct", "m³/(s·Pa)", 0.0, 1e-6, "total leakage coefficient"),
+    positive("Cd", "", 1.0, "discharge coefficient"),
+    positive("w", "m", 1.0, "valve area gradient"),
+    positive("ksv", "m/V", 1e-2, "spool position per volt"),
+    number("rho", "kg/m³", 100.0, 2000.0, "oil density"),
+    positive("Ps", "Pa", 1e8, "supply pressure"),
+    positive("stroke", "m", 2.0, "total stroke, centred on y = 0"),
+    number("coulomb", "N", 0.0, 1e6, "Coulomb friction", default=0.0),
+    number("valve_bw_hz", "Hz", 0.0, 5000.0, "spool bandwidth (0: ideal valve)", default=0.0),
+    positive("valve_zeta", "", 10.0, "spool damping", default=0.7),
+    number("delay_s", "s", 0.0, 0.1, "transport delay of the valve input", default=0.0),
+    positive("u_max", "V", 100.0, "valve input limit", default=24.0),
+))
 
 
 def check_values(values: dict[str, object], source: str) -> None:
-    """Raise PlantConfigError if a numeric value is not finite or outside its physical range.
+    """Raise PlantConfigError if a value is of the wrong type, not finite or outside its
+    physical range (rig.schema's FIELDS above).
 
     Shared by the TOML loader (source = the file) and PlantParams itself (source = its name), so a
     parameter set built in code is held to the same rules as one read from a file.
     """
-    for key in _POSITIVE + _NON_NEGATIVE:
-        value = values[key]
-        if not math.isfinite(value):
-            raise PlantConfigError(f"{source}: {key}: must be finite, got {value!r}")
-        if key in _POSITIVE and value <= 0.0:
-            raise PlantConfigError(f"{source}: {key}: must be > 0, got {value!r}")
-        if value < 0.0:
-            raise PlantConfigError(f"{source}: {key}: must be >= 0, got {value!r}")
+    try:
+        for key, f in FIELDS.items():
+            f.check(values[key], f"{source}: {key}")
+    except ConfigError as exc:
+        raise PlantConfigError(str(exc)) from None
 
 
 @dataclass(frozen=True)

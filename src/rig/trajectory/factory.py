@@ -8,101 +8,80 @@ a default.
 
 from __future__ import annotations
 
-import math
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
+from rig.errors import ConfigError
+from rig.schema import Field, integer, number, positive, register, section, text
 from rig.trajectory.acceleration import el_centro_reference, stochastic_reference
 from rig.trajectory.analytic import PrefilteredStep, QuasiSine, SineSum
 from rig.trajectory.base import Reference, TrajectoryConfigError
 
-# Each parameter: (default, rule); rules: "any" finite number, ">0", ">=0", "int", "fit",
-# "list" / "list>0" (non-empty list of numbers, each checked).
-_SPECS: dict[str, dict[str, tuple[Any, str]]] = {
-    "sine": {
-        "amplitude_m": (0.06, "any"),
-        "frequency_hz": (1.0, ">0"),
-        "phase_rad": (0.0, "any"),
-        "offset_m": (0.0, "any"),
-        "ramp_s": (0.5, ">=0"),
-    },
-    "multisine": {
-        "amplitudes_m": ([0.06, 0.03], "list"),
-        "frequencies_hz": ([1.0, 2.5], "list>0"),
-        "phases_rad": (None, "list"),
-        "offset_m": (0.0, "any"),
-        "ramp_s": (0.5, ">=0"),
-    },
-    "quasi-sine": {
-        "amplitude_m": (0.03, "any"),
-        "frequency_hz": (10.0, ">0"),
-        "rise_rate_per_s": (6.0, ">0"),
-        "offset_m": (0.0, "any"),
-        "ramp_s": (0.2, ">=0"),
-    },
-    "step": {
-        "amplitude_m": (0.05, "any"),
-        "prefilter_hz": (2.0, ">0"),
-        "t_step_s": (0.0, ">=0"),
-        "offset_m": (0.0, "any"),
-    },
-    "stochastic": {
-        "amplitude_m_s2": (5.0, ">0"),
-        "f_low_hz": (1.0, ">0"),
-        "f_high_hz": (30.0, ">0"),
-        "duration_s": (10.0, ">0"),
-        "seed": (0, "int"),
-        "highpass_hz": (0.5, ">0"),
-        "max_displacement_m": (0.1, ">0"),
-        "fit": ("amplitude", "fit"),
-        "lead_s": (1.0, ">0"),
-        "tail_s": (2.0, ">0"),
-        "offset_m": (0.0, "any"),
-    },
-    "el-centro": {
-        "accel_scale": (1.0, ">0"),
-        "highpass_hz": (0.2, ">0"),
-        "lowpass_hz": (20.0, ">0"),
-        "max_displacement_m": (0.1, ">0"),
-        "fit": ("amplitude", "fit"),
-        "lead_s": (1.0, ">0"),
-        "tail_s": (3.0, ">0"),
-        "offset_m": (0.0, "any"),
-    },
+_AMPLITUDE = number("amplitude_m", "m", -1.0, 1.0, "amplitude (the soft limits bound it)")
+_OFFSET = number("offset_m", "m", -1.0, 1.0, "offset (the soft limits bound it)", default=0.0)
+_FREQUENCY = positive("frequency_hz", "Hz", 500.0, "frequency")
+_RAMP = number("ramp_s", "s", 0.0, 3600.0, "C3 ramp-in", default=0.5)
+_FIT = text("fit", "scale the amplitude or the time to fit", default="amplitude",
+            choices=("amplitude", "time"))
+_RECORD = (
+    positive("highpass_hz", "Hz", 100.0, "drift high-pass"),
+    positive("max_displacement_m", "m", 1.0, "peak displacement fitted", default=0.1),
+    _FIT,
+    positive("lead_s", "s", 60.0, "lead-in", default=1.0),
+    positive("tail_s", "s", 60.0, "tail", default=2.0),
+    _OFFSET,
+)
+
+
+def _with(f: Field, default: Any) -> Field:
+    return dataclasses.replace(f, default=default)
+
+
+# Each kind's parameters, with the paper's signals as defaults.
+_SPECS: dict[str, dict[str, Field]] = {
+    "sine": section(
+        _with(_AMPLITUDE, 0.06), _with(_FREQUENCY, 1.0),
+        number("phase_rad", "rad", -100.0, 100.0, "phase", default=0.0), _OFFSET, _RAMP,
+    ),
+    "multisine": section(
+        Field("amplitudes_m", "numbers", "m", -1.0, 1.0, "amplitudes", [0.06, 0.03]),
+        Field("frequencies_hz", "numbers", "Hz", 0.0, 500.0, "frequencies", [1.0, 2.5],
+              above=True),
+        Field("phases_rad", "numbers", "rad", -100.0, 100.0, "phases", None),
+        _OFFSET, _RAMP,
+    ),
+    "quasi-sine": section(
+        _with(_AMPLITUDE, 0.03), _with(_FREQUENCY, 10.0),
+        positive("rise_rate_per_s", "1/s", 1e4, "envelope rise rate", default=6.0),
+        _OFFSET, _with(_RAMP, 0.2),
+    ),
+    "step": section(
+        _with(_AMPLITUDE, 0.05),
+        positive("prefilter_hz", "Hz", 500.0, "4th-order prefilter", default=2.0),
+        number("t_step_s", "s", 0.0, 86400.0, "step time", default=0.0),
+        _OFFSET,
+    ),
+    "stochastic": section(
+        positive("amplitude_m_s2", "m/s²", 1e3, "acceleration rms", default=5.0),
+        positive("f_low_hz", "Hz", 500.0, "band low edge", default=1.0),
+        positive("f_high_hz", "Hz", 500.0, "band high edge", default=30.0),
+        positive("duration_s", "s", 600.0, "record length", default=10.0),
+        integer("seed", 0, 2**32 - 1, "noise seed", default=0),
+        *(_with(f, 0.5) if f.key == "highpass_hz" else f for f in _RECORD),
+    ),
+    "el-centro": section(
+        positive("accel_scale", "", 100.0, "record scale", default=1.0),
+        positive("lowpass_hz", "Hz", 500.0, "band low-pass", default=20.0),
+        *(_with(f, 0.2) if f.key == "highpass_hz" else _with(f, 3.0) if f.key == "tail_s"
+          else f for f in _RECORD),
+    ),
 }
-_SPECS["quasi-sine-1hz"] = {**_SPECS["quasi-sine"], "frequency_hz": (1.0, ">0")}
+_SPECS["quasi-sine-1hz"] = {**_SPECS["quasi-sine"], "frequency_hz": _with(_FREQUENCY, 1.0)}
+for _kind, _fields in _SPECS.items():
+    register(f"trajectory.{_kind}", _fields)
 
 KINDS = tuple(_SPECS)
-
-
-def _number(kind: str, key: str, value: Any, rule: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise TrajectoryConfigError(f"{kind}.{key}: expected a finite number, got {value!r}")
-    if rule == ">0" and value <= 0:
-        raise TrajectoryConfigError(f"{kind}.{key}: must be > 0, got {value!r}")
-    if rule == ">=0" and value < 0:
-        raise TrajectoryConfigError(f"{kind}.{key}: must be >= 0, got {value!r}")
-    return float(value)
-
-
-def _check(kind: str, key: str, value: Any, rule: str) -> Any:
-    if rule == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise TrajectoryConfigError(f"{kind}.{key}: expected an integer, got {value!r}")
-        return value
-    if rule == "fit":
-        if value not in ("amplitude", "time"):
-            raise TrajectoryConfigError(
-                f"{kind}.{key}: must be 'amplitude' or 'time', got {value!r}"
-            )
-        return value
-    if rule.startswith("list"):
-        if value is None:
-            return None
-        if not isinstance(value, (list, tuple)) or not value:
-            raise TrajectoryConfigError(f"{kind}.{key}: expected a non-empty list of numbers")
-        return [_number(kind, key, v, rule[4:] or "any") for v in value]
-    return _number(kind, key, value, rule)
 
 
 def _resolve(kind: str, given: dict[str, Any]) -> dict[str, Any]:
@@ -112,7 +91,16 @@ def _resolve(kind: str, given: dict[str, Any]) -> dict[str, Any]:
             raise TrajectoryConfigError(
                 f"{kind}.{key}: unknown parameter (known: {', '.join(spec)})"
             )
-    return {k: _check(kind, k, given.get(k, default), rule) for k, (default, rule) in spec.items()}
+    out = {}
+    for key, f in spec.items():
+        if key not in given:
+            out[key] = f.default
+            continue
+        try:
+            out[key] = f.check(given[key], f"{kind}.{key}")
+        except ConfigError as exc:
+            raise TrajectoryConfigError(str(exc)) from None
+    return out
 
 
 def _multisine(p: dict[str, Any]) -> Reference:
