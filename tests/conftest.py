@@ -14,3 +14,20 @@ _channels = itertools.count()
 def channel() -> str:
     """A virtual CAN channel name unique to this test (and this worker process)."""
     return f"rig-test-{os.getpid()}-{next(_channels)}"
+
+
+@pytest.fixture
+def bus_spy(monkeypatch) -> list[dict]:
+    """Every construction of python-can's virtual bus class, recorded (the spy is on
+    python-can's own VirtualBus.__init__, so it sees any way rig might open a bus)."""
+    import can.interfaces.virtual
+
+    made: list[dict] = []
+    original = can.interfaces.virtual.VirtualBus.__init__
+
+    def spy(self, *args, **kwargs):
+        made.append(kwargs)
+        original(self, *args, **kwargs)
+
+    monkeypatch.setattr(can.interfaces.virtual.VirtualBus, "__init__", spy)
+    return made

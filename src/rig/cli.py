@@ -9,6 +9,7 @@ from pathlib import Path
 
 from rig import __version__
 from rig.errors import RigError
+from rig.schema import argument, integer, positive, register, section
 
 EXIT_OK = 0
 EXIT_STOPPED = 1
@@ -23,14 +24,11 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(EXIT_USAGE)
 
 
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not value > 0 or value != value or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number of seconds")
-    return value
+CLI = register("cli", section(
+    positive("duration", "s", 86400.0, "rig run / rig monitor --duration"),
+    positive("speed", "×", 1000.0, "rig replay --speed"),
+    integer("jobs", 0, 256, "rig compare --jobs (0: all cores)"),
+))
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -132,7 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("experiment", nargs="?", help="experiment TOML (default: the paper's sine)")
     run.add_argument("--rig", help="rig profile TOML (default: the embedded simulated rig)")
     run.add_argument("--controller", choices=("absmc", "smc", "pid"))
-    run.add_argument("--duration", type=_positive, help="seconds (overrides the experiment)")
+    run.add_argument("--duration", type=argument(CLI["duration"]),
+                     help="seconds (overrides the experiment)")
     run.add_argument("--lockstep", action="store_true",
                      help="advance the emulated plant one period per cycle, as fast as possible")
     run.add_argument("--no-dashboard", action="store_true", help="no live terminal view")
@@ -152,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--rig", help="rig profile naming the bus (default: the recorded one)")
     replay.add_argument("--interface")
     replay.add_argument("--channel")
-    replay.add_argument("--speed", type=_positive, default=1.0)
+    replay.add_argument("--speed", type=argument(CLI["speed"]), default=1.0)
     replay.set_defaults(func=_cmd_replay)
 
     report = sub.add_parser("report", help="plots and a markdown summary of a run folder")
@@ -161,14 +160,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     monitor = sub.add_parser("monitor", help="watch a bus without running a controller")
     monitor.add_argument("--rig", help="rig profile TOML")
-    monitor.add_argument("--duration", type=_positive)
+    monitor.add_argument("--duration", type=argument(CLI["duration"]))
     monitor.add_argument("--once", action="store_true", help="print one snapshot and exit")
     monitor.set_defaults(func=_cmd_monitor)
 
     compare = sub.add_parser("compare", help="the paper's comparative study on the emulator")
     compare.add_argument("--out", default="compare")
     compare.add_argument("--quick", action="store_true", help="short runs (for tests)")
-    compare.add_argument("--jobs", type=int, default=0, help="worker processes (0: all cores)")
+    compare.add_argument("--jobs", type=argument(CLI["jobs"]), default=0,
+                         help="worker processes (0: all cores)")
     compare.set_defaults(func=_cmd_compare)
 
     from rig.bench import register as register_bench

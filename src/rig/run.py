@@ -190,6 +190,8 @@ class Run:
         self.estimator = Observer(self.model, exp.observer_bandwidth_hz, period)
         try:
             self.calibration: Calibration = load_calibration(rig.calibration_file)
+        except ConfigError as exc:
+            raise ConfigError(f"{rig.source or '<rig>'}: calibration.file: {exc}") from None
         except OSError as exc:  # e.g. a name too long: not a file that can exist
             raise ConfigError(f"{rig.source or '<rig>'}: calibration.file: cannot read "
                               f"{rig.calibration_file}: {exc.strerror or exc}") from None
@@ -204,6 +206,11 @@ class Run:
         self.warnings = feasibility_warnings(envelope, self.model)
         self.out_dir = request.out_dir or _default_out_dir(exp.name, self.controller_name)
         self.n_cycles = round(self.duration_s / period)
+        try:  # before the bus opens: a duration the host cannot keep a trace of is bad input
+            self.trace = Trace(self.n_cycles + 1)
+        except MemoryError:
+            raise ConfigError(f"{where}: duration_s: {self.duration_s:g} s is more cycles than "
+                              "this machine has memory to trace") from None
         self.summary: dict[str, Any] = {}
         self._signal: str | None = None
         self.realtime_report: dict[str, list[str]] | None = None
@@ -283,7 +290,7 @@ class Run:
                           cycles_ring.publish, stop_requested, rig.cycle.feedback_deadline_s,
                           lockstep_timeout, rig.limits.u_max_v, self.calibration.apply,
                           idle=self.embedded.idle if pump is not None else None)
-            self.trace = trace = Trace(self.n_cycles + 1)
+            trace = self.trace
             rt_report = None
             try:
                 # Lockstep never sleeps: under SCHED_FIFO it would be a busy loop the kernel

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -235,7 +235,19 @@ def all_fields() -> Iterator[tuple[str, Field]]:
             yield section_name, f
 
 
-def check_number(value: Any, key: str, unit: str, lo: float, hi: float,
-                 above: bool = False) -> float:
-    """A command-line number (no file): refused as `<key>: <reason>`."""
-    return number(key, unit, lo, hi, "", above=above).check(value, key)
+def argument(f: Field) -> Callable[[str], Any]:
+    """An argparse `type=` for a command-line number of the schema: parsed, then checked like
+    a TOML value (argparse prints the reason on one line, exit 2)."""
+    import argparse
+
+    def parse(text_: str) -> Any:
+        try:
+            value = int(text_) if f.kind == "int" else float(text_)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text_!r} is not a number") from None
+        try:
+            return _CHECKS[f.kind](f, value)
+        except _Refused as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    return parse

@@ -18,19 +18,21 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
-
 import can
 
+from rig.config import load_rig  # also registers the rig.* sections of the schema
 from rig.emulator.conditioner import Emulator
-from rig.emulator.config import EmulatorConfig, emulator_config_from_table
+from rig.emulator.config import FIELDS, EmulatorConfig, emulator_config_from_table
 from rig.emulator.faults import EmulatorConfigError
+from rig.errors import ConfigError
 from rig.plant import PlantConfigError, load_plant
+from rig.schema import SECTIONS, argument, positive
+from rig.tomlschema import read_toml
 
 PROG = "rig emulate"
+
+
+_DURATION = positive("duration", "s", 1e7, "rig emulate --duration")
 
 
 class UsageError(Exception):
@@ -47,39 +49,32 @@ def _parser() -> argparse.ArgumentParser:
                      "actuator as a CAN node (frames of dbc/conditioner.dbc).")
     parser.add_argument("--interface", help="python-can interface (default socketcan)")
     parser.add_argument("--channel", help="bus channel (default vcan0)")
-    parser.add_argument("--bitrate", type=int, help="bit/s (default: the bus's own)")
+    parser.add_argument("--bitrate", type=argument(SECTIONS["rig.bus"]["bitrate"]),
+                        help="bit/s (default: the bus's own)")
     parser.add_argument("--rig", type=Path, help="rig profile TOML ([bus] and [emulator])")
     parser.add_argument("--lockstep", action="store_true",
                         help="plant time advanced by the frames (deterministic), not real time")
-    parser.add_argument("--seed", type=int, help="sensor-noise seed")
+    parser.add_argument("--seed", type=argument(FIELDS["seed"]), help="sensor-noise seed")
     parser.add_argument("--plant", help="plant: 'paper', 'bench' or a TOML path")
-    parser.add_argument("--duration", type=float, help="stop after this many seconds")
+    parser.add_argument("--duration", type=argument(_DURATION),
+                        help="stop after this many seconds")
     return parser
 
 
 def read_rig(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     """The [bus] (interface, channel, bitrate) and [emulator] tables of a rig profile.
 
-    Other tables and other [bus] keys belong to the host's configuration and are left alone.
+    The whole profile is checked as `rig run` checks it (its schema and cross-checks); of the
+    [bus] only interface, channel and bitrate concern this node.
     """
     try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise UsageError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise UsageError(f"{path}: invalid TOML: {exc}".replace("\n", " ")) from None
+        rig = load_rig(path)
+        doc = read_toml(path)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
     bus = doc.get("bus", {})
-    emulator = doc.get("emulator", {})
-    if not isinstance(bus, dict) or not isinstance(emulator, dict):
-        raise UsageError(f"{path}: [bus] and [emulator] must be tables")
-    kept: dict[str, Any] = {}
-    for key, kind in (("interface", str), ("channel", str), ("bitrate", int)):
-        if key in bus:
-            value = bus[key]
-            if isinstance(value, bool) or not isinstance(value, kind):
-                raise UsageError(f"{path}: [bus] {key}: must be a {kind.__name__}")
-            kept[key] = value
-    return kept, emulator
+    kept = {key: bus[key] for key in ("interface", "channel", "bitrate") if key in bus}
+    return kept, dict(rig.emulator or {})
 
 
 def _settings(args: argparse.Namespace) -> tuple[dict[str, Any], EmulatorConfig]:
