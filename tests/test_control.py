@@ -97,7 +97,7 @@ def test_gain_file_errors_name_file_and_key(tmp_path):
         load_gain_set(str(missing))
     with pytest.raises(ControlConfigError, match=r"\[absmc\]: missing"):
         make_controller("absmc", PAPER, gain_set=str(good))
-    with pytest.raises(ControlConfigError, match="absent.toml: no such file"):
+    with pytest.raises(ControlConfigError, match=r"absent\.toml: no such file"):
         load_gain_set(str(tmp_path / "absent.toml"))
 
 

@@ -19,15 +19,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import rig.calibration
-import rig.cli  # noqa: F401  (registers the cli section)
-import rig.config
-import rig.control.gains
-import rig.emulator
-import rig.plant
-import rig.trajectory
 from rig.cli import main
-from rig.schema import SECTIONS, Field
+from rig.schema import SECTIONS, Field, all_fields
 from rig.tomlschema import read_toml
 from test_fuzz_toml import dump
 
@@ -35,7 +28,7 @@ ROOT = Path(__file__).resolve().parent.parent
 SIM_RIG = ROOT / "hil" / "rigs" / "sim.toml"
 SINE = ROOT / "hil" / "experiments" / "sine.toml"
 DATA = ROOT / "src" / "rig" / "data"
-FIELDS = [(name, f) for name, fields in SECTIONS.items() for f in fields.values()]
+FIELDS = list(all_fields())
 
 
 def _above(x: float | None) -> float:

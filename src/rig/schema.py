@@ -228,8 +228,17 @@ def register(name_: str, fields: dict[str, Field]) -> dict[str, Field]:
     return fields
 
 
+# The modules that declare sections (each registers its own when imported).
+SCHEMA_MODULES = ("rig.config", "rig.cli", "rig.calibration", "rig.control.gains",
+                  "rig.emulator", "rig.plant", "rig.trajectory")
+
+
 def all_fields() -> Iterator[tuple[str, Field]]:
-    """(section, field) for every field of every registered section."""
+    """(section, field) for every field of every section of every module that declares one."""
+    import importlib
+
+    for module in SCHEMA_MODULES:
+        importlib.import_module(module)
     for section_name, fields in SECTIONS.items():
         for f in fields.values():
             yield section_name, f
