@@ -79,16 +79,23 @@ def load_calibration(path: Path | None, missing_ok: bool = False) -> Calibration
     return Calibration(**values, source=str(path))
 
 
-def _check_spans(values: dict[str, float], t: Table) -> None:
+def offset_problem(key: str, value: float) -> str | None:
+    """Why `value` cannot be the offset `key` (beyond OFFSET_FRACTION of the DBC channel's
+    span), or None."""
     from rig.protocol import load_protocol
 
-    signals = load_protocol().feedback.signals
-    for key, channel in _CHANNEL.items():
-        spec = signals[channel]
-        bound = OFFSET_FRACTION * (float(spec.maximum) - float(spec.minimum))
-        if abs(values[key]) > bound:
-            raise t.error(key, f"{values[key]:g} is more than {OFFSET_FRACTION:.0%} of the "
-                          f"sensor's span (±{bound:g})")
+    spec = load_protocol().feedback.signals[_CHANNEL[key]]
+    bound = OFFSET_FRACTION * (float(spec.maximum) - float(spec.minimum))
+    if abs(value) > bound:
+        return f"{value:g} is more than {OFFSET_FRACTION:.0%} of the sensor's span (±{bound:g})"
+    return None
+
+
+def _check_spans(values: dict[str, float], t: Table) -> None:
+    for key in _CHANNEL:
+        problem = offset_problem(key, values[key])
+        if problem:
+            raise t.error(key, problem)
 
 
 def save_calibration(path: Path, calibration: Calibration) -> Path | None:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rig.bench.session import BenchSession
-from rig.calibration import Calibration, load_calibration, save_calibration
+from rig.calibration import Calibration, load_calibration, offset_problem, save_calibration
 from rig.config import RigProfile
 from rig.errors import RigError
 
@@ -83,6 +83,10 @@ def measure(rig: RigProfile, *, seconds: float = 2.0, at_m: float = 0.0,
             f"calibrate --pressures: the chambers read {means[1] * 1e-5:.1f} / "
             f"{means[2] * 1e-5:.1f} bar (a depressurised chamber reads < "
             f"{PRESSURE_OFFSET_MAX_PA * 1e-5:g} bar): switch the pump off and vent both chambers")
+    problem = offset_problem("position_offset_m", means[0] - at_m)
+    if problem:
+        raise CalibrationError(f"calibrate: position offset {problem}: is the piston where "
+                               "--at-mm says?")
     new = Calibration(
         position_offset_m=means[0] - at_m,
         pressure_a_offset_pa=means[1] if pressures else old.pressure_a_offset_pa,

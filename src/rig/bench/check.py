@@ -220,7 +220,8 @@ class _Checklist:
         pas = array("d", bytes(8 * n))
         pbs = array("d", bytes(8 * n))
         supply = array("d", bytes(8 * n))
-        calibrate = load_calibration(self.rig.calibration_file).apply
+        # Before the first `rig calibrate` the check reads raw values (nothing moves here).
+        calibrate = load_calibration(self.rig.calibration_file, missing_ok=True).apply
         host0 = (drv.crc_errors, drv.dlc_errors, s.slow_counter_errors)
         cond0 = (drv.cond_crc_errors, drv.cond_counter_errors, drv.cond_late_commands)
         diag0 = s.diag_frames
