@@ -106,6 +106,7 @@ def test_limits_without_sense_are_refused(world, capsys, bus_spy, limits, needle
     ({"emulator": {"watchdog_s": 0.001}}, "two cycles"),
     ({"emulator": {"y0": 5.0}}, "emulator.y0"),
     ({"emulator": {"y0": 0.2}}, "emulated plant's stroke"),
+    ({"emulator": {"plant_dt": 0.001, "plant": "stiff.toml"}}, "too long a step"),
     ({"bus": {"options": {"channel": "x"}}}, "bus.options.channel: set [bus] channel"),
     ({"bus": {"options": {"bitrate": 500000}}}, "bus.options.bitrate"),
     ({"bus": {"options": {"no_such_option": 1}}}, "not an option of python-can's virtual"),
@@ -117,6 +118,26 @@ def test_limits_without_sense_are_refused(world, capsys, bus_spy, limits, needle
 ])
 def test_profiles_without_sense_are_refused(world, capsys, bus_spy, rig, needle):
     refused(*world(capsys, rig=rig), "rig.toml", needle)
+    assert bus_spy == []
+
+
+@pytest.fixture(autouse=True)
+def stiff_plant(tmp_path):
+    """The paper's plant with a 2 kHz spool: RK4 at 1 ms cannot follow it."""
+    text = PAPER_PLANT.read_text().replace("valve_bw_hz = 0.0", "valve_bw_hz = 2000.0")
+    (tmp_path / "stiff.toml").write_text(text)
+
+
+@pytest.mark.parametrize(("experiment", "needle"), [
+    ({"observer": {"bandwidth_hz": 400.0}}, "observer.bandwidth_hz"),
+    ({"trajectory": {"kind": "sine", "amplitude_m": 0.001, "frequency_hz": 300.0}},
+     "trajectory.frequency_hz"),
+])
+def test_rates_beyond_half_the_cycle_rate_are_refused(world, capsys, bus_spy, experiment,
+                                                      needle):
+    rig = {"cycle": {"period_s": 0.002, "feedback_deadline_s": 0.0008,
+                     "command_deadline_s": 0.0012}, "emulator": {"period_s": 0.002}}
+    refused(*world(capsys, rig=rig, experiment=experiment), "exp.toml", needle)
     assert bus_spy == []
 
 

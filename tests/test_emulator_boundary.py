@@ -9,7 +9,10 @@ import sys
 
 import rig.emulator
 
-ALLOWED = ("rig.protocol", "rig.plant", "rig.emulator")
+# rig.schema, rig.tomlschema and rig.errors are the shared, host-free readers every file's
+# values go through (types, units, ranges); they import nothing else of rig.
+ALLOWED = ("rig.protocol", "rig.plant", "rig.emulator", "rig.schema", "rig.tomlschema",
+           "rig.errors")
 FORBIDDEN = ("rig.driver", "rig.scheduler", "rig.control", "rig.bus", "rig.cli")
 
 

@@ -227,13 +227,12 @@ def test_a_disk_that_fills_up_mid_run_is_reported(tmp_path, channel):
 
 
 def test_an_emulator_that_breaks_is_a_dead_node_not_a_host_exception(tmp_path, channel):
-    # An overflowing load (1e308 + 1e308 N) drives the in-process plant to NaN and the
-    # emulator raises; the host must meet what it would on a bench (no more answers) and stop
-    # on its feedback limit.
+    # A plant state driven to infinity (a load of 1e308 N did it before the fault schema
+    # refused such a load) turns the in-process plant to NaN and the emulator raises; the host
+    # must meet what it would on a bench (no more answers) and stop on its feedback limit.
     def load(run):
-        return At(run.controller, 900, lambda: run.embedded.emulator.inject(
-            "load_force", profile="sine", amplitude_N=1e308, offset_N=1e308,
-            frequency_hz=1.0))
+        return At(run.controller, 900,
+                  lambda: setattr(run.embedded.emulator.plant, "v", float("inf")))
 
     summary, run = execute(tmp_path, channel, controller=load)
     assert summary["exit"].startswith("stopped: feedback missing (periods)")

@@ -66,8 +66,13 @@ def test_a_frozen_sensor_stops_when_configured_to(tmp_path, channel):
 
 
 def test_position_beyond_the_soft_limit_stops_in_that_cycle(tmp_path, channel):
-    summary, run = execute(tmp_path, channel, record=True,
-                           limits={"position_max_m": 0.05})
+    # A reference beyond the soft limit is refused before the run; here the reference stays
+    # inside and a load beyond the stall force (A·Ps ≈ 4 kN) pushes the piston out.
+    inside = parse_experiment({"name": "sine", "duration_s": 3.0, "trajectory": {
+        "kind": "sine", "amplitude_m": 0.04, "frequency_hz": 1.0}}, "<test experiment>")
+    summary, run = execute(tmp_path, channel, [fault("load_force", force_N=-6000.0)],
+                           record=True, experiment=inside,
+                           limits={"position_max_m": 0.05, "tracking_error_max_m": 0.25})
     item = trip(summary, "position above soft limit")
     rec = cycles(run)
     assert item["cycle"] == first(rec["y"] > 0.05, rec["seq"])

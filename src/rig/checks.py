@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib
 import inspect
+import math
 from typing import TYPE_CHECKING, Any
 
 from rig.errors import ConfigError
@@ -18,6 +19,9 @@ if TYPE_CHECKING:
     from rig.config import RigProfile
     from rig.tomlschema import Table
 
+# 2π·f·dt of the fastest plant mode: RK4 is stable up to 2.8 on the imaginary axis; below 1.0
+# it is also accurate.
+RK4_STEP_MAX = 1.0
 # [bus] keys an option may not repeat (python-can takes them as its own arguments).
 RESERVED_BUS_KEYS = ("interface", "channel", "bitrate", "bustype", "context", "config_context")
 
@@ -68,8 +72,6 @@ def check_bus_options(interface: str, options: dict[str, Any], bus: Table) -> No
 
 
 def _check_option_type(bus: Table, key: str, value: Any, default: Any) -> None:
-    import math
-
     if isinstance(default, bool):
         if not isinstance(value, bool):
             raise bus.error(key, f"expected true or false, got {value!r}")
@@ -164,6 +166,13 @@ def check_emulator_table(rig: RigProfile, source: str) -> None:
         plant = load_plant(plant_name)
     except PlantConfigError as exc:
         raise ConfigError(f"{where}.plant: {exc}") from None
+    # The hydraulic resonance, the spool, and the leakage's pressure decay 4·βe·Ct/Vt.
+    fastest = max(plant.omega_h(), 2 * math.pi * plant.valve_bw_hz,
+                  4.0 * plant.beta_e * plant.Ct / plant.Vt)
+    if fastest * config.plant_dt > RK4_STEP_MAX:
+        raise ConfigError(f"{where}.plant_dt: {config.plant_dt:g} s is too long a step for the "
+                          f"plant's fastest mode ({fastest / (2 * math.pi):.0f} Hz): keep "
+                          f"2π·f·plant_dt below {RK4_STEP_MAX:g}")
     if not plant.y_min <= config.y0 <= plant.y_max:
         raise ConfigError(f"{where}.y0: {config.y0:g} m is outside the emulated plant's stroke "
                           f"[{plant.y_min:g}, {plant.y_max:g}] m ({plant.name})")

@@ -133,6 +133,22 @@ def _unchecked(where: str, exc: BaseException) -> ConfigError:
                        f"({type(exc).__name__}: {reason[:200]})")
 
 
+def _check_rates(exp: Experiment, period: float, where: str) -> None:
+    """Nothing the cycle samples may be faster than half its rate: the observer's bandwidth
+    and the reference's frequencies (beyond it the host sees an alias, not the signal)."""
+    nyquist = 0.5 / period
+    if exp.observer_bandwidth_hz > nyquist:
+        raise ConfigError(f"{where}: observer.bandwidth_hz: {exp.observer_bandwidth_hz:g} Hz is "
+                          f"beyond half the cycle rate ({nyquist:g} Hz)")
+    for key in ("frequency_hz", "frequencies_hz", "f_high_hz", "lowpass_hz"):
+        value = exp.trajectory.get(key)
+        values = value if isinstance(value, list) else [value]
+        for v in values:
+            if isinstance(v, (int, float)) and v > nyquist:
+                raise ConfigError(f"{where}: trajectory.{key}: {v:g} Hz is beyond half the "
+                                  f"cycle rate ({nyquist:g} Hz)")
+
+
 def _check_soft_limits(envelope: Envelope, rig: RigProfile, where: str) -> None:
     """Refuse a reference whose position leaves the soft limits: the interlock would stop the
     run there anyway, after driving the piston to the limit at the reference's speed."""
@@ -184,6 +200,7 @@ class Run:
         except UNCHECKED as exc:
             raise _unchecked(f"{where}: trajectory", exc) from None
         period = rig.cycle.period_s
+        _check_rates(exp, period, where)
         if exp.observer == "ideal" and not rig.emulated:
             raise ConfigError(f"{where}: observer.kind: 'ideal' needs the embedded emulator "
                               "(the true plant state exists only in simulation)")

@@ -20,19 +20,24 @@ from typing import Any
 
 import can
 
-from rig.config import load_rig  # also registers the rig.* sections of the schema
 from rig.emulator.conditioner import Emulator
 from rig.emulator.config import FIELDS, EmulatorConfig, emulator_config_from_table
 from rig.emulator.faults import EmulatorConfigError
 from rig.errors import ConfigError
 from rig.plant import PlantConfigError, load_plant
-from rig.schema import SECTIONS, argument, positive
+from rig.schema import argument, integer, positive, section, text
 from rig.tomlschema import read_toml
 
 PROG = "rig emulate"
 
 
 _DURATION = positive("duration", "s", 1e7, "rig emulate --duration")
+# The [bus] keys this node reads (the host's rig.config declares the same three).
+BUS_FIELDS = section(
+    text("interface", "python-can interface"),
+    text("channel", "python-can channel"),
+    integer("bitrate", 10_000, 1_000_000, "bit/s"),
+)
 
 
 class UsageError(Exception):
@@ -49,7 +54,7 @@ def _parser() -> argparse.ArgumentParser:
                      "actuator as a CAN node (frames of dbc/conditioner.dbc).")
     parser.add_argument("--interface", help="python-can interface (default socketcan)")
     parser.add_argument("--channel", help="bus channel (default vcan0)")
-    parser.add_argument("--bitrate", type=argument(SECTIONS["rig.bus"]["bitrate"]),
+    parser.add_argument("--bitrate", type=argument(BUS_FIELDS["bitrate"]),
                         help="bit/s (default: the bus's own)")
     parser.add_argument("--rig", type=Path, help="rig profile TOML ([bus] and [emulator])")
     parser.add_argument("--lockstep", action="store_true",
@@ -64,17 +69,25 @@ def _parser() -> argparse.ArgumentParser:
 def read_rig(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     """The [bus] (interface, channel, bitrate) and [emulator] tables of a rig profile.
 
-    The whole profile is checked as `rig run` checks it (its schema and cross-checks); of the
-    [bus] only interface, channel and bitrate concern this node.
+    Other tables and other [bus] keys belong to the host's configuration (`rig run` checks
+    them); these are checked here by the same schema fields.
     """
     try:
-        rig = load_rig(path)
         doc = read_toml(path)
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
     bus = doc.get("bus", {})
-    kept = {key: bus[key] for key in ("interface", "channel", "bitrate") if key in bus}
-    return kept, dict(rig.emulator or {})
+    emulator = doc.get("emulator", {})
+    if not isinstance(bus, dict) or not isinstance(emulator, dict):
+        raise UsageError(f"{path}: [bus] and [emulator] must be tables")
+    kept: dict[str, Any] = {}
+    for key, f in BUS_FIELDS.items():
+        if key in bus:
+            try:
+                kept[key] = f.check(bus[key], f"{path}: bus.{key}")
+            except ConfigError as exc:
+                raise UsageError(str(exc)) from None
+    return kept, emulator
 
 
 def _settings(args: argparse.Namespace) -> tuple[dict[str, Any], EmulatorConfig]:

@@ -31,7 +31,7 @@ FIELDS = register("plant", section(
     positive("w", "m", 1.0, "valve area gradient"),
     positive("ksv", "m/V", 1e-2, "spool position per volt"),
     number("rho", "kg/m³", 100.0, 2000.0, "oil density"),
-    positive("Ps", "Pa", 1e8, "supply pressure"),
+    positive("Ps", "Pa", 2e8, "supply pressure"),
     positive("stroke", "m", 2.0, "total stroke, centred on y = 0"),
     number("coulomb", "N", 0.0, 1e6, "Coulomb friction", default=0.0),
     number("valve_bw_hz", "Hz", 0.0, 5000.0, "spool bandwidth (0: ideal valve)", default=0.0),
