@@ -236,3 +236,30 @@ def test_the_feasibility_check_costs_the_same_for_a_minute_and_a_day(kind):
     # ... and sees the same extremes (the reference is periodic or settled by then).
     assert envelopes[1].x_max == pytest.approx(envelopes[0].x_max, rel=1e-3)
     assert envelopes[1].f_peak == pytest.approx(envelopes[0].f_peak, rel=1e-3)
+
+
+RIGS = sorted((ROOT / "hil" / "rigs").glob("*.toml"))
+EXPERIMENTS = sorted((ROOT / "hil" / "experiments").glob("*.toml"))
+
+
+@pytest.mark.parametrize("rig_path", RIGS, ids=[p.stem for p in RIGS])
+def test_every_shipped_experiment_passes_every_check_on_every_shipped_rig(rig_path, bus_spy):
+    # The cross-checks are not allowed to refuse what the project ships (the bench's
+    # calibration file is written on the bench by `rig calibrate`, so it is left out here).
+    import dataclasses
+
+    from rig.config import load_experiment, load_rig
+    from rig.run import Run, RunRequest
+
+    rig = dataclasses.replace(load_rig(rig_path), calibration_file=None)
+    for path in EXPERIMENTS:
+        Run(RunRequest(rig=rig, experiment=load_experiment(path), lockstep=True, quiet=True))
+    assert bus_spy == []
+
+
+def test_the_bench_profile_wants_its_calibration_file(capsys, bus_spy):
+    code = main(["run", str(SINE), "--rig", str(ROOT / "hil" / "rigs" / "bench.toml"),
+                 "--no-dashboard"])
+    refused(code, capsys.readouterr().err, "bench.toml: calibration.file",
+            "bench-calibration.toml: no such file", "rig calibrate")
+    assert bus_spy == []
