@@ -83,6 +83,21 @@ def invalid(f: Field, missing: str) -> st.SearchStrategy:
     return st.sampled_from([1, "", True, ["x"]])
 
 
+# Where each bench number goes on a command line (the parse refuses it before anything runs).
+BENCH_ARGV = {
+    "seconds": lambda v: ["check", "--seconds", v],
+    "position_mm": lambda v: ["goto", "--", v],
+    "speed": lambda v: ["goto", "0", "--speed", v],
+    "accel": lambda v: ["center", "--accel", v],
+    "hold": lambda v: ["center", "--hold", v],
+    "at_mm": lambda v: ["calibrate", "--at-mm", v],
+    "watchdog_ms": lambda v: ["config", "--watchdog-ms", v],
+    "position_range": lambda v: ["config", "--position-range", v, "0"],
+    "pressure_max_bar": lambda v: ["config", "--pressure-max-bar", v],
+    "supply_min_bar": lambda v: ["config", "--supply-min-bar", v],
+}
+
+
 class World:
     """A valid configuration in a folder, with one field of one section set to `value`."""
 
@@ -129,6 +144,9 @@ class World:
             self.files["cal.toml"] = {key: value}
             self.rig["calibration"] = {"file": "cal.toml"}
             return self.tmp / "cal.toml"
+        if section == "cli.bench":
+            text = value if isinstance(value, str) else repr(value)
+            return self._argv(BENCH_ARGV[key](text))
         if head == "cli":
             text = value if isinstance(value, str) else repr(value)
             self.argv_extra = {"duration": ["--duration", text]}.get(key, [])
@@ -165,8 +183,8 @@ def run_refused(capsys, argv: list[str]) -> str:
     assert code == 2, (code, err)
     lines = err.strip().splitlines()
     assert len(lines) == 1, err
-    assert lines[0].startswith(("rig: error: ", "rig run: error: ", "rig replay: error: ",
-                                "rig compare: error: ")), lines[0]
+    assert lines[0].startswith("rig: error: ") or (
+        lines[0].startswith("rig ") and ": error: argument " in lines[0]), lines[0]
     return lines[0]
 
 

@@ -10,37 +10,32 @@ status. Millimetres, bar and milliseconds exist only here, at the edge; everythi
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 
 from rig.errors import RigError
+from rig.schema import argument, number, positive, register, section
 
 EXIT_OK, EXIT_FAIL = 0, 1
 
 
-def _number(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
-    return value
+# The bench commands' numbers (millimetres, bar and milliseconds: the edge of the program).
+CLI = register("cli.bench", section(
+    positive("seconds", "s", 3600.0, "check / calibrate capture length"),
+    number("position_mm", "mm", -1000.0, 1000.0, "goto target (the soft limits bound it)"),
+    positive("speed", "mm/s", 1000.0, "goto / center speed limit"),
+    positive("accel", "mm/s²", 1e5, "goto / center acceleration limit"),
+    number("hold", "s", 0.0, 3600.0, "goto / center hold time"),
+    number("at_mm", "mm", -1000.0, 1000.0, "calibrate: where the piston is"),
+    positive("watchdog_ms", "ms", 10_000.0, "config: the conditioner's watchdog"),
+    number("position_range", "mm", -1000.0, 1000.0, "config: plausibility range"),
+    number("pressure_max_bar", "bar", 0.0, 1000.0, "config: plausibility limit"),
+    number("supply_min_bar", "bar", 0.0, 1000.0, "config: SUPPLY_LOW below this"),
+))
 
 
-def _positive(text: str) -> float:
-    value = _number(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
-    return value
-
-
-def _non_negative(text: str) -> float:
-    value = _number(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
-    return value
+def _arg(key: str):
+    return argument(CLI[key])
 
 
 def _console():
@@ -212,7 +207,7 @@ def register(subparsers) -> None:
 
     check = subparsers.add_parser("check", help="bring-up checklist of the conditioner and bus")
     check.add_argument("--rig", help=rig_help)
-    check.add_argument("--seconds", type=_positive, default=1.0,
+    check.add_argument("--seconds", type=_arg("seconds"), default=1.0,
                        help="length of the disabled measurement window (default 1 s)")
     check.set_defaults(func=_cmd_check)
 
@@ -220,13 +215,13 @@ def register(subparsers) -> None:
                        ("center", "move the piston to the middle of the soft limits")):
         move = subparsers.add_parser(name, help=text)
         if name == "goto":
-            move.add_argument("position_mm", type=_number, help="target position [mm]")
+            move.add_argument("position_mm", type=_arg("position_mm"), help="target position [mm]")
         move.add_argument("--rig", help=rig_help)
-        move.add_argument("--speed", type=_positive, default=20.0, metavar="MM_S",
+        move.add_argument("--speed", type=_arg("speed"), default=20.0, metavar="MM_S",
                           help="speed limit [mm/s] (default 20)")
-        move.add_argument("--accel", type=_positive, default=200.0, metavar="MM_S2",
+        move.add_argument("--accel", type=_arg("accel"), default=200.0, metavar="MM_S2",
                           help="acceleration limit [mm/s²] (default 200)")
-        move.add_argument("--hold", type=_non_negative, default=1.0, metavar="S",
+        move.add_argument("--hold", type=_arg("hold"), default=1.0, metavar="S",
                           help="hold the target under control this long, then stop (default 1)")
         move.add_argument("--release", action="store_true",
                           help="safe stop as soon as the profile has ended")
@@ -240,8 +235,9 @@ def register(subparsers) -> None:
 
     cal = subparsers.add_parser("calibrate", help="measure sensor zero offsets at rest")
     cal.add_argument("--rig", help=rig_help)
-    cal.add_argument("--seconds", type=_positive, default=2.0, help="capture length (default 2)")
-    cal.add_argument("--at-mm", type=_number, default=0.0,
+    cal.add_argument("--seconds", type=_arg("seconds"), default=2.0,
+                     help="capture length (default 2)")
+    cal.add_argument("--at-mm", type=_arg("at_mm"), default=0.0,
                      help="where the piston is now [mm] (default 0: mid-stroke)")
     cal.add_argument("--pressures", action="store_true",
                      help="the system is depressurised: zero both chamber pressures too")
@@ -250,8 +246,9 @@ def register(subparsers) -> None:
 
     cfg = subparsers.add_parser("config", help="read or set the conditioner's parameters")
     cfg.add_argument("--rig", help=rig_help)
-    cfg.add_argument("--watchdog-ms", type=_positive, metavar="N")
-    cfg.add_argument("--position-range", type=_number, nargs=2, metavar=("MIN_MM", "MAX_MM"))
-    cfg.add_argument("--pressure-max-bar", type=_non_negative, metavar="X")
-    cfg.add_argument("--supply-min-bar", type=_non_negative, metavar="X")
+    cfg.add_argument("--watchdog-ms", type=_arg("watchdog_ms"), metavar="N")
+    cfg.add_argument("--position-range", type=_arg("position_range"), nargs=2,
+                     metavar=("MIN_MM", "MAX_MM"))
+    cfg.add_argument("--pressure-max-bar", type=_arg("pressure_max_bar"), metavar="X")
+    cfg.add_argument("--supply-min-bar", type=_arg("supply_min_bar"), metavar="X")
     cfg.set_defaults(func=_cmd_config)
