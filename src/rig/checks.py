@@ -72,7 +72,22 @@ def check_bus_options(interface: str, options: dict[str, Any], bus: Table) -> No
 
 
 def _check_option_type(bus: Table, key: str, value: Any, default: Any) -> None:
-    if isinstance(default, bool):
+    """The value against the type of the option's default; an option with no default (None)
+    takes a scalar, can_filters a list of {can_id, can_mask[, extended]}; an enumeration cannot
+    be written in TOML."""
+    import enum
+
+    if key.endswith(".can_filters"):
+        _check_filters(bus, key, value)
+    elif isinstance(default, enum.Enum):
+        raise bus.error(key, f"takes a python-can {type(default).__name__}, which a profile "
+                        "cannot give: leave it out")
+    elif default is None or default is inspect.Parameter.empty:
+        if isinstance(value, (dict, list)) or (
+                isinstance(value, float) and not math.isfinite(value)):
+            raise bus.error(key, f"expected a string, true/false or a finite number, "
+                            f"got {value!r}")
+    elif isinstance(default, bool):
         if not isinstance(value, bool):
             raise bus.error(key, f"expected true or false, got {value!r}")
     elif isinstance(default, (int, float)) and not hasattr(default, "name"):
@@ -82,6 +97,22 @@ def _check_option_type(bus: Table, key: str, value: Any, default: Any) -> None:
             raise bus.error(key, f"{value!r} is not a finite number in [0, 1e9]")
     elif isinstance(default, str) and not isinstance(value, str):
         raise bus.error(key, f"expected a string, got {value!r}")
+
+
+def _check_filters(bus: Table, key: str, value: Any) -> None:
+    if not isinstance(value, list):
+        raise bus.error(key, "expected a list of { can_id, can_mask } tables")
+    for i, item in enumerate(value):
+        if not isinstance(item, dict) or not {"can_id", "can_mask"} <= set(item) or not (
+                set(item) <= {"can_id", "can_mask", "extended"}):
+            raise bus.error(f"{key}[{i}]", "expected { can_id, can_mask[, extended] }")
+        for k in ("can_id", "can_mask"):
+            v = item[k]
+            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 0x1FFFFFFF:
+                raise bus.error(f"{key}[{i}].{k}", f"expected an identifier 0..0x1FFFFFFF, "
+                                f"got {v!r}")
+        if not isinstance(item.get("extended", False), bool):
+            raise bus.error(f"{key}[{i}].extended", "expected true or false")
 
 
 def check_rig(rig: RigProfile) -> None:
