@@ -106,6 +106,7 @@ def test_limits_without_sense_are_refused(world, capsys, bus_spy, limits, needle
     ({"emulator": {"watchdog_s": 0.001}}, "two cycles"),
     ({"emulator": {"y0": 5.0}}, "emulator.y0"),
     ({"emulator": {"y0": 0.2}}, "emulated plant's stroke"),
+    ({"emulator": {"position_min_m": 0.0}}, "plausibility range must lie outside"),
     ({"emulator": {"plant_dt": 0.001, "plant": "stiff.toml"}}, "too long a step"),
     ({"bus": {"options": {"channel": "x"}}}, "bus.options.channel: set [bus] channel"),
     ({"bus": {"options": {"bitrate": 500000}}}, "bus.options.bitrate"),

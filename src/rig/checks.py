@@ -204,6 +204,14 @@ def check_emulator_table(rig: RigProfile, source: str) -> None:
         raise ConfigError(f"{where}.plant_dt: {config.plant_dt:g} s is too long a step for the "
                           f"plant's fastest mode ({fastest / (2 * math.pi):.0f} Hz): keep "
                           f"2π·f·plant_dt below {RK4_STEP_MAX:g}")
+    lim = rig.limits
+    for key, value, host, outside in (
+            ("position_min_m", config.position_min_m, lim.position_min_m.value, "below"),
+            ("position_max_m", config.position_max_m, lim.position_max_m.value, "above")):
+        if (value > host) if outside == "below" else (value < host):
+            raise ConfigError(f"{where}.{key}: {value:g} m is inside the host's soft limit "
+                              f"limits.{key} = {host:g} m: the conditioner's plausibility "
+                              f"range must lie outside it (the host names the cause first)")
     if not plant.y_min <= config.y0 <= plant.y_max:
         raise ConfigError(f"{where}.y0: {config.y0:g} m is outside the emulated plant's stroke "
                           f"[{plant.y_min:g}, {plant.y_max:g}] m ({plant.name})")
