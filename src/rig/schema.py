@@ -1,16 +1,21 @@
 """One schema for every value rig reads: its type, unit, physical range and what it is for.
 
 Every loader (rig profile, experiment, plant, gains, calibration, emulator, faults, references,
-the command line's numbers) declares its fields here as `Field`s, one line each, and checks each
-value with `Field.check`, so a value cannot reach the cycle unless it is of the right type,
-finite and within a range that has a physical meaning. Cross-checks that need more than one
-value (a limit against the plant's stroke, a deadline against the period) are done by the
-loaders after the single fields, with the same one-line form: `<file>: <key>: <reason>`.
+the command line's numbers) declares its fields with the constructors here (`number`,
+`positive`, `integer`, `limit`, `path`, ...), one line each, registers the section by its
+dotted name (`register("rig.limits", section(...))`) and checks each value with `Field.check`
+(or `Table.field` / `Table.fields`), so a value cannot reach the cycle unless it is of the
+right type, finite and within a range that has a physical meaning. Cross-checks that need more
+than one value (a limit against the plant's stroke, a deadline against the period) are done by
+the loaders after the single fields, with the same one-line form: `<file>: <key>: <reason>`.
 
-To add a field: one line in the table of its section, e.g.
-    number("oscillation_hz", "Hz", 1.0, 500.0, "limit-cycle band", default=20.0)
-and read it where the section is read (`Table.field(section["oscillation_hz"])`). The fuzzer
-(tests/test_fuzz_schema.py) enumerates `SECTIONS` and tries invalid values for every field.
+To add a field: one line in the table of its section, e.g. in rig.config's _LIMITS
+    limit("oscillation_max", "V²", 0.0, 1e3, "high-frequency power of u", above=True)
+and read it where the section is read (`t.field(_LIMITS["oscillation_max"])`; a limit also
+goes in LimitSettings and _LIMIT_KEYS). A new section is `register("rig.record", section(...))`
+in its module (listed in SCHEMA_MODULES). The fuzzer (tests/test_fuzz_schema.py) enumerates
+every registered field and tries invalid values for it; a section in a new place needs one
+line in its World.set. Cross-checks go in rig.checks (profile) or Run.__init__ (experiment).
 """
 
 from __future__ import annotations
