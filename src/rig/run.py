@@ -48,7 +48,13 @@ from rig.record import CYCLE_DTYPE, FRAME_DTYPE, Ring, RunControl, RunState
 from rig.safety import Interlocks
 from rig.scheduler import Scheduler, apply_realtime, restore_realtime
 from rig.sim import EmbeddedRig
-from rig.trajectory import TrajectoryConfigError, check_feasibility, make_reference
+from rig.trajectory import (
+    Envelope,
+    TrajectoryConfigError,
+    feasibility_warnings,
+    make_reference,
+    reference_envelope,
+)
 
 RING_SECONDS = 8.0
 FRAME_RING_FACTOR = 8
@@ -127,6 +133,33 @@ def _unchecked(where: str, exc: BaseException) -> ConfigError:
                        f"({type(exc).__name__}: {reason[:200]})")
 
 
+def _check_rates(exp: Experiment, period: float, where: str) -> None:
+    """Nothing the cycle samples may be faster than half its rate: the observer's bandwidth
+    and the reference's frequencies (beyond it the host sees an alias, not the signal)."""
+    nyquist = 0.5 / period
+    if exp.observer_bandwidth_hz > nyquist:
+        raise ConfigError(f"{where}: observer.bandwidth_hz: {exp.observer_bandwidth_hz:g} Hz is "
+                          f"beyond half the cycle rate ({nyquist:g} Hz)")
+    for key in ("frequency_hz", "frequencies_hz", "f_high_hz", "lowpass_hz"):
+        value = exp.trajectory.get(key)
+        values = value if isinstance(value, list) else [value]
+        for v in values:
+            if isinstance(v, (int, float)) and v > nyquist:
+                raise ConfigError(f"{where}: trajectory.{key}: {v:g} Hz is beyond half the "
+                                  f"cycle rate ({nyquist:g} Hz)")
+
+
+def _check_soft_limits(envelope: Envelope, rig: RigProfile, where: str) -> None:
+    """Refuse a reference whose position leaves the soft limits: the interlock would stop the
+    run there anyway, after driving the piston to the limit at the reference's speed."""
+    lo, hi = rig.limits.position_min_m.value, rig.limits.position_max_m.value
+    if envelope.x_min < lo or envelope.x_max > hi:
+        raise ConfigError(
+            f"{where}: trajectory: xd spans [{envelope.x_min * 1e3:.1f}, "
+            f"{envelope.x_max * 1e3:.1f}] mm, outside the soft limits [{lo * 1e3:.1f}, "
+            f"{hi * 1e3:.1f}] mm of {rig.source or 'the rig'}")
+
+
 def _default_out_dir(experiment: str, controller: str) -> Path:
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     return Path("runs") / f"{stamp}-{experiment}-{controller}"
@@ -167,23 +200,34 @@ class Run:
         except UNCHECKED as exc:
             raise _unchecked(f"{where}: trajectory", exc) from None
         period = rig.cycle.period_s
+        _check_rates(exp, period, where)
         if exp.observer == "ideal" and not rig.emulated:
             raise ConfigError(f"{where}: observer.kind: 'ideal' needs the embedded emulator "
                               "(the true plant state exists only in simulation)")
         self.estimator = Observer(self.model, exp.observer_bandwidth_hz, period)
         try:
             self.calibration: Calibration = load_calibration(rig.calibration_file)
+        except ConfigError as exc:
+            raise ConfigError(f"{rig.source or '<rig>'}: calibration.file: {exc}") from None
         except OSError as exc:  # e.g. a name too long: not a file that can exist
             raise ConfigError(f"{rig.source or '<rig>'}: calibration.file: cannot read "
                               f"{rig.calibration_file}: {exc.strerror or exc}") from None
         self.embedded = EmbeddedRig.from_profile(rig, exp, self.lockstep) if rig.emulated else None
         try:
-            self.warnings = check_feasibility(self.reference, self.model, self.duration_s,
-                                              dt=period)
+            envelope = reference_envelope(self.reference, self.model, self.duration_s, dt=period)
         except UNCHECKED as exc:
             raise _unchecked(f"{where}: trajectory", exc) from None
+        _check_soft_limits(envelope, rig, where)
+        # Force, velocity and voltage stay warnings: the paper's printed quasi-sine needs more
+        # than the cylinder has, and running it is the point of that experiment.
+        self.warnings = feasibility_warnings(envelope, self.model)
         self.out_dir = request.out_dir or _default_out_dir(exp.name, self.controller_name)
         self.n_cycles = round(self.duration_s / period)
+        try:  # before the bus opens: a duration the host cannot keep a trace of is bad input
+            self.trace = Trace(self.n_cycles + 1)
+        except MemoryError:
+            raise ConfigError(f"{where}: duration_s: {self.duration_s:g} s is more cycles than "
+                              "this machine has memory to trace") from None
         self.summary: dict[str, Any] = {}
         self._signal: str | None = None
         self.realtime_report: dict[str, list[str]] | None = None
@@ -263,7 +307,7 @@ class Run:
                           cycles_ring.publish, stop_requested, rig.cycle.feedback_deadline_s,
                           lockstep_timeout, rig.limits.u_max_v, self.calibration.apply,
                           idle=self.embedded.idle if pump is not None else None)
-            self.trace = trace = Trace(self.n_cycles + 1)
+            trace = self.trace
             rt_report = None
             try:
                 # Lockstep never sleeps: under SCHED_FIFO it would be a busy loop the kernel
