@@ -30,6 +30,7 @@ from rig.bench.check import (
     run_check,
 )
 from rig.config import parse_rig
+from rig.protocol import load_protocol
 from test_bench_support import rig_toml, run_cli, sim_rig
 
 # Slow feedback is injected at 800 µs: always beyond 500 µs, whatever the machine does.
@@ -40,7 +41,7 @@ WINDOW_S = 0.5
 FAULTS = {
     "healthy": (None, set()),
     "no-heartbeat": ({"kind": "no_heartbeat"}, {HEARTBEAT}),
-    "protocol": ({"kind": "wrong_protocol_version", "version": 2}, {PROTOCOL}),
+    "protocol": ({"kind": "wrong_protocol_version", "version": 7}, {PROTOCOL}),
     "crc": ({"kind": "corrupt_crc", "at_s": 0.45, "count": 5}, {FRAMES}),
     "slow-feedback": ({"kind": "slow_feedback", "latency_s": 0.0008}, {LATENCY}),
     "frozen-sensor": ({"kind": "freeze_sensor", "sensor": "position"}, {POSITION}),
@@ -95,7 +96,7 @@ def test_each_fault_fails_exactly_its_line(name):
 
 def test_without_heartbeat_versions_come_from_config_replies():
     report = checked("no-heartbeat")
-    assert report.row(PROTOCOL).value == "1 (CONFIG_REPLY)"
+    assert report.row(PROTOCOL).value == f"{load_protocol().version} (CONFIG_REPLY)"
     assert "no STATUS" in report.row(WATCHDOG).value  # the FEEDBACK bits were enough
 
 

@@ -37,12 +37,14 @@ def test_watchdog_round_trip_changes_the_trip_time(channel):
 def test_read_all_lists_every_parameter_with_its_default(channel):
     with BenchSession(sim_rig(channel), lockstep=True) as session:
         values = {p.name: p for p in read_all(session)}
+        protocol = session.protocol
     assert values["WATCHDOG_TIMEOUT_US"].value == 20_000
     assert values["POSITION_MAX_UM"].shown == "130 mm"
     assert values["SUPPLY_MIN_PA"].shown == "50 bar"
-    assert values["PROTOCOL_VERSION"].value == 1
+    assert values["PROTOCOL_VERSION"].value == protocol.version == 2
     assert values["FIRMWARE_VERSION"].shown == "1.0"
-    assert len(values) == 8
+    assert values["CONTRACT_FINGERPRINT"].shown == f"0x{protocol.fingerprint:08X}"
+    assert len(values) == 9
 
 
 def test_moving_the_position_range_above_its_maximum_writes_max_first(channel):

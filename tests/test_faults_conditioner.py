@@ -15,7 +15,7 @@ import pytest
 from rig.bus import Link
 from rig.driver import Conditioner
 from rig.emulator import Emulator, EmulatorConfig
-from rig.protocol import load_protocol
+from rig.protocol import default_dbc_path, load_protocol
 from test_emulator_support import ManualClock
 from test_faults_support import (
     COMMAND_ID,
@@ -94,7 +94,8 @@ def test_lost_commands_trip_the_conditioner_watchdog(tmp_path, channel):
 def test_wrong_protocol_version_is_refused_before_enabling(tmp_path, channel):
     summary, run = execute(tmp_path, channel,
                            [fault("wrong_protocol_version", k=0, version=7)])
-    assert summary["exit"] == "stopped: conditioner speaks protocol 7, rig needs 1"
+    assert summary["exit"] == ("stopped: conditioner speaks protocol 7, rig needs 2 "
+                               f"(host DBC {default_dbc_path()})")
     assert summary["cycles"] == 0
     assert run.embedded.emulator.state_name == "DISABLED"
 

@@ -14,6 +14,7 @@ from pathlib import Path
 import cantools
 import pytest
 
+from rig.errors import RigError
 from rig.protocol import REQUIRED, DbcError, default_dbc_path, load_database, load_protocol
 
 REPO_DBC = Path(__file__).resolve().parents[1] / "dbc" / "conditioner.dbc"
@@ -28,42 +29,97 @@ def _edit(old: str, new: str, count: int = 1) -> str:
 BROKEN = {
     "missing message": (
         _edit("BO_ 512 CONFIG_REQ:", "BO_ 512 CONFIG_REQUEST:"),
-        "message CONFIG_REQ is missing",
+        "CONFIG_REQ: message missing",
+    ),
+    "extra message": (
+        _edit("BO_ 512 CONFIG_REQ:",
+              'BO_ 1024 DEBUG: 1 COND\n SG_ CRC : 0|8@1+ (1,0) [0|255] "" HOST\n\n'
+              "BO_ 512 CONFIG_REQ:"),
+        "DEBUG: message not in the contract",
     ),
     "missing signal": (
         _edit(" SG_ PressureB :", " SG_ PressureX :"),
-        "signal FEEDBACK.PressureB is missing",
+        "FEEDBACK.PressureB: signal missing",
+    ),
+    "extra signal": (
+        _edit(' SG_ Counter : 20|4@1+', ' SG_ Spare : 18|2@1+ (1,0) [0|3] "" COND\n'
+              ' SG_ Counter : 20|4@1+'),
+        "COMMAND.Spare: signal not in the contract",
     ),
     "missing CRC": (
         _edit(' SG_ CRC : 24|8@1+ (1,0) [0|255] "" COND\n', ""),
-        "signal COMMAND.CRC is missing",
+        "COMMAND.CRC: signal missing",
     ),
     "unparseable": (
         _edit("BO_ 18 COMMAND: 4 HOST", "BO_ 18 COMMAND 4 HOST ((("),
-        "not a valid DBC: ",
+        "not a valid DBC: Invalid syntax at line",
+    ),
+    "changed DLC": (
+        _edit("BO_ 18 COMMAND: 4 HOST", "BO_ 18 COMMAND: 5 HOST"),
+        "COMMAND.CRC: must be the last byte of the frame",
+    ),
+    "changed length": (
+        _edit(" SG_ ValveVoltage : 0|16@1-", " SG_ ValveVoltage : 0|15@1-"),
+        "COMMAND.ValveVoltage: range bound -24 does not fit 15 bits",
+    ),
+    "start bit onto another signal": (
+        _edit(" SG_ Enable : 16|1@1+", " SG_ Enable : 15|1@1+"),
+        "not a valid DBC: The signals Enable and ValveVoltage are overlapping",
+    ),
+    "signedness": (
+        _edit(" SG_ State : 0|4@1+", " SG_ State : 0|4@1-"),
+        "STATUS.State: must be unsigned",
+    ),
+    "signedness beyond the range": (
+        _edit(" SG_ OilTemperature : 32|8@1+", " SG_ OilTemperature : 32|8@1-"),
+        "AUX.OilTemperature: range bound 150 does not fit 8 bits",
     ),
     "counter not 4 bits": (
-        _edit(" SG_ Counter : 20|4@1+", " SG_ Counter : 20|3@1+"),
-        "signal COMMAND.Counter must be a 4-bit unsigned counter",
+        _edit(" SG_ Counter : 20|4@1+ (1,0) [0|15]", " SG_ Counter : 20|3@1+ (1,0) [0|7]"),
+        "COMMAND.Counter: must be a 4-bit unsigned counter",
+    ),
+    "flag two bits wide": (
+        _edit(" SG_ FaultClear : 17|1@1+", " SG_ FaultClear : 17|2@1+"),
+        "COMMAND.FaultClear: must be a 1-bit flag",
     ),
     "CRC not last": (
         _edit(
             ' SG_ Counter : 0|4@1+ (1,0) [0|15] "" COND\n SG_ CRC : 8|8@1+',
             ' SG_ Counter : 8|4@1+ (1,0) [0|15] "" COND\n SG_ CRC : 0|8@1+',
         ),
-        "signal SYNC.CRC must be the last byte of the frame",
+        "SYNC.CRC: must be the last byte of the frame",
     ),
     "big-endian signal": (
         _edit(" SG_ LoadForce : 16|16@1-", " SG_ LoadForce : 23|16@0-"),
-        "signal AUX.LoadForce must be little-endian (Intel)",
+        "AUX.LoadForce: must be little-endian (Intel, @1)",
     ),
     "extended identifier": (
         _edit("BO_ 18 COMMAND:", "BO_ 2147483666 COMMAND:"),
-        "message COMMAND must use an 11-bit identifier",
+        "COMMAND: must use an 11-bit identifier",
+    ),
+    "duplicate identifier": (
+        _edit("BO_ 273 DIAG:", "BO_ 272 DIAG:"),
+        "not a valid DBC: Overwriting message 'STATUS' with 'DIAG'",
     ),
     "range wider than the bits": (
         _edit("(0.00075,0) [-24|24]", "(0.00075,0) [-25|25]"),
-        "signal COMMAND.ValveVoltage: range bound -25 does not fit 16 bits",
+        "COMMAND.ValveVoltage: range bound -25 does not fit 16 bits",
+    ),
+    "unit other than SI": (
+        _edit('[-0.131072|0.131068] "m"', '[-0.131072|0.131068] "mm"'),
+        "FEEDBACK.Position: unit 'mm': the code reads it in 'm'",
+    ),
+    "scaled integer": (
+        _edit(" SG_ Uptime : 32|16@1+ (1,0)", " SG_ Uptime : 32|16@1+ (2,0)"),
+        "STATUS.Uptime: must be a plain integer (scale 1, offset 0)",
+    ),
+    "renumbered value table": (
+        _edit('VAL_ 272 State 3 "FAULT" 2 "ENABLED"', 'VAL_ 272 State 2 "FAULT" 3 "ENABLED"'),
+        'STATUS.State: value table must be exactly 0 "BOOT" 1 "DISABLED" 2 "ENABLED" 3 "FAULT"',
+    ),
+    "no protocol version": (
+        _edit('BA_ "ProtocolVersion" 2;\n', "").replace('BA_DEF_DEF_  "ProtocolVersion" 2;\n', ""),
+        "needs the attribute ProtocolVersion",
     ),
 }
 
@@ -79,11 +135,39 @@ def test_broken_dbc_is_a_one_line_dbc_error_naming_file_and_item(tmp_path, case)
     assert message.startswith(f"{path}: ")
     assert expected in message
     assert "\n" not in message
+    assert isinstance(caught.value, RigError)  # the CLI's one line and exit 2
 
 
-def test_empty_file_is_refused(tmp_path) -> None:
+def test_a_signal_moved_into_reserved_bits_is_compiled_exactly(tmp_path) -> None:
+    """Bit positions are the DBC's, not the code's: the codec follows a move byte for byte,
+    keeps its argument order, and the fingerprint tells the two layouts apart."""
+    path = tmp_path / "moved.dbc"
+    path.write_text(_edit(" SG_ FaultClear : 17|1@1+", " SG_ FaultClear : 19|1@1+"))
+    protocol = load_protocol(path)
+    db = cantools.database.load_file(str(path), database_format="dbc", strict=True)
+    message = db.get_message_by_name("COMMAND")
+    for values in ((1.5, 1, 0, 3), (-24.0, 0, 1, 15), (0.0, 1, 1, 7)):
+        frame = protocol.command.encode(*values)
+        expected = dict(zip(protocol.command.signal_names, values, strict=True))
+        decoded = message.decode(frame)
+        assert {k: decoded[k] for k in expected} == pytest.approx(expected)
+        assert protocol.command.decode(frame) == pytest.approx(values)
+    assert protocol.command.encode(0.0, 0, 1, 0)[2] == 0x08
+    assert protocol.fingerprint != load_protocol(REPO_DBC).fingerprint
+
+
+@pytest.mark.parametrize("text", ["", "  \n\t\n"], ids=["empty", "blank"])
+def test_empty_file_is_refused(tmp_path, text) -> None:
     path = tmp_path / "empty.dbc"
-    path.write_text("")
+    path.write_text(text)
+    with pytest.raises(DbcError) as caught:
+        load_database(path)
+    assert str(caught.value) == f"{path}: empty file, not a DBC"
+
+
+def test_binary_file_is_refused(tmp_path) -> None:
+    path = tmp_path / "binary.dbc"
+    path.write_bytes(bytes(range(256)) * 4)
     with pytest.raises(DbcError, match="^" + re.escape(f"{path}: not a valid DBC: ")):
         load_database(path)
 
@@ -93,6 +177,16 @@ def test_nonexistent_path(tmp_path) -> None:
     with pytest.raises(DbcError, match="no such file") as caught:
         load_protocol(path)
     assert str(caught.value) == f"{path}: no such file"
+
+
+def test_unreadable_paths(tmp_path) -> None:
+    with pytest.raises(DbcError) as caught:
+        load_protocol(tmp_path)
+    assert str(caught.value) == f"{tmp_path}: is a directory, not a DBC file"
+    long = tmp_path / ("x" * 300 + ".dbc")
+    with pytest.raises(DbcError) as caught:
+        load_protocol(long)
+    assert str(caught.value) == f"{long}: cannot read: File name too long"
 
 
 def test_packaged_dbc_resolves_to_the_repository_file() -> None:
@@ -124,7 +218,7 @@ def test_strict_load_and_required_content() -> None:
 def test_bus_bitrate_and_protocol_version() -> None:
     protocol = load_protocol(REPO_DBC)
     assert protocol.bitrate == 1_000_000
-    assert protocol.version == 1
+    assert protocol.version == 2  # 2: the CONTRACT_FINGERPRINT parameter
 
 
 def test_every_message_and_signal_has_a_comment() -> None:

@@ -76,7 +76,9 @@ class LimitSettings:
 
 @dataclass(frozen=True)
 class ConditionerSettings:
-    protocol_version: int = 1
+    # None: the version of the host's DBC (its ProtocolVersion attribute); a number here must
+    # equal it (Run refuses the profile otherwise).
+    protocol_version: int | None = None
     firmware_min: tuple[int, int] = (1, 0)
     heartbeat_timeout_s: float = 0.35
 
@@ -93,6 +95,8 @@ class RigProfile:
     model_plant: str = "paper"
     calibration_file: Path | None = None
     emulator: dict[str, Any] | None = None
+    # [protocol] dbc: the host's frame contract (None: the DBC shipped with rig).
+    dbc_file: Path | None = None
 
     @property
     def emulated(self) -> bool:
@@ -196,7 +200,8 @@ def parse_rig(data: dict[str, Any], source: str, path: Path | None = None) -> Ri
         except ValueError:
             raise cd.error("firmware_min", f"expected MAJOR.MINOR, got {fw!r}") from None
         conditioner = ConditionerSettings(
-            protocol_version=cd.int("protocol_version", conditioner.protocol_version, minimum=0),
+            protocol_version=cd.int("protocol_version", conditioner.protocol_version, minimum=0,
+                                    maximum=255),
             firmware_min=(major, minor),
             heartbeat_timeout_s=cd.float("heartbeat_timeout_s", conditioner.heartbeat_timeout_s,
                                          positive=True),
@@ -212,6 +217,10 @@ def parse_rig(data: dict[str, Any], source: str, path: Path | None = None) -> Ri
     if (cal := top.table("calibration")) is not None:
         calibration = _relative(path, cal.str("file"))
         cal.done()
+    dbc_file = None
+    if (pr := top.table("protocol")) is not None:
+        dbc_file = _relative(path, pr.str("dbc"))
+        pr.done()
     emulator = top.raw("emulator")
     if emulator is not None and not isinstance(emulator, dict):
         raise top.error("emulator", "expected a table")
@@ -219,7 +228,7 @@ def parse_rig(data: dict[str, Any], source: str, path: Path | None = None) -> Ri
     return RigProfile(
         name=name, source=path, bus=bus, cycle=cycle, realtime=realtime, limits=limits,
         conditioner=conditioner, model_plant=model_plant, calibration_file=calibration,
-        emulator=emulator,
+        emulator=emulator, dbc_file=dbc_file,
     )
 
 

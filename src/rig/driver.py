@@ -26,10 +26,17 @@ from rig.protocol import (
     EncodeRangeError,
     Protocol,
 )
+from rig.protocol.fingerprint import describe, from_config_value
 from rig.protocol.frame import Frame
+from rig.protocol.layout import CONFIG_PARAMS, CONFIG_STATUS, STATES
 
-STATE_NAMES = ("BOOT", "DISABLED", "ENABLED", "FAULT")
+STATE_NAMES = STATES
 SAFE_STOP_FRAMES = 3
+# A CONTRACT_FINGERPRINT read unanswered this long is asked again (the reply is due in 10 ms).
+FINGERPRINT_RETRY_S = 0.02
+_READ = 0
+_FINGERPRINT = CONFIG_PARAMS.index("CONTRACT_FINGERPRINT")
+_OK = CONFIG_STATUS.index("OK")
 
 
 class Conditioner:
@@ -95,6 +102,12 @@ class Conditioner:
         self.cond_counter_errors = 0
         self.cond_late_commands = 0
         self.config_reply: tuple[int, int, int, int] | None = None
+        # The conditioner's frame contract fingerprint (CONFIG CONTRACT_FINGERPRINT), or why
+        # it is not known: None until a reply says, then the refusal's status name.
+        self.contract_fingerprint: int | None = None
+        self.contract_refusal: str | None = None
+        self._fingerprint_counter = -1
+        self._fingerprint_asked = float("-inf")
         # Counted receive problems.
         self.crc_errors = 0
         self.dlc_errors = 0
@@ -245,6 +258,43 @@ class Conditioner:
     def _on_config_reply(self, values: tuple) -> None:
         status, param, value, counter = values
         self.config_reply = (status, param, value, counter)
+        if param == _FINGERPRINT and counter == self._fingerprint_counter:
+            if status == _OK:
+                self.contract_fingerprint = from_config_value(value)
+            else:
+                self.contract_refusal = self.protocol.config_reply.choice("Status", status)
+
+    # ----------------------------------------------------------------- the contract
+    def ask_fingerprint(self) -> None:
+        """Pre-roll: read the conditioner's contract fingerprint, again while unanswered."""
+        now = self.clock()
+        if self.contract_fingerprint is not None or now - self._fingerprint_asked < (
+                FINGERPRINT_RETRY_S):
+            return
+        self._fingerprint_asked = now
+        self._fingerprint_counter = self.send_config(_READ, _FINGERPRINT, 0)
+
+    def contract_problem(self, peer_dbc: object = None) -> str | None:
+        """Why the conditioner's frame contract is not the host's, in one line, or None.
+
+        The fingerprints are CRC-32s of each side's normalised DBC layout: any difference in
+        an identifier, length, bit position, scale, offset or range between the DBC the host
+        decodes with and the one the conditioner encodes with shows here, before enabling.
+        `peer_dbc` names the conditioner's DBC file where the host knows it (an emulator).
+        """
+        mine = self.protocol.fingerprint
+        theirs = self.contract_fingerprint
+        host = f"host DBC {self.protocol.path} has fingerprint {describe(mine)}"
+        if theirs is None:
+            why = (f"CONFIG_REPLY {self.contract_refusal}" if self.contract_refusal
+                   else "no CONFIG_REPLY")
+            return (f"conditioner does not report its frame contract fingerprint "
+                    f"(CONTRACT_FINGERPRINT: {why}); {host}: refused before enabling")
+        if theirs == mine:
+            return None
+        where = f" (its DBC {peer_dbc})" if peer_dbc is not None else ""
+        return (f"frame contract mismatch: {host}, the conditioner reports "
+                f"{describe(theirs)}{where}: refused before enabling")
 
     # ----------------------------------------------------------------- helpers
     @property

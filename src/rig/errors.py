@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+# Defined in rig.protocol (which imports nothing of rig above it), so that a bad DBC is a
+# RigError too; every other module takes it from here.
+from rig.protocol.errors import RigError
 
-class RigError(Exception):
-    """An error an operator can act on; its message is one line naming the file, key or frame."""
+__all__ = ["BusError", "ConfigError", "RigError"]
 
 
 class ConfigError(RigError):

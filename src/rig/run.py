@@ -43,7 +43,7 @@ from rig.driver import Conditioner
 from rig.errors import ConfigError, RigError
 from rig.metrics import MetricsError, acceleration_indices, step_metrics, tracking_indices
 from rig.plant import PlantConfigError, load_plant
-from rig.protocol import load_protocol
+from rig.protocol import Protocol, default_dbc_path, load_protocol
 from rig.record import CYCLE_DTYPE, FRAME_DTYPE, Ring, RunControl, RunState
 from rig.safety import Interlocks
 from rig.scheduler import Scheduler, apply_realtime, restore_realtime
@@ -176,6 +176,7 @@ class Run:
         except OSError as exc:  # e.g. a name too long: not a file that can exist
             raise ConfigError(f"{rig.source or '<rig>'}: calibration.file: cannot read "
                               f"{rig.calibration_file}: {exc.strerror or exc}") from None
+        self.protocol = self._load_protocol()
         self.embedded = EmbeddedRig.from_profile(rig, exp, self.lockstep) if rig.emulated else None
         try:
             self.warnings = check_feasibility(self.reference, self.model, self.duration_s,
@@ -189,6 +190,16 @@ class Run:
         self.realtime_report: dict[str, list[str]] | None = None
 
     # ------------------------------------------------------------------ helpers
+    def _load_protocol(self) -> Protocol:
+        """The host's frame contract ([protocol] dbc), whose version the profile may restate."""
+        rig = self.request.rig
+        protocol = load_protocol(rig.dbc_file)
+        want = rig.conditioner.protocol_version
+        if want is not None and want != protocol.version:
+            raise ConfigError(f"{rig.source or '<rig>'}: conditioner.protocol_version: {want}, "
+                              f"but the DBC {protocol.path} is protocol {protocol.version}")
+        return protocol
+
     def _on_signal(self, signum: int, _frame: object) -> None:
         self._signal = signal.Signals(signum).name
 
@@ -221,7 +232,7 @@ class Run:
         rig = self.request.rig
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self._reserve_space()
-        protocol = load_protocol()
+        protocol = self.protocol
         started = datetime.now(timezone.utc)
         state: dict[str, Any] = {"phase": "open", "stop_reason": None, "exit": None}
         with ExitStack() as stack:
@@ -369,12 +380,15 @@ class Run:
                      and not cleared)
             driver.send_command(0.0, False, fault_clear=clear)
             cleared = cleared or clear
+            if driver.heartbeats:
+                driver.ask_fingerprint()
             scheduler.cycle = k + 1
             if stop_requested():
                 return "stop requested"
             if driver.link.bus_down:
                 return f"bus down: {driver.link.last_error}"
             if k + 1 >= n and driver.heartbeats > 0 and driver.feedback_count > 0 and (
+                    driver.contract_fingerprint is not None or driver.contract_refusal) and (
                     not driver.fault or not self.request.clear_fault or cleared) and (
                     not driver.fault or k + 1 >= 2 * n):
                 break
@@ -404,9 +418,14 @@ class Run:
             return f"no conditioner heartbeat (STATUS) on {bus}"
         if driver.feedback_count == 0:
             return f"no FEEDBACK answering SYNC on {bus}"
-        want = rig.conditioner.protocol_version
+        want = driver.protocol.version  # the host's DBC's
         if driver.protocol_version != want:
-            return f"conditioner speaks protocol {driver.protocol_version}, rig needs {want}"
+            return (f"conditioner speaks protocol {driver.protocol_version}, rig needs {want} "
+                    f"(host DBC {driver.protocol.path})")
+        contract = driver.contract_problem(self.embedded.config.dbc or default_dbc_path()
+                                           if self.embedded is not None else None)
+        if contract is not None:
+            return contract
         if driver.firmware < rig.conditioner.firmware_min:
             fw = ".".join(map(str, driver.firmware))
             need = ".".join(map(str, rig.conditioner.firmware_min))

@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from contextlib import ExitStack
+from pathlib import Path
 from typing import Any
 
 from rig.bus import open_bus
@@ -40,6 +41,9 @@ class EmbeddedRig:
         self.rig = rig
         self.config = config
         self.disturbance = disturbance
+        # The emulated conditioner's own contract ([emulator] dbc), loaded and checked before
+        # any bus is opened: a bad one is a one-line DbcError like the host's.
+        self.protocol = load_protocol(config.dbc)
         self.emulator: Emulator | None = None
         self.failure: str | None = None  # why the in-process emulator stopped answering
 
@@ -54,6 +58,9 @@ class EmbeddedRig:
             if config.plant not in ("paper", "bench") and rig.source is not None:
                 path = rig.source.parent / config.plant
                 config = dataclasses.replace(config, plant=str(path))
+            if config.dbc is not None and rig.source is not None:
+                dbc = rig.source.parent / Path(config.dbc).expanduser()
+                config = dataclasses.replace(config, dbc=str(dbc))
             load_plant(config.plant)
         except (EmulatorConfigError, PlantConfigError) as exc:
             raise ConfigError(f"{exc}") from None
@@ -77,7 +84,7 @@ class EmbeddedRig:
         send, or None when the emulator serves the bus from its own thread (`threaded`)."""
         bus = open_bus(self.rig.bus, source=self.rig.source)
         stack.callback(bus.shutdown)
-        self.emulator = emulator = Emulator(bus, self.config,
+        self.emulator = emulator = Emulator(bus, self.config, protocol=self.protocol,
                                             plant_params=load_plant(self.config.plant))
         if self.config.mode == "lockstep" or not threaded:
             return self._pump

@@ -355,6 +355,7 @@ class _Checklist:
     # ------------------------------------------------------------------ versions
     def versions(self, proto_cfg: int | None, firmware_cfg: int | None) -> None:
         drv, cond = self.drv, self.rig.conditioner
+        want = self.s.protocol.version  # the host's DBC's
         if drv.heartbeats:
             proto, fw, source = drv.protocol_version, drv.firmware, "STATUS"
         else:
@@ -363,11 +364,10 @@ class _Checklist:
             source = "CONFIG_REPLY"
         if proto is None:
             self.add(PROTOCOL, "not reported (no STATUS, no CONFIG_REPLY)",
-                     str(cond.protocol_version), False,
+                     str(want), False,
                      "the conditioner answers neither STATUS nor CONFIG_REQ")
         else:
-            self.add(PROTOCOL, f"{proto} ({source})", str(cond.protocol_version),
-                     proto == cond.protocol_version,
+            self.add(PROTOCOL, f"{proto} ({source})", str(want), proto == want,
                      "host and firmware speak different contracts: update one of them "
                      "(dbc/README.md)")
         need = ".".join(map(str, cond.firmware_min))

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 from rig.bench.session import READ, WRITE, BenchSession
 from rig.errors import RigError
+from rig.protocol.fingerprint import describe, from_config_value
 
 #: Parameter name -> (unit in the frame, unit shown, factor frame unit -> shown unit).
 DISPLAY = {
@@ -23,6 +24,7 @@ DISPLAY = {
     "ERROR_LIMIT": ("count", "count", 1.0),
     "PROTOCOL_VERSION": ("–", "–", 1.0),
     "FIRMWARE_VERSION": ("–", "–", 1.0),
+    "CONTRACT_FINGERPRINT": ("–", "–", 1.0),
 }
 
 
@@ -41,6 +43,8 @@ class ParamValue:
         """The value in the operator's unit (ms, mm, bar), or MAJOR.MINOR for the firmware."""
         if self.name == "FIRMWARE_VERSION":
             return f"{self.value >> 8}.{self.value & 0xFF}"
+        if self.name == "CONTRACT_FINGERPRINT":
+            return describe(from_config_value(self.value))
         _, unit, factor = DISPLAY.get(self.name, ("", "", 1.0))
         if factor == 1.0:
             return str(self.value)

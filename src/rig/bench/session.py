@@ -55,7 +55,7 @@ class BenchSession:
         if self.rig.emulated:
             experiment = parse_experiment({"name": "bench"}, "<bench session>")
             self.embedded = EmbeddedRig.from_profile(self.rig, experiment, self.lockstep)
-        self.protocol = p = load_protocol()
+        self.protocol = p = load_protocol(self.rig.dbc_file)
         self._diag_id = p.diag.frame_id
         self.diag_frames = 0
         # The conditioner's own rolling counters, checked here by each codec's counter index

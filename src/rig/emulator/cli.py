@@ -29,6 +29,8 @@ from rig.emulator.conditioner import Emulator
 from rig.emulator.config import EmulatorConfig, emulator_config_from_table
 from rig.emulator.faults import EmulatorConfigError
 from rig.plant import PlantConfigError, load_plant
+from rig.protocol import DbcError, load_protocol
+from rig.protocol.fingerprint import describe
 
 PROG = "rig emulate"
 
@@ -89,6 +91,9 @@ def _settings(args: argparse.Namespace) -> tuple[dict[str, Any], EmulatorConfig]
         rig_bus, table = read_rig(args.rig)
         bus.update(rig_bus)
         config = emulator_config_from_table(table, str(args.rig))
+        if config.dbc is not None:  # relative to the profile, as the host's [protocol] dbc
+            config = dataclasses.replace(
+                config, dbc=str(args.rig.parent / Path(config.dbc).expanduser()))
     for key in ("interface", "channel", "bitrate"):
         if getattr(args, key) is not None:
             bus[key] = getattr(args, key)
@@ -130,9 +135,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = _parser().parse_args(argv)
         bus_args, config = _settings(args)
         params = load_plant(config.plant)
+        protocol = load_protocol(config.dbc)
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
-    except (UsageError, EmulatorConfigError, PlantConfigError) as exc:
+    except (UsageError, EmulatorConfigError, PlantConfigError, DbcError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     where = f"{bus_args['interface']}:{bus_args['channel']}"
@@ -143,7 +149,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: error: cannot open bus {where}: {reason}", file=sys.stderr)
         return 2
     try:
-        emu = Emulator(bus, config, plant_params=params)
+        emu = Emulator(bus, config, protocol=protocol, plant_params=params)
     except ValueError as exc:  # e.g. y0 outside the plant's stroke
         bus.shutdown()
         print(f"{PROG}: error: {exc}", file=sys.stderr)
@@ -153,7 +159,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     rate = f" @ {bus_args['bitrate']} bit/s" if "bitrate" in bus_args else ""
     print(f"{PROG}: bus {where}{rate}, plant {params.name}, mode {config.mode}, "
           f"seed {config.seed}, watchdog {config.watchdog_s * 1e3:g} ms, "
-          f"{len(config.faults)} scheduled faults", flush=True)
+          f"{len(config.faults)} scheduled faults, contract {describe(protocol.fingerprint)} "
+          f"({protocol.path}, protocol {protocol.version})", flush=True)
     start = time.monotonic()
     emu.start_thread()
     try:

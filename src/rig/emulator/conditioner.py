@@ -34,7 +34,8 @@ Behaviour (the DBC comments are the specification):
   0.7 ms after the SYNC) as dbc/README.md section 3 asks; in lockstep those due at the end of a
   cycle follow its COMMAND (or, when none came, the next FEEDBACK).
 - CONFIG_REQ: READ/WRITE of the ConfigParam table, answered by CONFIG_REPLY with the request's
-  counter (see `_config`). FIRMWARE_VERSION reads as major·256 + minor.
+  counter (see `_config`). FIRMWARE_VERSION reads as major·256 + minor; CONTRACT_FINGERPRINT
+  as the fingerprint of the emulator's own DBC (rig.protocol.fingerprint), as an int32.
 
 Timing (DESIGN.md "Emulator timing"): in lockstep the plant is at exactly k·T when SYNC k
 arrives (k counted from the first SYNC); the COMMAND of the cycle advances the plant by
@@ -67,9 +68,11 @@ from rig.emulator.faults import (
 )
 from rig.plant import Plant, PlantParams, load_plant
 from rig.protocol import COUNTER_MODULO, CounterCheck, CrcError, DlcError, Protocol, load_protocol
+from rig.protocol.fingerprint import as_config_value
 from rig.protocol.frame import Frame
 
 FIRMWARE = (1, 0)
+READ_ONLY_PARAMS = ("PROTOCOL_VERSION", "FIRMWARE_VERSION", "CONTRACT_FINGERPRINT")
 AUX_PERIOD_S = 0.010
 STATUS_PERIOD_S = 0.100
 DIAG_PERIOD_S = 0.100
@@ -126,7 +129,7 @@ class Emulator:
     ) -> None:
         self.bus = bus
         self.config = config = config if config is not None else EmulatorConfig()
-        self.protocol = p = protocol if protocol is not None else load_protocol()
+        self.protocol = p = protocol if protocol is not None else load_protocol(config.dbc)
         params = plant_params if plant_params is not None else load_plant(config.plant)
         self.plant = Plant(params, dt=config.plant_dt, y0=config.y0)
         self._base_params = params
@@ -748,7 +751,7 @@ class Emulator:
         current = self._read_param(name)
         if op == 0:
             return "OK", param, current
-        if name in ("PROTOCOL_VERSION", "FIRMWARE_VERSION"):
+        if name in READ_ONLY_PARAMS:
             return "READ_ONLY", param, current
         if self.state == self._st_enabled:
             return "NOT_WHILE_ENABLED", param, current
@@ -772,6 +775,9 @@ class Emulator:
             return self.error_limit
         if name == "PROTOCOL_VERSION":
             return self.protocol.version
+        if name == "CONTRACT_FINGERPRINT":
+            # Computed from this conditioner's own DBC, as firmware bakes in its build's.
+            return as_config_value(self.protocol.fingerprint)
         return FIRMWARE[0] * 256 + FIRMWARE[1]
 
     def _write_param(self, name: str, value: int) -> str | None:

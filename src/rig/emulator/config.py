@@ -28,7 +28,9 @@ class EmulatorConfig:
     default); error_limit: CRC (or counter) errors within 1 s that latch CRC_ERRORS
     (COUNTER_ERRORS); plant_dt: RK4 step; y0: initial position; oil_temperature_C: reported
     oil temperature; position_min_m / position_max_m / pressure_max_Pa / supply_min_Pa: the
-    plausibility limits (SENSOR_RANGE, SUPPLY_LOW faults); faults: scheduled fault events.
+    plausibility limits (SENSOR_RANGE, SUPPLY_LOW faults); faults: scheduled fault events;
+    dbc: the conditioner's own frame contract, a DBC path (None: the DBC shipped with rig), so
+    that a firmware whose DBC differs from the host's can be staged.
     """
 
     plant: str = "bench"
@@ -48,6 +50,7 @@ class EmulatorConfig:
     pressure_max_Pa: float = 25.0e6
     supply_min_Pa: float = 5.0e6
     faults: tuple[FaultEvent, ...] = ()
+    dbc: str | None = None
 
     def __post_init__(self) -> None:
         check_config(self, "EmulatorConfig")
@@ -79,7 +82,7 @@ def check_config(config: EmulatorConfig, source: str) -> None:
 
 _FIELDS = {f.name: f for f in fields(EmulatorConfig)}
 _INTS = ("seed", "error_limit")
-_STRS = ("plant", "mode")
+_STRS = ("plant", "mode", "dbc")
 
 
 def emulator_config_from_table(table: dict[str, Any], source: str) -> EmulatorConfig:

@@ -4,14 +4,15 @@ cantools costs ~6 µs to encode and ~2 µs to decode a frame, a large share of a
 also holds a sync, a feedback and a command. So for each message this module generates, from the
 DBC, one `encode` and one `decode` function with the message's shifts, masks, scales, ranges and
 CRC seed inlined as constants, and compiles it once. Nothing about a layout is written by hand in
-Python: change the DBC and the functions follow. The tests check them byte for byte against
-cantools' own encode and decode.
+Python: move a signal's bits or change its scale in the DBC and the functions follow (which
+signals exist, and what the code reads them as, is rig.protocol.layout's, checked against the
+DBC by rig.protocol.contract). The tests check them byte for byte against cantools'.
 
-Encode takes physical values in DBC order (CRC excluded) and refuses any value outside the DBC
-range with EncodeRangeError: the controller saturates, the codec never clips silently. NaN is
-refused too, since every comparison with it is false.
+Encode takes physical values in the order rig.protocol.layout declares (CRC excluded) and
+refuses any value outside the DBC range with EncodeRangeError: the controller saturates, the
+codec never clips silently. NaN is refused too, since every comparison with it is false.
 
-Decode checks the DLC and the CRC and returns the physical values in DBC order (CRC excluded),
+Decode checks the DLC and the CRC and returns the physical values in that order (CRC excluded),
 floats for scaled signals and ints for plain ones (counters, flags, enumerations). Counters are
 stateful and checked by `CounterCheck`.
 """
@@ -35,6 +36,8 @@ from rig.protocol.errors import (
     EncodeRangeError,
     UnknownIdError,
 )
+from rig.protocol.fingerprint import fingerprint
+from rig.protocol.layout import LAYOUT, Field
 
 COUNTER_MODULO = 16
 
@@ -186,15 +189,18 @@ class SignalSpec:
 
 
 class MessageCodec:
-    """Encode and decode one message; `encode`/`decode` are the compiled fast paths."""
+    """Encode and decode one message; `encode`/`decode` are the compiled fast paths.
 
-    def __init__(self, message: Message) -> None:
+    Their arguments and results are the signals in the order rig.protocol.layout declares
+    (which the DBC has been checked against), wherever each signal's bits are in the frame.
+    """
+
+    def __init__(self, message: Message, layout: tuple[Field, ...]) -> None:
         self.name: str = message.name
         self.frame_id: int = message.frame_id
         self.length: int = message.length
         self.cycle_time_ms: int | None = message.cycle_time
-        fields = [s for s in message.signals if s.name != "CRC"]
-        fields.sort(key=lambda s: s.start)
+        fields = [message.get_signal_by_name(f.name) for f in layout]
         self.signal_names: tuple[str, ...] = tuple(s.name for s in fields)
         self.signals: dict[str, SignalSpec] = {
             s.name: SignalSpec(
@@ -228,13 +234,18 @@ class MessageCodec:
 
 
 class Protocol:
-    """Every codec of the contract, by name and by identifier."""
+    """Every codec of the contract, by name and by identifier, and the contract's identity:
+    its version (DBC attribute ProtocolVersion) and fingerprint (rig.protocol.fingerprint)."""
 
     def __init__(self, db: Database, path: Path) -> None:
         self.path = path
         self.bitrate: int = bus_bitrate(db)
         self.version: int = protocol_version(db)
-        self.codecs: dict[str, MessageCodec] = {m.name: MessageCodec(m) for m in db.messages}
+        self.fingerprint: int = fingerprint(db)
+        self.codecs: dict[str, MessageCodec] = {
+            name: MessageCodec(db.get_message_by_name(name), fields)
+            for name, fields in LAYOUT.items()
+        }
         self.by_id: dict[int, MessageCodec] = {c.frame_id: c for c in self.codecs.values()}
         self.sync = self.codecs["SYNC"]
         self.feedback = self.codecs["FEEDBACK"]
@@ -262,7 +273,8 @@ class Protocol:
 
 
 def load_protocol(path: str | Path | None = None) -> Protocol:
-    """Load the DBC (the packaged one by default) and compile its codecs."""
+    """Load the DBC (the packaged one by default), check it is exactly the contract
+    (DbcError, one line, if not) and compile its codecs."""
     db, dbc_path = load_database(path)
     return Protocol(db, dbc_path)
 

@@ -8,12 +8,32 @@ every message is one line naming the frame and, where there is one, the signal.
 from __future__ import annotations
 
 
+class RigError(Exception):
+    """An error an operator can act on; its message is one line naming the file, key or frame.
+
+    The root of every error the CLI turns into that line and exit 2. It lives here, at the
+    bottom of the package, because rig.protocol imports nothing of rig above it: rig.errors
+    re-exports it, and a bad DBC (DbcError) is one of them without rig.protocol knowing the CLI.
+    """
+
+
 class ProtocolError(Exception):
     """Base of every error raised by rig.protocol."""
 
 
-class DbcError(ProtocolError):
-    """The DBC file is unreadable or does not define what the contract requires."""
+class DbcError(ProtocolError, RigError):
+    """The DBC file is unreadable or does not define exactly the contract the codec compiles.
+
+    The message is one line: `<file>: <reason>` for the file as a whole, `<file>: <MESSAGE>:
+    <reason>` or `<file>: <MESSAGE>.<Signal>: <reason>` for one item.
+    """
+
+    def __init__(self, path: object, reason: str, item: str | None = None) -> None:
+        self.path = path
+        self.item = item
+        self.reason = reason
+        where = f"{path}: {item}" if item else f"{path}"
+        super().__init__(f"{where}: {reason}")
 
 
 class EncodeRangeError(ProtocolError):
