@@ -126,3 +126,17 @@ def test_worked_examples_are_what_the_codec_produces() -> None:
 def test_readme_names_the_crc_parameters() -> None:
     for fact in ("CRC-8/SAE-J1850", "0x1D", "0xFF", "0x4B", "refin", "refout", "xorout"):
         assert fact in TEXT, fact
+
+
+def test_fingerprint_section_matches_the_dbc() -> None:
+    """Section 9 shows the shipped DBC's fingerprint, its int32 form in CONFIG_REPLY.Value and
+    the first lines of its normalised text: each as the code computes it now."""
+    from rig.protocol.fingerprint import as_config_value, layout_text
+
+    fp = PROTOCOL.fingerprint
+    section = TEXT[TEXT.index("## 9. Contract fingerprint"):]
+    assert f"$ python -m rig.protocol.fingerprint dbc/conditioner.dbc\n0x{fp:08X}\n" in section
+    assert f"0x{fp:08X} is\n{as_config_value(fp)};" in section
+    head = "".join(layout_text(DB).splitlines(keepends=True)[:3])
+    assert f"| head -3\n{head}```" in section
+    assert "CONTRACT_FINGERPRINT" in TEXT.split("## 8.")[0]  # the parameter table, section 7

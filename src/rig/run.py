@@ -44,6 +44,7 @@ from rig.errors import ConfigError, RigError
 from rig.metrics import MetricsError, acceleration_indices, step_metrics, tracking_indices
 from rig.plant import PlantConfigError, load_plant
 from rig.protocol import Protocol, default_dbc_path, load_protocol
+from rig.protocol.fingerprint import describe
 from rig.record import CYCLE_DTYPE, FRAME_DTYPE, Ring, RunControl, RunState
 from rig.safety import Interlocks
 from rig.scheduler import Scheduler, apply_realtime, restore_realtime
@@ -532,12 +533,17 @@ class Run:
             "conditioner": {
                 "state": driver.state_name, "fault": driver.fault_name,
                 "protocol_version": driver.protocol_version,
+                "contract_fingerprint": None if driver.contract_fingerprint is None
+                else describe(driver.contract_fingerprint),
                 "firmware": ".".join(map(str, driver.firmware)),
                 "watchdog_trips": driver.watchdog_trips, "heartbeats": driver.heartbeats,
                 "crc_errors_seen": driver.cond_crc_errors,
                 "counter_errors_seen": driver.cond_counter_errors,
                 "late_commands_seen": driver.cond_late_commands,
             },
+            "contract": {"dbc": str(driver.protocol.path),
+                         "protocol_version": driver.protocol.version,
+                         "fingerprint": describe(driver.protocol.fingerprint)},
             "safety": {"stop_reason": state["stop_reason"], "trips": interlocks.summary()},
             "warnings": self.warnings,
             "recording": recording,
