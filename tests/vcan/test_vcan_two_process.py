@@ -469,7 +469,7 @@ def test_complete_lockstep_experiment(clean_run: Outcome) -> None:
     # The paper's sine (60 mm, 1 Hz) under ABSMC on the bench plant: M_e ~0.24 mm here.
     assert 0.0 < s["metrics"]["M_e_mm"] < 1.0
     cond = s["conditioner"]
-    assert cond["heartbeats"] > 0 and cond["protocol_version"] == 1 and cond["firmware"] == "1.0"
+    assert cond["heartbeats"] > 0 and cond["protocol_version"] == 2 and cond["firmware"] == "1.0"
     # The last STATUS the host read: during the run, or one of the safe stop's few cycles.
     assert cond["state"] in ("ENABLED", "DISABLED") and cond["fault"] == "NONE", cond
     assert cond["watchdog_trips"] == 0
