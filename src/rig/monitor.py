@@ -12,6 +12,7 @@ from __future__ import annotations
 import time
 from collections import Counter
 from contextlib import ExitStack
+from pathlib import Path
 from typing import Any
 
 import can
@@ -32,8 +33,8 @@ BATCH = 200
 class BusView:
     """What a listener has learnt from the frames it saw."""
 
-    def __init__(self) -> None:
-        self.protocol = load_protocol()
+    def __init__(self, dbc: Path | None = None) -> None:
+        self.protocol = load_protocol(dbc)
         self.counts: Counter[str] = Counter()
         self.errors: Counter[str] = Counter()
         self.command = (0.0, 0)
@@ -100,7 +101,11 @@ def monitor(rig: RigProfile, duration_s: float | None = None, once: bool = False
             console: Console | None = None) -> int:
     """Listen on the rig's bus and show what passes; returns 0, or 1 if nothing was seen."""
     console = console or Console()
-    view = BusView()
+    view = BusView(rig.dbc_file)
+    # The embedded rig has no other node: watch its idle conditioner (built, and its DBC
+    # checked, before any bus is opened).
+    embedded = (EmbeddedRig.from_profile(rig, _idle_experiment(), lockstep=False)
+                if rig.emulated else None)
     state = DashboardState()
     state.set_control(run_state="MONITOR", meta={"bus": rig.bus.describe(), "policy": "-",
                                                  "experiment": "monitor", "controller": "none"})
@@ -110,10 +115,8 @@ def monitor(rig: RigProfile, duration_s: float | None = None, once: bool = False
     with ExitStack() as stack:
         link = Link(open_bus(rig.bus, source=rig.source))
         stack.callback(link.close)
-        if rig.emulated:
-            # The embedded rig has no other node: watch its idle conditioner.
-            EmbeddedRig.from_profile(rig, _idle_experiment(), lockstep=False).start(
-                stack, threaded=True)
+        if embedded is not None:
+            embedded.start(stack, threaded=True)
         live = None if once else stack.enter_context(
             Live(render(state), console=console, auto_refresh=False))
         next_draw = 0.0

@@ -20,7 +20,7 @@ COUNTER = "counter"  # 4-bit unsigned, raw = physical (the contract's rolling co
 FLAG = "flag"  # 1-bit unsigned, raw = physical, [0|1]
 CODE = "code"  # unsigned, raw = physical, its value table exactly `names` (code = index)
 INTEGER = "integer"  # raw = physical (counts, seconds, a configuration value), unit `unit`
-PHYSICAL = "physical"  # any linear scaling, decoded as float, in the SI unit `unit`
+PHYSICAL = "physical"  # any linear scaling (decoded as float unless plain), SI unit `unit`
 
 
 @dataclass(frozen=True)
