@@ -16,6 +16,7 @@ import pytest
 from rig.bench.check import (
     BUS,
     CLEAR,
+    CONTRACT,
     FAIL,
     FRAMES,
     HEARTBEAT,
@@ -30,7 +31,7 @@ from rig.bench.check import (
     run_check,
 )
 from rig.config import parse_rig
-from rig.protocol import load_protocol
+from rig.protocol import default_dbc_path, load_protocol
 from test_bench_support import rig_toml, run_cli, sim_rig
 
 # Slow feedback is injected at 800 µs: always beyond 500 µs, whatever the machine does.
@@ -120,3 +121,22 @@ def test_cli_prints_the_table_and_exits_1_on_a_failure(channel, tmp_path, capsys
     out = capsys.readouterr().out
     assert "watchdog trips" in out and "FAIL" in out
     assert "the watchdog does not trip" in out  # the hint line
+
+
+def test_another_frame_contract_fails_its_line_and_enables_nothing(tmp_path):
+    """The emulated conditioner built from a DBC whose valve scale is twice the host's: the
+    contract line names both fingerprints, and the watchdog probe (which enables at 0 V) is
+    not run, so the conditioner never leaves DISABLED."""
+    shipped = default_dbc_path().read_text()
+    other = tmp_path / "valve-x2.dbc"
+    other.write_text(shipped.replace("(0.00075,0) [-24|24]", "(0.0015,0) [-24|24]"))
+    rig = sim_rig(f"bench-check-{os.getpid()}-contract", emulator={"dbc": str(other)})
+    report = run_check(rig, seconds=WINDOW_S, limits=LOOSE)
+    unexpected = (set(report.failed) ^ {CONTRACT, WATCHDOG}) - TIMING_LINES
+    assert not unexpected, report.rows
+    row = report.row(CONTRACT)
+    assert row.value == f"0x{load_protocol(other).fingerprint:08X} (CONFIG_REPLY)"
+    assert row.limit.startswith(f"0x{load_protocol().fingerprint:08X} (")
+    assert report.row(WATCHDOG).value == "not tested: the frame contracts differ"
+    assert report.row(CLEAR).status == "SKIP"
+    assert "watchdog_trip_ms" not in report.figures

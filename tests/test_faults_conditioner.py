@@ -100,6 +100,22 @@ def test_wrong_protocol_version_is_refused_before_enabling(tmp_path, channel):
     assert run.embedded.emulator.state_name == "DISABLED"
 
 
+def test_a_conditioner_that_does_not_report_its_contract_is_refused(tmp_path, channel):
+    """Every CONFIG_REQ lost (as with a firmware that ignores CONTRACT_FINGERPRINT): the
+    contract cannot be checked, so the pre-roll refuses to enable, naming the host's."""
+    config_req = load_protocol().config_req.frame_id
+    wrap, made = wrapper(lose_tx={k: (config_req,) for k in range(3000)})
+    summary, run = execute(tmp_path, channel, wrap=wrap)
+    fp = f"0x{load_protocol().fingerprint:08X}"
+    assert summary["exit"] == (
+        "stopped: conditioner does not report its frame contract fingerprint "
+        f"(CONTRACT_FINGERPRINT: no CONFIG_REPLY); host DBC {default_dbc_path()} has "
+        f"fingerprint {fp}: refused before enabling")
+    assert summary["cycles"] == 0 and made[0].lost >= 1  # it was asked
+    assert run.embedded.emulator.state_name == "DISABLED"
+    assert run.embedded.emulator.config_requests == 0
+
+
 def test_a_host_that_stops_is_caught_by_the_watchdog_within_its_timeout():
     """SIGKILL of the host, on the conditioner's side: the frames stop mid-run.
 

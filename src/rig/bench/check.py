@@ -29,12 +29,14 @@ from rig.bench.session import READ, BenchSession
 from rig.calibration import load_calibration
 from rig.config import BusSettings, RigProfile
 from rig.errors import BusError
+from rig.protocol.fingerprint import describe, from_config_value
 
 PASS, FAIL, SKIP = "PASS", "FAIL", "SKIP"
 
 BUS = "bus"
 HEARTBEAT = "heartbeat (STATUS)"
 PROTOCOL = "protocol version"
+CONTRACT = "contract fingerprint"
 FIRMWARE = "firmware version"
 FRAMES = "CRC / DLC / counters"
 LATENCY = "sync→feedback latency"
@@ -44,8 +46,8 @@ PRESSURE_B = "pressure B at rest"
 SUPPLY = "supply pressure"
 WATCHDOG = "watchdog trips"
 CLEAR = "fault clear"
-ITEMS = (BUS, HEARTBEAT, PROTOCOL, FIRMWARE, FRAMES, LATENCY, POSITION, PRESSURE_A, PRESSURE_B,
-         SUPPLY, WATCHDOG, CLEAR)
+ITEMS = (BUS, HEARTBEAT, PROTOCOL, CONTRACT, FIRMWARE, FRAMES, LATENCY, POSITION, PRESSURE_A,
+         PRESSURE_B, SUPPLY, WATCHDOG, CLEAR)
 
 STATUS_PERIOD_S = 0.100  # dbc/README.md section 2
 DEFAULT_WATCHDOG_S = 0.020  # dbc/README.md section 7, when the parameter cannot be read
@@ -203,12 +205,14 @@ class _Checklist:
 
     def run(self, seconds: float) -> None:
         proto_cfg = self.read("PROTOCOL_VERSION")
+        contract_cfg = self.read("CONTRACT_FINGERPRINT")
         firmware_cfg = self.read("FIRMWARE_VERSION")
         watchdog_us = self.read("WATCHDOG_TIMEOUT_US")
         self.s.idle(WARMUP_S, wait_s=self.wait_s)
         self.window(seconds)
         self.versions(proto_cfg, firmware_cfg)
-        tripped = self.watchdog(watchdog_us)
+        same_contract = self.contract(contract_cfg)
+        tripped = self.watchdog(watchdog_us, same_contract)
         self.clear(tripped)
 
     # ------------------------------------------------------------------ disabled window
@@ -379,14 +383,33 @@ class _Checklist:
                      tuple(fw) >= cond.firmware_min,
                      "conditioner firmware too old for this rig profile: update it")
 
+    def contract(self, value: int | None) -> bool:
+        """The conditioner's contract fingerprint against the host DBC's; True when equal."""
+        protocol = self.s.protocol
+        mine = describe(protocol.fingerprint)
+        theirs = None if value is None else describe(from_config_value(value))
+        self.add(CONTRACT, f"{theirs} (CONFIG_REPLY)" if theirs else "not reported",
+                 f"{mine} ({protocol.path})", theirs == mine,
+                 "the firmware was built from another DBC than the host's: the same bits "
+                 "would mean different values; rebuild one from the other's DBC "
+                 "(dbc/README.md section 9)")
+        return theirs == mine
+
     # ------------------------------------------------------------------ watchdog
-    def watchdog(self, watchdog_us: int | None) -> bool:
-        """Enable at 0 V, stop the COMMANDs, expect WATCHDOG; True when it tripped."""
+    def watchdog(self, watchdog_us: int | None, same_contract: bool = True) -> bool:
+        """Enable at 0 V, stop the COMMANDs, expect WATCHDOG; True when it tripped.
+
+        Not with another frame contract: the host enables nothing it cannot read right.
+        """
         s, drv = self.s, self.drv
         timeout = watchdog_us * 1e-6 if watchdog_us is not None else DEFAULT_WATCHDOG_S
         source = "" if watchdog_us is not None else " (default, not readable)"
         margin = self.limits.watchdog_margin_s
         limit = f"≤ {(timeout + margin) * 1e3:.0f} ms (timeout {timeout * 1e3:g} ms{source})"
+        if not same_contract:
+            self.add(WATCHDOG, "not tested: the frame contracts differ", limit, False,
+                     "the host does not enable a conditioner with another contract")
+            return False
         enabled, trip = probe_watchdog(s, timeout + margin, self.wait_s)
         if not enabled:
             what = f"fault {drv.fault_name} latched" if drv.fault else "output never enabled"
