@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import can
@@ -190,8 +191,6 @@ def test_contract_mismatch_is_refused_before_enabling(tmp_path, capsys, channel,
     finally:
         listener.shutdown()
     assert code == 1  # the documented exit of a run that stopped
-    import json
-
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     reason = summary["safety"]["stop_reason"]
     host_fp = load_protocol(host_dbc).fingerprint
@@ -220,9 +219,21 @@ def test_the_same_moved_layout_on_both_sides_runs(tmp_path, capsys, channel,
     assert code == 0, capsys.readouterr().err
     assert 1 in enables  # it enabled: the contracts were found equal
     assert len(bus_constructions) == 3  # listener, host, emulator: the fixture sees them
-    import json
-
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     fp = describe(load_protocol(tmp_path / "host.dbc").fingerprint)
     assert summary["contract"]["fingerprint"] == fp
     assert summary["conditioner"]["contract_fingerprint"] == fp
+
+
+def test_the_protocol_version_wanted_is_the_host_dbcs(tmp_path, capsys, channel) -> None:
+    """The same layout, but the host's DBC says protocol 3: the version, not the profile's
+    default, is what the conditioner's STATUS is compared with (the fingerprint is equal)."""
+    v3 = _edit('BA_ "ProtocolVersion" 2;', 'BA_ "ProtocolVersion" 3;')
+    rig = _profile(tmp_path, channel, host=v3)
+    assert load_protocol(tmp_path / "host.dbc").fingerprint == load_protocol().fingerprint
+    code = main(["run", "--rig", str(rig), "--lockstep", "--no-dashboard", "--no-record",
+                 "--quiet", "--out", str(tmp_path / "run")])
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert code == 1 and summary["cycles"] == 0
+    assert summary["safety"]["stop_reason"] == (
+        f"conditioner speaks protocol 2, rig needs 3 (host DBC {tmp_path / 'host.dbc'})")

@@ -30,20 +30,18 @@ from rig.emulator import Emulator, EmulatorConfig, EmulatorConfigError, emulator
 from rig.emulator.faults import fault_event
 from rig.errors import ConfigError
 from rig.plant import PlantConfigError, load_plant
-from rig.protocol import load_protocol
+from rig.protocol import Protocol, load_protocol
 
 
 class EmbeddedRig:
     """Builds and starts the in-process emulator named by a rig profile's [emulator] table."""
 
     def __init__(self, rig: RigProfile, config: EmulatorConfig,
-                 disturbance: dict[str, Any] | None) -> None:
+                 disturbance: dict[str, Any] | None, protocol: Protocol) -> None:
         self.rig = rig
         self.config = config
         self.disturbance = disturbance
-        # The emulated conditioner's own contract ([emulator] dbc), loaded and checked before
-        # any bus is opened: a bad one is a one-line DbcError like the host's.
-        self.protocol = load_protocol(config.dbc)
+        self.protocol = protocol
         self.emulator: Emulator | None = None
         self.failure: str | None = None  # why the in-process emulator stopped answering
 
@@ -64,6 +62,9 @@ class EmbeddedRig:
             load_plant(config.plant)
         except (EmulatorConfigError, PlantConfigError) as exc:
             raise ConfigError(f"{exc}") from None
+        # The emulated conditioner's own contract ([emulator] dbc), loaded and checked before
+        # any bus is opened: a bad one is a one-line DbcError like the host's.
+        protocol = load_protocol(config.dbc)
         disturbance = None
         if experiment.disturbance is not None:
             disturbance = {"profile": "combined", **experiment.disturbance}
@@ -72,8 +73,8 @@ class EmbeddedRig:
                 event = fault_event({"kind": "load_force", **disturbance}, where)
             except EmulatorConfigError as exc:
                 raise ConfigError(str(exc)) from None
-            _check_disturbance(event.params, where, rig.cycle.period_s)
-        return cls(rig, config, disturbance)
+            _check_disturbance(event.params, where, rig.cycle.period_s, protocol)
+        return cls(rig, config, disturbance, protocol)
 
     @property
     def plant_name(self) -> str:
@@ -130,10 +131,11 @@ class EmbeddedRig:
             self.emulator.inject("load_force", **self.disturbance)
 
 
-def _check_disturbance(params: dict[str, Any], where: str, period_s: float) -> None:
+def _check_disturbance(params: dict[str, Any], where: str, period_s: float,
+                       protocol: Protocol) -> None:
     """A load the emulator can apply and the load cell can report: within the AUX LoadForce
     range, and no faster than the emulator's own sampling of it (half the cycle rate)."""
-    spec = load_protocol().aux.signals["LoadForce"]
+    spec = protocol.aux.signals["LoadForce"]
     bound = max(abs(spec.minimum), abs(spec.maximum))
     peak = abs(params["offset_N"]) + abs(params["amplitude_N"]) + abs(params["force_N"])
     if peak > bound:
