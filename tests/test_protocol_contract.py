@@ -46,6 +46,11 @@ BROKEN = {
               ' SG_ Counter : 20|4@1+'),
         "COMMAND.Spare: signal not in the contract",
     ),
+    "signal twice": (
+        _edit(' SG_ Counter : 20|4@1+', ' SG_ Enable : 18|1@1+ (1,0) [0|1] "" COND\n'
+              ' SG_ Counter : 20|4@1+'),
+        "not a valid DBC: The signals Enable and Enable are overlapping in message COMMAND",
+    ),
     "missing CRC": (
         _edit(' SG_ CRC : 24|8@1+ (1,0) [0|255] "" COND\n', ""),
         "COMMAND.CRC: signal missing",
