@@ -237,3 +237,14 @@ def test_the_protocol_version_wanted_is_the_host_dbcs(tmp_path, capsys, channel)
     assert code == 1 and summary["cycles"] == 0
     assert summary["safety"]["stop_reason"] == (
         f"conditioner speaks protocol 2, rig needs 3 (host DBC {tmp_path / 'host.dbc'})")
+
+
+@pytest.mark.parametrize("command", [["monitor", "--once"], ["check"], ["config"], ["center"],
+                                     ["goto", "0.01"]], ids=lambda c: c[0])
+def test_every_command_that_talks_to_the_bus_refuses_a_bad_dbc(tmp_path, capsys, channel,
+                                                               bus_constructions, command):
+    text, needle = BROKEN["extra signal"]
+    rig = _profile(tmp_path, channel, host=text)
+    code = main([*command, "--rig", str(rig)])
+    _one_line_exit_2(code, capsys.readouterr().err, tmp_path / "host.dbc", needle)
+    assert bus_constructions == []
