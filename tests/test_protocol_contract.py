@@ -37,6 +37,12 @@ BROKEN = {
               "BO_ 512 CONFIG_REQ:"),
         "DEBUG: message not in the contract",
     ),
+    "message twice": (
+        _edit("BO_ 512 CONFIG_REQ:",
+              'BO_ 1024 SYNC: 2 HOST\n SG_ Counter : 0|4@1+ (1,0) [0|15] "" COND\n'
+              ' SG_ CRC : 8|8@1+ (1,0) [0|255] "" COND\n\nBO_ 512 CONFIG_REQ:'),
+        "not a valid DBC: Overwriting message 'SYNC' with 'SYNC'",
+    ),
     "missing signal": (
         _edit(" SG_ PressureB :", " SG_ PressureX :"),
         "FEEDBACK.PressureB: signal missing",

@@ -97,12 +97,8 @@ def check_contract(db: Database, path: Path) -> None:
         if name not in LAYOUT:
             raise DbcError(path, f"message not in the contract ({', '.join(LAYOUT)}); "
                            "the codec would not know it", name)
-    seen: dict[int, str] = {}
+    # (two messages with one name or identifier: cantools' warning, refused in load_database)
     for message in db.messages:
-        if message.frame_id in seen:
-            raise DbcError(path, f"identifier 0x{message.frame_id:03X} is also "
-                           f"{seen[message.frame_id]}'s", message.name)
-        seen[message.frame_id] = message.name
         _check_message(path, message, LAYOUT[message.name])
     version = _attribute(db, "ProtocolVersion")
     if version is None or not 0 <= version <= 255:
