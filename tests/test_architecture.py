@@ -17,11 +17,15 @@ import rig
 SRC = pathlib.Path(rig.__file__).parent
 COMMANDS = ("rig.cli", "rig.compare", "rig.bench", "rig.monitor", "rig.replay_cli",
             "rig.report")
+# The foundation every room may use: the error base and the configuration schema. It imports
+# nothing of ours but itself and the protocol's error base (which the errors re-export).
+FOUNDATION = ("rig.errors", "rig.schema", "rig.tomlschema")
 RULES = {
     "rig.protocol": ("rig.protocol",),
     "rig.record": ("rig.record",),
-    "rig.plant": ("rig.plant",),
-    "rig.emulator": ("rig.emulator", "rig.protocol", "rig.plant"),
+    "rig.plant": ("rig.plant", *FOUNDATION),
+    "rig.emulator": ("rig.emulator", "rig.protocol", "rig.plant", *FOUNDATION),
+    **{m: (*FOUNDATION, "rig.protocol.errors") for m in FOUNDATION},
 }
 
 

@@ -15,7 +15,7 @@ import pytest
 from rig.bus import Link
 from rig.driver import Conditioner
 from rig.emulator import Emulator, EmulatorConfig
-from rig.protocol import load_protocol
+from rig.protocol import default_dbc_path, load_protocol
 from test_emulator_support import ManualClock
 from test_faults_support import (
     COMMAND_ID,
@@ -94,9 +94,26 @@ def test_lost_commands_trip_the_conditioner_watchdog(tmp_path, channel):
 def test_wrong_protocol_version_is_refused_before_enabling(tmp_path, channel):
     summary, run = execute(tmp_path, channel,
                            [fault("wrong_protocol_version", k=0, version=7)])
-    assert summary["exit"] == "stopped: conditioner speaks protocol 7, rig needs 1"
+    assert summary["exit"] == ("stopped: conditioner speaks protocol 7, rig needs 2 "
+                               f"(host DBC {default_dbc_path()})")
     assert summary["cycles"] == 0
     assert run.embedded.emulator.state_name == "DISABLED"
+
+
+def test_a_conditioner_that_does_not_report_its_contract_is_refused(tmp_path, channel):
+    """Every CONFIG_REQ lost (as with a firmware that ignores CONTRACT_FINGERPRINT): the
+    contract cannot be checked, so the pre-roll refuses to enable, naming the host's."""
+    config_req = load_protocol().config_req.frame_id
+    wrap, made = wrapper(lose_tx={k: (config_req,) for k in range(3000)})
+    summary, run = execute(tmp_path, channel, wrap=wrap)
+    fp = f"0x{load_protocol().fingerprint:08X}"
+    assert summary["exit"] == (
+        "stopped: conditioner does not report its frame contract fingerprint "
+        f"(CONTRACT_FINGERPRINT: no CONFIG_REPLY); host DBC {default_dbc_path()} has "
+        f"fingerprint {fp}: refused before enabling")
+    assert summary["cycles"] == 0 and made[0].lost >= 1  # it was asked
+    assert run.embedded.emulator.state_name == "DISABLED"
+    assert run.embedded.emulator.config_requests == 0
 
 
 def test_a_host_that_stops_is_caught_by_the_watchdog_within_its_timeout():

@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib
 import inspect
 import math
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rig.errors import ConfigError
@@ -190,6 +191,11 @@ def check_emulator_table(rig: RigProfile, source: str) -> None:
     if config.plant_dt > period:
         raise ConfigError(f"{where}.plant_dt: {config.plant_dt:g} s is longer than the cycle "
                           f"({period:g} s)")
+    if config.dbc is not None:
+        dbc = Path(config.dbc).expanduser()
+        dbc = dbc if dbc.is_absolute() or rig.source is None else rig.source.parent / dbc
+        if not dbc.exists():
+            raise ConfigError(f"{where}.dbc: {dbc}: no such file")
     plant_name = config.plant
     if plant_name not in ("paper", "bench") and rig.source is not None:
         plant_name = str(rig.source.parent / plant_name)

@@ -92,7 +92,9 @@ class LimitSettings:
 
 @dataclass(frozen=True)
 class ConditionerSettings:
-    protocol_version: int = 1
+    # None: the version of the host's DBC (its ProtocolVersion attribute); a number here must
+    # equal it (Run refuses the profile otherwise).
+    protocol_version: int | None = None
     firmware_min: tuple[int, int] = (1, 0)
     heartbeat_timeout_s: float = 0.35
 
@@ -109,6 +111,8 @@ class RigProfile:
     model_plant: str = "paper"
     calibration_file: Path | None = None
     emulator: dict[str, Any] | None = None
+    # [protocol] dbc: the host's frame contract (None: the DBC shipped with rig).
+    dbc_file: Path | None = None
 
     @property
     def emulated(self) -> bool:
@@ -160,13 +164,17 @@ _LIMITS = register("rig.limits", section(
     positive("u_max_v", "V", U_MAX, "valve voltage limit", default=U_MAX),
 ))
 _CONDITIONER = register("rig.conditioner", section(
-    integer("protocol_version", 0, 255, "the DBC's ProtocolVersion", default=1),
+    integer("protocol_version", 0, 255, "must equal the host DBC's ProtocolVersion",
+            default=None),
     text("firmware_min", "oldest firmware accepted, MAJOR.MINOR", default="1.0"),
     positive("heartbeat_timeout_s", "s", 10.0, "STATUS older than this is a stop "
              "(STATUS comes every 100 ms)", default=0.35),
 ))
 _MODEL = register("rig.model", section(
     text("plant", "the host's plant model: 'paper', 'bench' or a TOML path", default="paper"),
+))
+_PROTOCOL = register("rig.protocol", section(
+    path("dbc", "the host's frame contract, a DBC (default: the one shipped with rig)"),
 ))
 _CALIBRATION = register("rig.calibration", section(
     path("file", "sensor zero offsets written by `rig calibrate`"),
@@ -286,6 +294,12 @@ def parse_rig(data: dict[str, Any], source: str, path: Path | None = None) -> Ri
     if (cal := top.table("calibration")) is not None:
         calibration = _relative(path, cal.field(_CALIBRATION["file"]))
         cal.done()
+    dbc_file = None
+    if (pr := top.table("protocol")) is not None:
+        dbc_file = _relative(path, pr.field(_PROTOCOL["dbc"]))
+        if not dbc_file.exists():
+            raise pr.error("dbc", f"{dbc_file}: no such file")
+        pr.done()
     emulator = top.raw("emulator")
     if emulator is not None and not isinstance(emulator, dict):
         raise top.error("emulator", "expected a table")
@@ -293,7 +307,7 @@ def parse_rig(data: dict[str, Any], source: str, path: Path | None = None) -> Ri
     return RigProfile(
         name=rig_name, source=path, bus=bus, cycle=cycle, realtime=realtime, limits=limits,
         conditioner=conditioner, model_plant=model_plant, calibration_file=calibration,
-        emulator=emulator,
+        emulator=emulator, dbc_file=dbc_file,
     )
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from contextlib import ExitStack
+from pathlib import Path
 from typing import Any
 
 from rig.bus import open_bus
@@ -29,17 +30,18 @@ from rig.emulator import Emulator, EmulatorConfig, EmulatorConfigError, emulator
 from rig.emulator.faults import fault_event
 from rig.errors import ConfigError
 from rig.plant import PlantConfigError, load_plant
-from rig.protocol import load_protocol
+from rig.protocol import Protocol, load_protocol
 
 
 class EmbeddedRig:
     """Builds and starts the in-process emulator named by a rig profile's [emulator] table."""
 
     def __init__(self, rig: RigProfile, config: EmulatorConfig,
-                 disturbance: dict[str, Any] | None) -> None:
+                 disturbance: dict[str, Any] | None, protocol: Protocol) -> None:
         self.rig = rig
         self.config = config
         self.disturbance = disturbance
+        self.protocol = protocol
         self.emulator: Emulator | None = None
         self.failure: str | None = None  # why the in-process emulator stopped answering
 
@@ -54,9 +56,15 @@ class EmbeddedRig:
             if config.plant not in ("paper", "bench") and rig.source is not None:
                 path = rig.source.parent / config.plant
                 config = dataclasses.replace(config, plant=str(path))
+            if config.dbc is not None and rig.source is not None:
+                dbc = rig.source.parent / Path(config.dbc).expanduser()
+                config = dataclasses.replace(config, dbc=str(dbc))
             load_plant(config.plant)
         except (EmulatorConfigError, PlantConfigError) as exc:
             raise ConfigError(f"{exc}") from None
+        # The emulated conditioner's own contract ([emulator] dbc), loaded and checked before
+        # any bus is opened: a bad one is a one-line DbcError like the host's.
+        protocol = load_protocol(config.dbc)
         disturbance = None
         if experiment.disturbance is not None:
             disturbance = {"profile": "combined", **experiment.disturbance}
@@ -65,8 +73,8 @@ class EmbeddedRig:
                 event = fault_event({"kind": "load_force", **disturbance}, where)
             except EmulatorConfigError as exc:
                 raise ConfigError(str(exc)) from None
-            _check_disturbance(event.params, where, rig.cycle.period_s)
-        return cls(rig, config, disturbance)
+            _check_disturbance(event.params, where, rig.cycle.period_s, protocol)
+        return cls(rig, config, disturbance, protocol)
 
     @property
     def plant_name(self) -> str:
@@ -77,7 +85,7 @@ class EmbeddedRig:
         send, or None when the emulator serves the bus from its own thread (`threaded`)."""
         bus = open_bus(self.rig.bus, source=self.rig.source)
         stack.callback(bus.shutdown)
-        self.emulator = emulator = Emulator(bus, self.config,
+        self.emulator = emulator = Emulator(bus, self.config, protocol=self.protocol,
                                             plant_params=load_plant(self.config.plant))
         if self.config.mode == "lockstep" or not threaded:
             return self._pump
@@ -123,10 +131,11 @@ class EmbeddedRig:
             self.emulator.inject("load_force", **self.disturbance)
 
 
-def _check_disturbance(params: dict[str, Any], where: str, period_s: float) -> None:
+def _check_disturbance(params: dict[str, Any], where: str, period_s: float,
+                       protocol: Protocol) -> None:
     """A load the emulator can apply and the load cell can report: within the AUX LoadForce
     range, and no faster than the emulator's own sampling of it (half the cycle rate)."""
-    spec = load_protocol().aux.signals["LoadForce"]
+    spec = protocol.aux.signals["LoadForce"]
     bound = max(abs(spec.minimum), abs(spec.maximum))
     peak = abs(params["offset_N"]) + abs(params["amplitude_N"]) + abs(params["force_N"])
     if peak > bound:

@@ -12,7 +12,7 @@ from typing import Any
 
 from rig.emulator.faults import EmulatorConfigError, FaultEvent, fault_event
 from rig.errors import ConfigError
-from rig.schema import integer, number, positive, register, section, text
+from rig.schema import integer, number, path, positive, register, section, text
 
 MODES = ("lockstep", "realtime")
 
@@ -29,7 +29,9 @@ class EmulatorConfig:
     default); error_limit: CRC (or counter) errors within 1 s that latch CRC_ERRORS
     (COUNTER_ERRORS); plant_dt: RK4 step; y0: initial position; oil_temperature_C: reported
     oil temperature; position_min_m / position_max_m / pressure_max_Pa / supply_min_Pa: the
-    plausibility limits (SENSOR_RANGE, SUPPLY_LOW faults); faults: scheduled fault events.
+    plausibility limits (SENSOR_RANGE, SUPPLY_LOW faults); faults: scheduled fault events;
+    dbc: the conditioner's own frame contract, a DBC path (None: the DBC shipped with rig), so
+    that a firmware whose DBC differs from the host's can be staged.
     """
 
     plant: str = "bench"
@@ -49,6 +51,7 @@ class EmulatorConfig:
     pressure_max_Pa: float = 25.0e6
     supply_min_Pa: float = 5.0e6
     faults: tuple[FaultEvent, ...] = ()
+    dbc: str | None = None
 
     def __post_init__(self) -> None:
         check_config(self, "EmulatorConfig")
@@ -71,6 +74,8 @@ FIELDS = register("emulator", section(
     number("position_max_m", "m", -1.0, 1.0, "plausibility limit", default=0.130),
     number("pressure_max_Pa", "Pa", 0.0, 1e8, "plausibility limit", default=25.0e6),
     number("supply_min_Pa", "Pa", 0.0, 1e8, "SUPPLY_LOW below this", default=5.0e6),
+    path("dbc", "the conditioner's own frame contract, relative to the profile "
+         "(default: the DBC shipped with rig)", default=None),
 ))
 
 
@@ -78,7 +83,9 @@ def check_config(config: EmulatorConfig, source: str) -> None:
     """Raise EmulatorConfigError for a value no conditioner could have."""
     try:
         for key, f in FIELDS.items():
-            f.check(getattr(config, key), f"{source}: {key}")
+            value = getattr(config, key)
+            if not (value is None and f.default is None):  # an optional key left unset
+                f.check(value, f"{source}: {key}")
     except ConfigError as exc:
         raise EmulatorConfigError(str(exc)) from None
     if config.dead_time_s >= config.period_s:
