@@ -17,6 +17,7 @@ import time
 
 import pytest
 
+from rig import rundir
 from test_faults_support import execute
 from test_run import sine
 
@@ -190,12 +191,20 @@ def _assert_disk_full_reported(summary: dict, run_dir) -> None:
 
 
 @pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
-def test_enospc_while_recording_is_reported_and_the_run_goes_on(tmp_path, channel):
+def test_enospc_while_recording_is_reported_and_the_run_goes_on(tmp_path, channel,
+                                                                monkeypatch):
     # Without root: frames.log is /dev/full, whose every write fails with ENOSPC (the real
-    # errno from the kernel) at the recorder's first flush.
+    # errno from the kernel) at the recorder's first flush. It is put there once the run has
+    # prepared its (new, empty) folder.
     run_dir = tmp_path / "run"
-    run_dir.mkdir()
-    (run_dir / "frames.log").symlink_to("/dev/full")
+    prepare = rundir.prepare
+
+    def prepare_on_a_full_disk(path, overwrite, owned=rundir.RUN_FILES):
+        prepare(path, overwrite, owned)
+        (path / "frames.log").symlink_to("/dev/full")
+        return path
+
+    monkeypatch.setattr(rundir, "prepare", prepare_on_a_full_disk)
     summary, _ = execute(tmp_path, channel, record=True, duration=2.0)
     assert summary["recording"]["status"] == "disk_full"
     assert "No space left on device" in summary["recording"]["error"]

@@ -1,18 +1,32 @@
-"""The `rig` command: one entry point, one line per error, never a traceback for bad input."""
+"""The `rig` command: one entry point, one line per error, never a traceback.
+
+Exit statuses (README, "Exit status"): 0 completed; 1 stopped (the run ended early and said
+why, a check failed, a move missed its target); 2 bad input or cannot start (configuration,
+arguments, files, bus, run folder, shared memory), with nothing sent; 70 internal error, the
+traceback saved to a file the one line names; 128 + the signal's number (130 SIGINT, 143
+SIGTERM) when a signal ends a command outside a run (a run stops safely on it and exits 1).
+"""
 
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import sys
+import tempfile
+import traceback
 from collections.abc import Callable
+from datetime import datetime
 from pathlib import Path
 
 from rig import __version__
-from rig.errors import RigError
+from rig.errors import Interrupted, RigError
 
 EXIT_OK = 0
 EXIT_STOPPED = 1
 EXIT_USAGE = 2
+EXIT_INTERNAL = 70  # EX_SOFTWARE (sysexits.h)
+TRACEBACK_FILE = "traceback.txt"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -45,10 +59,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
         controller=args.controller, duration_s=args.duration,
         out_dir=Path(args.out) if args.out else None,
         dashboard=interactive and not args.no_dashboard, record=not args.no_record,
-        clear_fault=args.clear_fault, quiet=args.quiet,
+        clear_fault=args.clear_fault, quiet=args.quiet, overwrite=args.overwrite,
     )
     summary = run_experiment(request)
     _print_summary(summary, args.quiet)
+    if summary.get("exception"):  # stopped safely, but on a bug: say so as the last resort does
+        saved = summary.get("traceback_file") or "the traceback could not be saved"
+        print(f"rig: internal error: {summary['exception']} (traceback saved in {saved}); "
+              f"the run stopped safely", file=sys.stderr)
+        return EXIT_INTERNAL
     return EXIT_OK if summary.get("exit") == "completed" else EXIT_STOPPED
 
 
@@ -101,9 +120,13 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from rig.report import write_report
+    from rig.report import ReportDependencyError, ReportError, write_report
 
-    for path in write_report(Path(args.run_dir)):
+    try:
+        written = write_report(Path(args.run_dir))
+    except (ReportError, ReportDependencyError) as exc:
+        raise RigError(str(exc)) from None
+    for path in written:
         print(path)
     return EXIT_OK
 
@@ -118,7 +141,8 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
 def _cmd_compare(args: argparse.Namespace) -> int:
     from rig.compare import main as compare_main
 
-    return compare_main(out_dir=Path(args.out), quick=args.quick, jobs=args.jobs)
+    return compare_main(out_dir=Path(args.out), quick=args.quick, jobs=args.jobs,
+                        overwrite=args.overwrite)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -140,6 +164,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--clear-fault", action="store_true",
                      help="clear a latched conditioner fault during pre-roll")
     run.add_argument("--out", help="run folder (default: runs/<time>-<experiment>-<controller>)")
+    run.add_argument("--overwrite", action="store_true",
+                     help="reuse a non-empty --out: its run files are removed first")
     run.add_argument("--quiet", action="store_true", help="print nothing but errors")
     run.set_defaults(func=_cmd_run)
 
@@ -167,6 +193,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     compare = sub.add_parser("compare", help="the paper's comparative study on the emulator")
     compare.add_argument("--out", default="compare")
+    compare.add_argument("--overwrite", action="store_true",
+                         help="reuse a non-empty --out: its study and run files are removed")
     compare.add_argument("--quick", action="store_true", help="short runs (for tests)")
     compare.add_argument("--jobs", type=int, default=0, help="worker processes (0: all cores)")
     compare.set_defaults(func=_cmd_compare)
@@ -178,7 +206,33 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
+    """Run one command; every way it can end is one line at most and an exit status."""
+    signals = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.signal(s, _interrupt) for s in signals}
+    try:
+        return _dispatch(sys.argv[1:] if argv is None else list(argv))
+    except KeyboardInterrupt as exc:  # Interrupted (SIGTERM or SIGINT) or Python's own SIGINT
+        _ignore(signals)
+        signum = getattr(exc, "signum", signal.SIGINT)
+        print(f"rig: interrupted ({signal.Signals(signum).name})", file=sys.stderr)
+        return 128 + signum
+    except RigError as exc:
+        print(f"rig: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:  # the machine refused (disk full, permissions): not rig's bug
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"rig: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except Exception as exc:  # the last resort: one line, the traceback kept in a file
+        _ignore(signals)
+        print(f"rig: internal error: {_one_line(exc)} ({_saved(exc)})", file=sys.stderr)
+        return EXIT_INTERNAL
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+def _dispatch(argv: list[str]) -> int:
     if argv[:1] == ["emulate"]:
         # The emulator parses its own options (rig emulate --help); argparse's REMAINDER
         # would refuse a leading option such as --lockstep.
@@ -188,14 +242,45 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
-    try:
-        return func(args)
-    except RigError as exc:
-        print(f"rig: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("rig: interrupted", file=sys.stderr)
-        return EXIT_STOPPED
+    return func(args)
+
+
+def _interrupt(signum: int, _frame: object) -> None:
+    """SIGINT and SIGTERM outside a run (which installs its own, safe-stopping handler)."""
+    raise Interrupted(signum)
+
+
+def _ignore(signals: tuple[signal.Signals, ...]) -> None:
+    """A second signal while the last line is printed must not become a traceback."""
+    for s in signals:
+        signal.signal(s, signal.SIG_IGN)
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text[:300]}" if text else type(exc).__name__
+
+
+def _saved(exc: BaseException) -> str:
+    """Write exc's traceback to the run folder (when a run had one) or rig's state folder
+    ($XDG_STATE_HOME/rig, ~/.local/state/rig, else the temporary folder); say where."""
+    from rig import rundir
+
+    text = "".join(traceback.format_exception(exc))
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    name = f"traceback-{stamp}-{os.getpid()}.txt"
+    state = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state") / "rig"
+    candidates = [Path(tempfile.gettempdir()) / "rig" / name, state / name]
+    if rundir.ACTIVE is not None:
+        candidates.append(rundir.ACTIVE / TRACEBACK_FILE)
+    for path in reversed(candidates):
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(text)
+        except OSError:
+            continue
+        return f"traceback saved in {path}"
+    return "the traceback could not be saved anywhere"
 
 
 if __name__ == "__main__":

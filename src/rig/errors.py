@@ -13,3 +13,14 @@ class ConfigError(RigError):
 
 class BusError(RigError):
     """The CAN bus cannot be opened or has failed."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM arrived while no run was there to stop safely: the command ends.
+
+    A KeyboardInterrupt, so that code cleaning up on Ctrl-C cleans up on SIGTERM the same way.
+    """
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum

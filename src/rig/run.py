@@ -16,23 +16,26 @@ Order matters and is the point of this module:
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import math
 import os
 import signal
 import sys
 import time
+import traceback
 from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
+from multiprocessing import resource_tracker
 from pathlib import Path
 from typing import Any
 
 import can
 import numpy as np
 
-from rig import __version__
+from rig import __version__, rundir
 from rig.bus import Link, open_bus
 from rig.calibration import Calibration, load_calibration
 from rig.config import Experiment, RigProfile
@@ -48,6 +51,7 @@ from rig.record import CYCLE_DTYPE, FRAME_DTYPE, Ring, RunControl, RunState
 from rig.safety import Interlocks
 from rig.scheduler import Scheduler, apply_realtime, restore_realtime
 from rig.sim import EmbeddedRig
+from rig.stopstate import last_frames
 from rig.trajectory import TrajectoryConfigError, check_feasibility, make_reference
 
 RING_SECONDS = 8.0
@@ -79,6 +83,11 @@ class RunRequest:
     record: bool = True
     clear_fault: bool = False
     quiet: bool = False
+    # An existing non-empty out_dir is refused unless this is set; then the run files the
+    # folder holds are removed first (rig.rundir).
+    overwrite: bool = False
+    # The default folder's name after its time stamp (default: <experiment>-<controller>).
+    out_label: str | None = None
     extra_meta: dict[str, Any] = field(default_factory=dict)
     # Test seam (fault injection at the interface): wraps the host's bus after it is opened,
     # e.g. a can.BusABC whose send raises ENOBUFS or whose recv returns error frames, which
@@ -92,11 +101,67 @@ def create_rings(stack: ExitStack, period_s: float) -> tuple[Ring, Ring]:
     cycles = max(1024, int(RING_SECONDS / period_s))
     rings = []
     for dtype, capacity in ((CYCLE_DTYPE, cycles), (FRAME_DTYPE, cycles * FRAME_RING_FACTOR)):
-        ring = Ring.create(dtype, capacity)
+        try:
+            ring = Ring.create(dtype, capacity)
+        except OSError as exc:
+            raise _shm_error(exc, capacity * np.dtype(dtype).itemsize) from None
         stack.callback(ring.unlink)
         stack.callback(ring.close)
         rings.append(ring)
     return rings[0], rings[1]
+
+
+def _create_control(stack: ExitStack) -> RunControl:
+    """The run's control block, closed and unlinked when `stack` closes."""
+    try:
+        control = RunControl.create(host_pid=os.getpid())
+    except OSError as exc:
+        raise _shm_error(exc, 4096) from None
+    stack.callback(control.unlink)
+    stack.callback(control.close)
+    return control
+
+
+def _shm_error(exc: OSError, size: int) -> RigError:
+    hint = {errno.EFBIG: " (the file size limit, ulimit -f, is below it)",
+            errno.ENOSPC: " (/dev/shm is full)", errno.ENOMEM: " (out of memory)"}
+    return RigError(f"shared memory: cannot create a {size / 1e6:.1f} MB segment in /dev/shm: "
+                    f"{exc.strerror or exc}{hint.get(exc.errno, '')}")
+
+
+@contextlib.contextmanager
+def _sigint_ignored_by_children():
+    """Start processes with SIGINT ignored from their first instruction.
+
+    Ctrl-C reaches every process of the terminal's group, helpers included, and a helper
+    still importing (~0.35 s) would die of it with a traceback. A disposition of SIG_IGN is
+    inherited across fork and exec, so it is set while the child starts; SIGINT is blocked
+    meanwhile, so one that arrives then stays pending for the host and reaches its handler
+    when restored. (The resource tracker is started first: starting it unblocks SIGINT.)
+    """
+    resource_tracker.ensure_running()
+    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, handler)
+        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+
+
+def _end_processes(helpers: dict[str, Any]) -> None:
+    """Join the helpers (told DONE already), then terminate and at last kill what still runs:
+    a helper that hangs must not keep the host from exiting."""
+    for name, join_s in (("dashboard", 3.0), ("recorder", 30.0)):
+        proc = helpers.get(name)
+        if proc is None:
+            continue
+        proc.join(timeout=join_s)
+        for end in (proc.terminate, proc.kill):
+            if not proc.is_alive():
+                break
+            end()
+            proc.join(timeout=5.0)
 
 
 def frame_tap(publish_frame: Callable[..., None]) -> Callable[[can.Message, bool], None]:
@@ -125,11 +190,6 @@ def _unchecked(where: str, exc: BaseException) -> ConfigError:
     reason = " ".join(str(exc).split()) or "out of range"
     return ConfigError(f"{where}: cannot be built from these values "
                        f"({type(exc).__name__}: {reason[:200]})")
-
-
-def _default_out_dir(experiment: str, controller: str) -> Path:
-    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    return Path("runs") / f"{stamp}-{experiment}-{controller}"
 
 
 class Run:
@@ -182,7 +242,10 @@ class Run:
                                               dt=period)
         except UNCHECKED as exc:
             raise _unchecked(f"{where}: trajectory", exc) from None
-        self.out_dir = request.out_dir or _default_out_dir(exp.name, self.controller_name)
+        if request.out_dir is not None:
+            rundir.check(request.out_dir, request.overwrite)
+        self.out_dir = request.out_dir or rundir.default_run_dir(
+            request.out_label or f"{exp.name}-{self.controller_name}")
         self.n_cycles = round(self.duration_s / period)
         self.summary: dict[str, Any] = {}
         self._signal: str | None = None
@@ -217,24 +280,41 @@ class Run:
 
     # ------------------------------------------------------------------ run
     def execute(self) -> dict[str, Any]:
-        """Run the experiment; always ends with the safe stop and summary.json in out_dir."""
+        """Run the experiment; always ends with the safe stop and summary.json in out_dir.
+
+        From here on SIGINT and SIGTERM only set a flag, which the pre-roll and the cycle see
+        and stop on safely: a signal during the set-up must not unwind it half-way (a helper
+        left running, a shared-memory segment left behind, no summary).
+        """
+        signals = (signal.SIGINT, signal.SIGTERM)
+        previous = {s: signal.signal(s, self._on_signal) for s in signals}
+        try:
+            return self._execute()
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+
+    def _execute(self) -> dict[str, Any]:
         rig = self.request.rig
-        self.out_dir.mkdir(parents=True, exist_ok=True)
+        if self.request.out_dir is None:
+            self.out_dir = rundir.claim_default(self.out_dir)
+        else:
+            self.out_dir = rundir.prepare(self.out_dir, self.request.overwrite)
         self._reserve_space()
         protocol = load_protocol()
         started = datetime.now(timezone.utc)
         state: dict[str, Any] = {"phase": "open", "stop_reason": None, "exit": None}
         with ExitStack() as stack:
+            # Shared memory before the bus: a machine that cannot hold the rings (/dev/shm
+            # full, `ulimit -f` below their size) is refused before anything is sent.
+            cycles_ring, frames_ring = create_rings(stack, rig.cycle.period_s)
+            control = _create_control(stack)
+            control.write_meta(self._meta())
             bus = open_bus(rig.bus, source=rig.source)
             stack.callback(bus.shutdown)
             if self.request.bus_wrapper is not None:
                 bus = self.request.bus_wrapper(bus)
                 stack.callback(bus.shutdown)
-            cycles_ring, frames_ring = create_rings(stack, rig.cycle.period_s)
-            control = RunControl.create(host_pid=os.getpid())
-            stack.callback(control.unlink)
-            stack.callback(control.close)
-            control.write_meta(self._meta())
             link = Link(bus, tap=frame_tap(frames_ring.publish))
             pump = None
             if self.embedded is not None:
@@ -243,9 +323,6 @@ class Run:
             if self.request.experiment.observer == "ideal" and self.embedded is not None:
                 self.estimator = IdealState(self.embedded.emulator.plant)
             helpers = self._start_helpers(stack, cycles_ring, frames_ring, control)
-            previous = {s: signal.signal(s, self._on_signal)
-                        for s in (signal.SIGINT, signal.SIGTERM)}
-            stack.callback(lambda: [signal.signal(s, h) for s, h in previous.items()])
             scheduler = Scheduler(
                 rig.cycle.period_s, rig.cycle.spin_s, rig.cycle.policy,
                 rig.cycle.max_consecutive_misses, rig.cycle.max_misses_per_s, self.lockstep,
@@ -307,41 +384,96 @@ class Run:
                     raise
                 self._exception = exc
             finally:
-                control.state = RunState.STOPPING
-                driver.safe_stop()
-                # Real time: listen a little longer, for the STATUS that names a fault's cause.
-                driver.drain(0.0 if self.lockstep else 0.15)
-                if self.lockstep and driver.fault and not driver.fault_code:
-                    self._await_status(driver)
-                if driver.fault_code:
-                    for trip in interlocks.trips:
-                        if trip.name == "conditioner fault":
-                            old = trip.describe()
-                            trip.detail = f"{driver.fault_name} latched"
-                            if state["stop_reason"] == old:
-                                state["stop_reason"] = trip.describe()
-                                state["exit"] = f"stopped: {trip.describe()}"
-                if rt_report is not None:
-                    restore_realtime(rt_report)
-                    self.realtime_report = rt_report.as_dict()
-                control.update_meta(stop_reason=state["stop_reason"], exit=state["exit"],
-                                    last_trip=interlocks.trips[-1].describe()
-                                    if interlocks.trips else None)
-                lost = {name: proc.exitcode for name, proc in helpers.items()
-                        if not proc.is_alive()}
-                control.state = RunState.DONE
-                recording = self._finish_helpers(helpers, control)
-                self.summary = self._summary(state, started, scheduler, cycle, interlocks,
-                                             driver, trace, recording)
-                self._report_helpers(lost)
-                if self.embedded is not None and self.embedded.failure is not None:
-                    failure = f"the in-process emulator failed: {self.embedded.failure}"
-                    self.summary["emulator_failure"] = self.embedded.failure
-                    self.summary["warnings"] = [*self.summary.get("warnings", []), failure]
-                self._write_json("summary.json", self.summary)
-                self._write_json("config.json", self._resolved_config())
-                (self.out_dir / RESERVE_FILE).unlink(missing_ok=True)
+                self._stop(state, started, scheduler, cycle, interlocks, driver, helpers,
+                           control, frames_ring, protocol, rt_report)
         return self.summary
+
+    def _stop(self, state: dict, started: datetime, scheduler: Scheduler, cycle: Cycle,
+              interlocks: Interlocks, driver: Conditioner, helpers: dict[str, Any],
+              control: RunControl, frames: Ring, protocol, rt_report) -> None:
+        """The end of every run: safe stop, helpers ended, summary written.
+
+        Each step runs whatever the one before it raised (a driver that cannot encode, a
+        recorder that hangs): the failure is noted in the summary, the steps after it still
+        happen, and the process always gets to exit.
+        """
+        problems: list[str] = []
+        control.state = RunState.STOPPING
+        mark = frames.write_seq  # frames from here on came after the safe stop began
+        self._attempt("safe stop", problems, self._safe_stop, driver, interlocks, state)
+        if rt_report is not None:
+            self._attempt("restoring the scheduling policy", problems, restore_realtime,
+                          rt_report)
+            self.realtime_report = rt_report.as_dict()
+        self._attempt("control block", problems, lambda: control.update_meta(
+            stop_reason=state["stop_reason"], exit=state["exit"],
+            last_trip=interlocks.trips[-1].describe() if interlocks.trips else None))
+        lost = {name: proc.exitcode for name, proc in helpers.items() if not proc.is_alive()}
+        control.state = RunState.DONE
+        recording = self._finish_helpers(helpers, control)
+        last = self._attempt("reading back the last frames", problems, last_frames, frames,
+                             mark, protocol)
+        summary = self._attempt("summary", problems, self._summary, state, started, scheduler,
+                                cycle, interlocks, driver, self.trace, recording, last or {})
+        self.summary = summary or {"experiment": self.request.experiment.name,
+                                   "controller": self.controller_name, "exit": state["exit"],
+                                   "run_dir": str(self.out_dir), "recording": recording}
+        self._attempt("helpers report", problems, self._report_helpers, lost)
+        if self.embedded is not None and self.embedded.failure is not None:
+            failure = f"the in-process emulator failed: {self.embedded.failure}"
+            self.summary["emulator_failure"] = self.embedded.failure
+            problems.append(failure)
+        self._keep_traceback()
+        if problems:
+            self.summary["stop_problems"] = problems
+            self.summary["warnings"] = [*self.summary.get("warnings", []), *problems]
+        self._write_json("summary.json", self.summary)
+        config = self._attempt("resolved configuration", problems, self._resolved_config)
+        if config is not None:
+            self._write_json("config.json", config)
+        (self.out_dir / RESERVE_FILE).unlink(missing_ok=True)
+
+    def _keep_traceback(self) -> None:
+        """An unexpected exception (not a RigError) stopped the run or failed a step of its
+        stop: its traceback goes to the run folder and the summary names it."""
+        exc = getattr(self, "_exception", None)
+        if exc is None or isinstance(exc, RigError):
+            return
+        path = self.out_dir / "traceback.txt"
+        self.summary["exception"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+        try:
+            path.write_text("".join(traceback.format_exception(exc)))
+        except OSError:
+            return
+        self.summary["traceback_file"] = str(path)
+
+    def _attempt(self, what: str, problems: list[str], action: Callable[..., Any],
+                 *args: Any) -> Any:
+        """action(*args), or None with `what` and the exception noted in `problems`."""
+        try:
+            return action(*args)
+        except Exception as exc:  # the stop's later steps must still run
+            problems.append(f"{what} failed: {type(exc).__name__}: {exc}")
+            if getattr(self, "_exception", None) is None:
+                self._exception = exc
+            self._say(f"rig: {problems[-1]}")
+            return None
+
+    def _safe_stop(self, driver: Conditioner, interlocks: Interlocks, state: dict) -> None:
+        """0 V, disabled, as the last frames; then the STATUS that names a latched fault."""
+        driver.safe_stop()
+        # Real time: listen a little longer, for the STATUS that names a fault's cause.
+        driver.drain(0.0 if self.lockstep else 0.15)
+        if self.lockstep and driver.fault and not driver.fault_code:
+            self._await_status(driver)
+        if driver.fault_code:
+            for trip in interlocks.trips:
+                if trip.name == "conditioner fault":
+                    old = trip.describe()
+                    trip.detail = f"{driver.fault_name} latched"
+                    if state["stop_reason"] == old:
+                        state["stop_reason"] = trip.describe()
+                        state["exit"] = f"stopped: {trip.describe()}"
 
     def _preroll(self, driver: Conditioner, scheduler: Scheduler, cycle: Cycle,
                  stop_requested) -> str | None:
@@ -421,37 +553,42 @@ class Run:
     # ------------------------------------------------------------------ helpers
     def _start_helpers(self, stack: ExitStack, cycles: Ring, frames: Ring,
                        control: RunControl) -> dict[str, Any]:
+        """Recorder and dashboard processes, ended (DONE, then terminated) when `stack` closes
+        whatever path leads there; they never see the terminal's Ctrl-C (the host decides)."""
         helpers: dict[str, Any] = {}
+
+        def end() -> None:
+            control.state = RunState.DONE
+            _end_processes(helpers)
+
+        stack.callback(end)
         if self.request.record:
             from rig.record.recorder import start_recorder
 
-            helpers["recorder"] = start_recorder(self.out_dir, cycles.name, frames.name,
-                                                 control.name)
+            with _sigint_ignored_by_children():
+                helpers["recorder"] = start_recorder(self.out_dir, cycles.name, frames.name,
+                                                     control.name)
             deadline = time.monotonic() + 10.0
-            while control.recorder_heartbeat == 0 and time.monotonic() < deadline:
+            while (control.recorder_heartbeat == 0 and time.monotonic() < deadline
+                   and self._signal is None):
                 if not helpers["recorder"].is_alive():
                     break
                 time.sleep(0.01)
         if self.request.dashboard:
             from rig.dashboard import start_dashboard
 
-            helpers["dashboard"] = start_dashboard(cycles.name, control.name)
+            with _sigint_ignored_by_children():
+                helpers["dashboard"] = start_dashboard(cycles.name, control.name)
         return helpers
 
     def _finish_helpers(self, helpers: dict[str, Any], control: RunControl) -> dict[str, Any]:
         recording: dict[str, Any] = {}
+        _end_processes(helpers)
         dashboard = helpers.get("dashboard")
         if dashboard is not None:
-            dashboard.join(timeout=3.0)
-            if dashboard.is_alive():
-                dashboard.terminate()
             recording["dashboard_exit"] = dashboard.exitcode
         recorder = helpers.get("recorder")
         if recorder is not None:
-            recorder.join(timeout=30.0)
-            if recorder.is_alive():
-                recorder.terminate()
-                recorder.join(timeout=5.0)
             info_path = self.out_dir / "recording.json"
             try:
                 recording.update(json.loads(info_path.read_text()))
@@ -466,7 +603,7 @@ class Run:
 
     def _summary(self, state: dict, started: datetime, scheduler: Scheduler, cycle: Cycle,
                  interlocks: Interlocks, driver: Conditioner, trace: Trace,
-                 recording: dict) -> dict[str, Any]:
+                 recording: dict, last: dict[str, Any]) -> dict[str, Any]:
         n = trace.n
         t = np.frombuffer(trace.t, count=n)
         xd = np.frombuffer(trace.xd, count=n)
@@ -511,7 +648,12 @@ class Run:
                 "encode_refused": driver.encode_refused,
             },
             "conditioner": {
-                "state": driver.state_name, "fault": driver.fault_name,
+                # What the conditioner itself last reported after the safe stop began (the
+                # driver's state is the last STATUS, sent every 100 ms: often from before it).
+                "state": last.get("state") or driver.state_name,
+                "state_from": last.get("state_from", "last STATUS"),
+                "enabled_after_stop": last.get("enabled"),
+                "fault": driver.fault_name,
                 "protocol_version": driver.protocol_version,
                 "firmware": ".".join(map(str, driver.firmware)),
                 "watchdog_trips": driver.watchdog_trips, "heartbeats": driver.heartbeats,
@@ -526,7 +668,7 @@ class Run:
                 "applied": [], "refused": [], "enabled": self.request.rig.realtime.enabled,
                 **({"skipped": "lockstep"} if self.lockstep and self.request.rig.realtime.enabled
                    else {})},
-            "last_command": {"voltage_V": 0.0, "enable": False},
+            "last_command": last.get("last_command"),
             "run_dir": str(self.out_dir),
             "exit": state["exit"],
         })
@@ -651,8 +793,4 @@ def run_experiment(request: RunRequest) -> dict[str, Any]:
     run = Run(request)
     for warning in run.warnings:
         run._say(f"rig: warning: {warning}")
-    summary = run.execute()
-    exc = getattr(run, "_exception", None)
-    if exc is not None and not isinstance(exc, RigError):
-        summary["exception"] = f"{type(exc).__name__}: {exc}"
-    return summary
+    return run.execute()

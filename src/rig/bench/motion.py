@@ -18,12 +18,12 @@ import contextlib
 import json
 import math
 from dataclasses import asdict, dataclass
-from datetime import datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from rig import rundir
 from rig.bench.session import BenchSession
 from rig.calibration import load_calibration
 from rig.config import RigProfile, parse_experiment
@@ -158,13 +158,16 @@ def read_position(rig: RigProfile, lockstep: bool = False) -> float:
 def goto(rig: RigProfile, target_m: float, *, speed: float = DEFAULT_SPEED,
          accel: float = DEFAULT_ACCEL, hold_s: float = 1.0, release: bool = False,
          controller: str = "absmc", lockstep: bool | None = None, out_dir: Path | None = None,
-         record: bool = True, clear_fault: bool = False, quiet: bool = True) -> MoveResult:
+         record: bool = True, clear_fault: bool = False, quiet: bool = True,
+         overwrite: bool = False) -> MoveResult:
     """Move to `target_m` [m] and hold it `hold_s` (or stop SETTLE_S after the profile ends).
 
     Whatever happens the run ends with the safe stop (0 V, disabled): 'hold' means held under
     control for that long, not left energised.
     """
     check_target(rig, target_m, speed, accel)
+    if out_dir is not None:
+        rundir.check(out_dir, overwrite)  # before read_position opens the bus
     if lockstep is None:
         lockstep = rig.emulated and (rig.emulator or {}).get("mode", "realtime") == "lockstep"
     start = read_position(rig, lockstep=lockstep)
@@ -179,9 +182,8 @@ def goto(rig: RigProfile, target_m: float, *, speed: float = DEFAULT_SPEED,
         "trajectory": {"kind": "sine", "amplitude_m": 0.0, "offset_m": target_m},
         "metrics": {"start_s": 0.0},
     }, "<goto>")
-    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    out = out_dir or Path("runs") / f"{stamp}-goto-{target_m * 1e3:+.1f}mm"
-    run = Run(RunRequest(rig=rig, experiment=experiment, lockstep=lockstep, out_dir=out,
+    run = Run(RunRequest(rig=rig, experiment=experiment, lockstep=lockstep, out_dir=out_dir,
+                         out_label=f"goto-{target_m * 1e3:+.1f}mm", overwrite=overwrite,
                          record=record, clear_fault=clear_fault, quiet=quiet,
                          extra_meta={"move": {"start_m": start, "target_m": target_m,
                                               "speed_m_s": speed, "accel_m_s2": accel}}))

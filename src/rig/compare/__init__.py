@@ -17,7 +17,7 @@ from typing import Any
 
 from rich.console import Console
 
-from rig import __version__
+from rig import __version__, rundir
 from rig.compare.findings import all_findings
 from rig.compare.paper import load_paper_results
 from rig.compare.render import markdown, print_tables, progress_printer
@@ -57,9 +57,13 @@ def build_sections(results: dict[str, dict[str, Any]], paper: dict[str, Any], wa
     return sections
 
 
-def main(out_dir: Path, quick: bool, jobs: int) -> int:
-    """Run the study into out_dir (compare.md, compare.json, runs/<name>/); 0 when written."""
-    out_dir = Path(out_dir)
+def main(out_dir: Path, quick: bool, jobs: int, overwrite: bool = False) -> int:
+    """Run the study into out_dir (compare.md, compare.json, runs/<name>/); 0 when written.
+
+    A non-empty out_dir is refused unless `overwrite`; then its study files go first (each
+    run folder's own files go as its run starts).
+    """
+    out_dir = rundir.prepare(Path(out_dir), overwrite, rundir.COMPARE_FILES)
     jobs = jobs if jobs and jobs > 0 else (os.cpu_count() or 1)
     console = Console(stderr=True)
     paper = load_paper_results()

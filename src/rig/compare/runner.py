@@ -38,7 +38,9 @@ def run_task(task: Task, runs_dir: Path) -> dict[str, Any]:
     out_dir = runs_dir / task.name
     started = time.perf_counter()
     summary = run_experiment(RunRequest(rig=rig, experiment=experiment, lockstep=True,
-                                        record=task.record, quiet=True, out_dir=out_dir))
+                                        record=task.record, quiet=True, out_dir=out_dir,
+                                        # `rig compare` owns runs/: its --out was checked.
+                                        overwrite=True))
     wall = time.perf_counter() - started
     result: dict[str, Any] = {
         "name": task.name,

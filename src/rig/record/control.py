@@ -33,7 +33,12 @@ import os
 import time
 from typing import Any
 
-from rig.record.segment import attach_segment, create_segment, unlink_segment
+from rig.record.segment import (
+    attach_segment,
+    create_segment,
+    discard_segment,
+    unlink_segment,
+)
 
 _MAGIC = b"RIGCTL01"
 STOP_OFFSET = 8
@@ -176,10 +181,14 @@ class RunControl:
     def create(cls, name: str | None = None, host_pid: int | None = None) -> RunControl:
         """New block (host side) in state STARTING, owned by ``host_pid`` (default: this pid)."""
         shm = create_segment(_SIZE, name)
-        shm.buf[0:8] = _MAGIC
-        control = cls(shm)
-        control._q[_HOST_PID] = os.getpid() if host_pid is None else host_pid
-        control._d[_REC_TIME] = control._d[_DASH_TIME] = float("-inf")
+        try:
+            shm.buf[0:8] = _MAGIC
+            control = cls(shm)
+            control._q[_HOST_PID] = os.getpid() if host_pid is None else host_pid
+            control._d[_REC_TIME] = control._d[_DASH_TIME] = float("-inf")
+        except BaseException:
+            discard_segment(shm)  # none left behind, whatever interrupted the set-up
+            raise
         return control
 
     @classmethod

@@ -38,7 +38,12 @@ from typing import Literal
 import numpy as np
 
 from rig.record.layout import struct_for
-from rig.record.segment import attach_segment, create_segment, unlink_segment
+from rig.record.segment import (
+    attach_segment,
+    create_segment,
+    discard_segment,
+    unlink_segment,
+)
 
 _MAGIC = b"RIGRING1"
 _HEADER = struct.Struct("@8sQQQ")
@@ -80,8 +85,12 @@ class Ring:
             raise ValueError(f"ring capacity must be >= 2, got {capacity}")
         struct_for(dtype)  # refuse padded / unsupported dtypes before allocating
         shm = create_segment(HEADER_SIZE + capacity * dtype.itemsize, name)
-        _HEADER.pack_into(shm.buf, 0, _MAGIC, capacity, dtype.itemsize, _fingerprint(dtype))
-        return cls(shm, dtype, capacity, owner=True)
+        try:
+            _HEADER.pack_into(shm.buf, 0, _MAGIC, capacity, dtype.itemsize, _fingerprint(dtype))
+            return cls(shm, dtype, capacity, owner=True)
+        except BaseException:
+            discard_segment(shm)
+            raise
 
     @classmethod
     def attach(cls, name: str, dtype) -> Ring:

@@ -10,23 +10,57 @@ still cleaned up by its tracker.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import secrets
 import sys
 from multiprocessing import resource_tracker
 from multiprocessing.shared_memory import SharedMemory
 
+PREFIX = "rig"
+
+
+def segment_name(pid: int | None = None) -> str:
+    """A fresh name, ``rig<pid>_<random>``: whose segment it is shows in /dev/shm, so a leak
+    can be traced (and tested for) by the creating process's id."""
+    return f"{PREFIX}{os.getpid() if pid is None else pid}_{secrets.token_hex(6)}"
+
 
 def create_segment(size: int, name: str | None = None) -> SharedMemory:
     """A new zero-filled segment of ``size`` bytes (name generated when None), every page of
-    it already in memory.
+    it already in memory; on any failure none is left behind.
 
     The segment's pages are otherwise allocated at their first write, one page fault every
     ~20 cycles in the 1 ms cycle's first pass through a ring (571 in 10,000 cycles of a
     real-time run); on a virtual machine a fault can take far longer than a cycle. Writing
-    the zeros here takes them at creation instead (~3 ms for the run's two rings).
+    the zeros here takes them at creation instead (~3 ms for the run's two rings). The space
+    is reserved with posix_fallocate first: a full /dev/shm is then an ENOSPC here, where a
+    write to a page that cannot be backed would be a SIGBUS.
     """
-    shm = SharedMemory(name=name, create=True, size=size)
-    shm.buf[:size] = bytes(size)
+    while True:
+        try:
+            shm = SharedMemory(name=name or segment_name(), create=True, size=size)
+            break
+        except FileExistsError:
+            if name is not None:
+                raise
+    try:
+        fd = getattr(shm, "_fd", -1)
+        if fd >= 0 and hasattr(os, "posix_fallocate"):
+            os.posix_fallocate(fd, 0, size)
+        shm.buf[:size] = bytes(size)
+    except BaseException:
+        discard_segment(shm)
+        raise
     return shm
+
+
+def discard_segment(shm: SharedMemory) -> None:
+    """Close and unlink a segment this process created, whatever state it is in."""
+    with contextlib.suppress(Exception):
+        shm.close()
+    with contextlib.suppress(FileNotFoundError):
+        shm.unlink()
 
 
 def attach_segment(name: str) -> SharedMemory:
@@ -46,11 +80,16 @@ def unlink_segment(owned: SharedMemory | None, name: str) -> None:
 
     The host unlinks the run's segments at the end; a process that only attached (or already
     closed its mapping) can still remove the name, and every mapping stays valid until closed.
+    A name already gone is not an error: unlinking is the last step of every exit path.
     """
     if owned is not None:
-        owned.unlink()
+        with contextlib.suppress(FileNotFoundError):  # removed already: nothing left behind
+            owned.unlink()
         return
-    shm = attach_segment(name)
+    try:
+        shm = attach_segment(name)
+    except FileNotFoundError:
+        return
     try:
         shm.unlink()
     finally:

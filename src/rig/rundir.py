@@ -1,0 +1,154 @@
+"""Run folders: named safely, claimed atomically, never overwritten unless asked.
+
+A run folder holds one run's evidence (summary, recording, report). Writing a second run into
+it would leave the first run's files beside the second's (a `summary.json` saying "completed"
+next to the cycles of a run that was SIGKILLed), so:
+
+* an explicit folder (`--out`) that exists and is not empty is refused unless the operator says
+  `--overwrite`; then the files a run folder owns (`RUN_FILES`) are removed first, and nothing
+  else in it is touched;
+* a default folder (`runs/<time>-<experiment>-<controller>`) is made of a sanitised name (an
+  experiment name may hold anything: slashes, `..`, NUL, 300 characters) that cannot leave
+  `runs/`, and is claimed with an exclusive `mkdir`, so two runs started in the same second
+  get two folders (`-2`, `-3`, ... appended).
+
+Every refusal is a `RunDirError` (one line, exit 2), raised before the bus is opened.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from datetime import datetime
+from pathlib import Path
+
+from rig.errors import RigError
+
+RUNS_ROOT = Path("runs")
+# The files a run writes into its folder (host, recorder, report, bench move, the CLI's saved
+# traceback). `--overwrite` removes these and only these.
+RUN_FILES = (
+    "summary.json", "summary.tmp", "config.json", "config.tmp", ".summary.reserve",
+    "cycles.npy", "frames.log", "frames.blf", "recording.json", "recording.tmp",
+    ".recording.reserve", "move.json", "report.md", "tracking.png", "error.png",
+    "control.png", "disturbance.png", "step.png", "timing.png", "traceback.txt",
+)
+# What `rig compare` writes beside its runs/ folder of run folders.
+COMPARE_FILES = ("compare.json", "compare.md", "traceback.txt")
+NAME_MAX = 80  # characters of the experiment/controller part of a default folder name
+_UNSAFE = re.compile(r"[^A-Za-z0-9._+-]+")
+# The run folder this process last prepared: where the CLI saves a traceback it did not expect.
+ACTIVE: Path | None = None
+
+
+class RunDirError(RigError):
+    """The run folder cannot be used: not a folder, not empty, not creatable or writable."""
+
+
+def safe_name(text: str, limit: int = NAME_MAX) -> str:
+    """`text` as one path component: letters, digits and `._+-` only, no leading dot, at most
+    `limit` characters; anything else (slashes, spaces, NUL, control characters) becomes `_`."""
+    name = _UNSAFE.sub("_", text).lstrip(".")[:limit].strip("_")
+    return name or "run"
+
+
+def default_run_dir(*parts: str, root: Path = RUNS_ROOT) -> Path:
+    """`root/<time>-<part>-<part>...`, each part sanitised (the folder is not created here)."""
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    return root / safe_name("-".join([stamp, *parts]))
+
+
+def claim_default(candidate: Path) -> Path:
+    """Create `candidate` (or `candidate-2`, `-3`, ... when taken) exclusively; return it."""
+    global ACTIVE
+    _make_parent(candidate)
+    for n in range(1, 10_000):
+        path = candidate if n == 1 else candidate.with_name(f"{candidate.name}-{n}")
+        try:
+            path.mkdir()
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise RunDirError(f"{path}: cannot create the run folder: "
+                              f"{exc.strerror or exc}") from None
+        ACTIVE = path
+        return path
+    raise RunDirError(f"{candidate}: 10000 run folders of this name already exist")
+
+
+def prepare(path: Path, overwrite: bool, owned: tuple[str, ...] = RUN_FILES) -> Path:
+    """Make `path` ready for a run: created, empty of run files, writable; refuse otherwise."""
+    global ACTIVE
+    try:
+        _prepare(path, overwrite, owned)
+    except OSError as exc:  # a name too long, a loop of links, a vanished parent, ...
+        raise RunDirError(f"--out {path}: {exc.strerror or exc}") from None
+    ACTIVE = path
+    return path
+
+
+def check(path: Path, overwrite: bool) -> None:
+    """Refuse `path` now if `prepare` would (nothing is created or removed): a caller that
+    opens a bus before preparing the folder checks it first."""
+    try:
+        if path.exists() and not path.is_dir():
+            raise RunDirError(f"--out {path}: exists and is not a folder")
+        if path.is_dir() and not overwrite and not _is_empty(path):
+            raise RunDirError(f"--out {path}: not empty (a previous run?); choose another "
+                              "folder or pass --overwrite")
+        parent = next((p for p in path.parents if p.exists()), Path("."))
+        if not parent.is_dir():
+            raise RunDirError(f"--out {path}: {parent} is not a folder")
+    except OSError as exc:
+        raise RunDirError(f"--out {path}: {exc.strerror or exc}") from None
+
+
+def _prepare(path: Path, overwrite: bool, owned: tuple[str, ...]) -> None:
+    if path.is_symlink() and not path.exists():
+        raise RunDirError(f"--out {path}: a dangling symbolic link")
+    if path.exists() and not path.is_dir():
+        raise RunDirError(f"--out {path}: exists and is not a folder")
+    if not path.is_dir():
+        _make_parent(path)
+        try:
+            path.mkdir()
+        except FileExistsError:
+            _prepare(path, overwrite, owned)  # created meanwhile: check it again
+            return
+        except OSError as exc:
+            raise RunDirError(f"--out {path}: cannot create: {exc.strerror or exc}") from None
+    elif not _is_empty(path):
+        if not overwrite:
+            raise RunDirError(f"--out {path}: not empty (a previous run?); choose another "
+                              "folder or pass --overwrite")
+        clear(path, owned)
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise RunDirError(f"--out {path}: not writable")
+
+
+def clear(path: Path, owned: tuple[str, ...] = RUN_FILES) -> None:
+    """Remove the files of `owned` from `path` (the run's own; anything else stays)."""
+    for name in owned:
+        target = path / name
+        try:
+            if target.is_file() or target.is_symlink():
+                target.unlink()
+        except OSError as exc:
+            raise RunDirError(f"--overwrite: cannot remove {target}: "
+                              f"{exc.strerror or exc}") from None
+
+
+def _is_empty(path: Path) -> bool:
+    with os.scandir(path) as entries:
+        return next(entries, None) is None
+
+
+def _make_parent(path: Path) -> None:
+    parent = path.parent
+    if parent.exists() and not parent.is_dir():
+        raise RunDirError(f"--out {path}: {parent} is not a folder")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RunDirError(f"--out {path}: cannot create {parent}: "
+                          f"{exc.strerror or exc}") from None
