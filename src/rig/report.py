@@ -56,8 +56,20 @@ def _pyplot():
     return plt
 
 
+def _check_run_dir(run_dir: Path) -> None:
+    """Say what the folder is when it is not a run folder (missing, a file, a compare study)."""
+    if not run_dir.exists():
+        raise ReportError(f"{run_dir}: no such folder")
+    if not run_dir.is_dir():
+        raise ReportError(f"{run_dir}: not a folder")
+    if (run_dir / "compare.json").exists() and not (run_dir / CYCLES_FILE).exists():
+        raise ReportError(f"{run_dir}: a rig compare folder, not a run: its runs are in "
+                          f"{run_dir / 'runs'}/<name>/ (rig report one of them)")
+
+
 def load_cycles(run_dir: Path) -> np.ndarray:
     """The run's cycle records, checked for the fields the report needs."""
+    _check_run_dir(run_dir)
     path = run_dir / CYCLES_FILE
     try:
         cycles = np.load(path)

@@ -178,6 +178,7 @@ def _cmd_config(args: argparse.Namespace) -> int:
         values["PRESSURE_MAX_PA"] = round(args.pressure_max_bar * 1e5)
     if args.supply_min_bar is not None:
         values["SUPPLY_MIN_PA"] = round(args.supply_min_bar * 1e5)
+    _check_int32(values)
     console = _console()
     try:
         with BenchSession(rig) as session:
@@ -203,6 +204,19 @@ def _cmd_config(args: argparse.Namespace) -> int:
         console.print("note: the embedded simulated rig lives only for this command; its "
                       "parameters are back to defaults in the next one", highlight=False)
     return EXIT_OK
+
+
+_CONFIG_FLAGS = {"WATCHDOG_TIMEOUT_US": "--watchdog-ms", "POSITION_MIN_UM": "--position-range",
+                 "POSITION_MAX_UM": "--position-range", "PRESSURE_MAX_PA": "--pressure-max-bar",
+                 "SUPPLY_MIN_PA": "--supply-min-bar"}
+
+
+def _check_int32(values: dict[str, int]) -> None:
+    """CONFIG_REQ carries a signed 32-bit value: refuse what does not fit before the bus opens."""
+    for name, value in values.items():
+        if not -(2**31) <= value < 2**31:
+            raise RigError(f"{_CONFIG_FLAGS.get(name, name)}: {float(value):.6g} in the frame "
+                           f"({name}) does not fit the conditioner's 32-bit parameter")
 
 
 # ---------------------------------------------------------------------- registration
