@@ -11,7 +11,9 @@ still cleaned up by its tracker.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
+import resource
 import secrets
 import sys
 from multiprocessing import resource_tracker
@@ -37,6 +39,7 @@ def create_segment(size: int, name: str | None = None) -> SharedMemory:
     is reserved with posix_fallocate first: a full /dev/shm is then an ENOSPC here, where a
     write to a page that cannot be backed would be a SIGBUS.
     """
+    _check_size_limit(size)
     while True:
         try:
             shm = SharedMemory(name=name or segment_name(), create=True, size=size)
@@ -53,6 +56,17 @@ def create_segment(size: int, name: str | None = None) -> SharedMemory:
         discard_segment(shm)
         raise
     return shm
+
+
+def _check_size_limit(size: int) -> None:
+    """EFBIG now for a segment larger than the file size limit (`ulimit -f`).
+
+    SharedMemory would meet it in its own ftruncate and clean up by unregistering a name it
+    had not registered yet, which the resource tracker reports with a traceback of its own.
+    """
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if limit != resource.RLIM_INFINITY and size > limit:
+        raise OSError(errno.EFBIG, os.strerror(errno.EFBIG))
 
 
 def discard_segment(shm: SharedMemory) -> None:

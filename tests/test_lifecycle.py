@@ -1,0 +1,295 @@
+"""No traceback from any command, and signals at any moment end cleanly (issue 14, deliverable 6).
+
+Signals are sent to real `rig` processes at the moments the issue found fragile (while rig's
+modules import, while the recorder starts, while recording); what is asserted is the outcome:
+a documented exit status, no traceback from any process, the valve's last frames at 0 V
+disabled, and no shared-memory segment of the process left in /dev/shm.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import can
+import cantools
+import pytest
+
+from rig.cli import EXIT_INTERNAL, main
+from rig.protocol import default_dbc_path
+from rig.record.segment import PREFIX
+
+RIG = """
+name = "lifecycle"
+[bus]
+interface = "virtual"
+channel = "{channel}"
+[cycle]
+max_consecutive_misses = 100000
+max_misses_per_s = 100000
+[limits]
+feedback_missing_max = 100000
+tracking_error_max_m = 1.0
+[emulator]
+plant = "bench"
+watchdog_s = 5.0
+"""
+SHM = Path("/dev/shm")
+needs_shm = pytest.mark.skipif(not SHM.is_dir(), reason="needs /dev/shm")
+
+
+@pytest.fixture
+def rig_file(tmp_path, channel) -> Path:
+    path = tmp_path / "rig.toml"
+    path.write_text(RIG.format(channel=channel))
+    return path
+
+
+def segments_of(pid: int) -> list[str]:
+    """The shared-memory segments process `pid` created (rig names them rig<pid>_...)."""
+    return sorted(p.name for p in SHM.glob(f"{PREFIX}{pid}_*"))
+
+
+def no_segments_left(pid: int, wait_s: float = 10.0) -> list[str]:
+    """Segments of `pid` still there after `wait_s` (a killed process's resource tracker
+    removes them once it sees the process gone; a clean exit leaves none at all)."""
+    deadline = time.monotonic() + wait_s
+    while segments_of(pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return segments_of(pid)
+
+
+def rig_process(*argv: str, **kw) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen([sys.executable, "-m", "rig.cli", *argv], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env, **kw)
+
+
+def last_commands(log: Path) -> list[dict]:
+    db = cantools.database.load_file(str(default_dbc_path()))
+    command = db.get_message_by_name("COMMAND")
+    with can.LogReader(str(log)) as reader:
+        return [command.decode(m.data) for m in reader if m.arbitration_id == command.frame_id]
+
+
+def _loaded(pid: int, needle: str) -> bool:
+    try:
+        return needle in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+def _wait_for(moment: str, proc: subprocess.Popen, out: Path) -> None:
+    """Return at `moment` of the run's start-up (or when the process has ended)."""
+    conditions = {
+        # numpy is first imported by the run command's modules, inside main().
+        "importing": lambda: _loaded(proc.pid, "_multiarray_umath"),
+        # The run folder is made just before the rings, the bus and the recorder's start.
+        "recorder starting": lambda: out.exists(),
+        "recording": lambda: (out / "cycles.npy").exists(),
+    }
+    deadline = time.monotonic() + 60
+    while not conditions[moment]() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.002)
+
+
+@needs_shm
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("moment", ["importing", "recorder starting", "recording"])
+def test_a_signal_at_any_moment_of_start_up_ends_cleanly(tmp_path, rig_file, sig, moment):
+    out = tmp_path / "run"
+    proc = rig_process("run", "--rig", str(rig_file), "--lockstep", "--no-dashboard", "--quiet",
+                       "--duration", "60", "--out", str(out), start_new_session=True)
+    try:
+        _wait_for(moment, proc, out)
+        if sig == signal.SIGINT:
+            os.killpg(proc.pid, sig)  # Ctrl-C: the whole group, helpers included
+        else:
+            proc.send_signal(sig)  # kill PID
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert "Traceback" not in err and "leaked" not in err, err
+    # Before the run began: "rig: interrupted (SIG...)", 128 + signum; once it has: the safe
+    # stop and its summary, exit 1.
+    assert proc.returncode in (1, 128 + sig), (proc.returncode, err)
+    if proc.returncode == 128 + sig:
+        assert err.strip() == f"rig: interrupted ({sig.name})"
+    else:
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["exit"] == f"stopped: {sig.name} received"
+        assert summary["recording"]["recorder_exit"] == 0
+        if (out / "frames.log").exists():
+            tail = last_commands(out / "frames.log")[-3:]
+            assert all(c["ValveVoltage"] == 0 and c["Enable"] == 0 for c in tail)
+    assert no_segments_left(proc.pid, wait_s=0.0) == []
+
+
+@needs_shm
+def test_sigkill_leaves_no_segment_for_long(tmp_path, rig_file):
+    out = tmp_path / "run"
+    proc = rig_process("run", "--rig", str(rig_file), "--lockstep", "--no-dashboard", "--quiet",
+                       "--duration", "60", "--out", str(out))
+    try:
+        _wait_for("recording", proc, out)
+        assert segments_of(proc.pid)  # the rings exist under the process's name
+        proc.kill()
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert no_segments_left(proc.pid) == []
+
+
+@needs_shm
+def test_a_file_size_limit_below_the_rings_is_one_line_and_leaves_nothing(tmp_path, rig_file):
+    def small_files() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 20, 1 << 20))
+
+    proc = rig_process("run", "--rig", str(rig_file), "--lockstep", "--no-dashboard",
+                       "--duration", "0.3", "--out", str(tmp_path / "run"),
+                       preexec_fn=small_files)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("rig: error: shared memory:"), err
+    assert "ulimit -f" in lines[0]
+    assert segments_of(proc.pid) == []
+
+
+SEND_RAISES = textwrap.dedent("""
+    import json, sys
+    from pathlib import Path
+    from rig.config import load_rig, parse_experiment
+    from rig.run import RunRequest, run_experiment
+
+    class Raising:
+        '''A bus whose send raises what no driver expects once the run is under way (what
+        an extra signal in COMMAND did to the fast codec).'''
+        def __init__(self, bus):
+            self.bus, self.sent = bus, 0
+        def send(self, msg, timeout=None):
+            self.sent += 1
+            if self.sent > 400 and msg.arbitration_id == 0x12:
+                raise TypeError("encode() takes 4 positional arguments but 5 were given")
+            return self.bus.send(msg, timeout)
+        def __getattr__(self, name):
+            return getattr(self.bus, name)
+
+    out = Path(sys.argv[2])
+    exp = parse_experiment({"name": "raise", "duration_s": 5.0}, "<test>")
+    summary = run_experiment(RunRequest(rig=load_rig(sys.argv[1]), experiment=exp,
+                                        lockstep=True, out_dir=out, quiet=True,
+                                        bus_wrapper=Raising))
+    print(json.dumps(summary["exit"]))
+""")
+
+
+def test_a_driver_that_raises_in_the_cycle_and_the_safe_stop_still_ends(tmp_path, rig_file):
+    out = tmp_path / "run"
+    done = subprocess.run([sys.executable, "-c", SEND_RAISES, str(rig_file), str(out)],
+                          capture_output=True, text=True, timeout=180)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["exit"].startswith("stopped: TypeError in the cycle")
+    assert any(p.startswith("safe stop failed: TypeError") for p in summary["stop_problems"])
+    assert summary["recording"]["recorder_exit"] == 0  # joined, not left hanging
+    assert "Traceback" in (out / "traceback.txt").read_text()
+    assert summary["traceback_file"] == str(out / "traceback.txt")
+
+
+def _one_line_naming_a_file(err: str) -> Path:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("rig: internal error: ")
+    return Path(lines[0].rsplit("traceback saved in ", 1)[1].split(")")[0].split(";")[0])
+
+
+def test_an_unexpected_exception_is_one_line_naming_the_saved_traceback(tmp_path):
+    script = ("import sys, rig.report as r\n"
+              "def boom(run_dir):\n    raise RuntimeError('injected\\nover two lines')\n"
+              "r.write_report = boom\n"
+              "from rig.cli import main\nsys.exit(main(sys.argv[1:]))\n")
+    env = {**os.environ, "XDG_STATE_HOME": str(tmp_path / "state")}
+    done = subprocess.run([sys.executable, "-c", script, "report", str(tmp_path)],
+                          capture_output=True, text=True, timeout=60, env=env)
+    assert done.returncode == EXIT_INTERNAL
+    path = _one_line_naming_a_file(done.stderr)
+    assert "RuntimeError: injected over two lines" in done.stderr
+    assert path.parent == tmp_path / "state" / "rig"
+    text = path.read_text()
+    assert text.startswith("Traceback") and "RuntimeError: injected" in text
+
+
+def test_an_exception_in_the_cycle_stops_safely_and_names_its_traceback(tmp_path, capsys,
+                                                                        rig_file, monkeypatch):
+    from rig import cycle
+
+    def broken(self, *args, **kwargs):
+        raise ZeroDivisionError("injected into the cycle")
+
+    monkeypatch.setattr(cycle.Cycle, "run", broken)
+    out = tmp_path / "run"
+    code = main(["run", "--rig", str(rig_file), "--lockstep", "--no-dashboard", "--quiet",
+                 "--duration", "0.3", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == EXIT_INTERNAL
+    assert _one_line_naming_a_file(err) == out / "traceback.txt"
+    assert "ZeroDivisionError: injected" in (out / "traceback.txt").read_text()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["exception"] == "ZeroDivisionError: injected into the cycle"
+    tail = last_commands(out / "frames.log")[-3:]
+    assert all(c["ValveVoltage"] == 0 and c["Enable"] == 0 for c in tail)
+
+
+# ---------------------------------------------------------------- rig report's failures
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> Path:
+    tmp = tmp_path_factory.mktemp("recorded")
+    rig = tmp / "rig.toml"
+    rig.write_text(RIG.format(channel=f"rig-lifecycle-{os.getpid()}"))
+    out = tmp / "run"
+    assert main(["run", "--rig", str(rig), "--lockstep", "--no-dashboard", "--quiet",
+                 "--duration", "0.5", "--out", str(out)]) == 0
+    return out
+
+
+def _report(capsys, path: Path) -> tuple[int, list[str]]:
+    code = main(["report", str(path)])
+    return code, capsys.readouterr().err.strip().splitlines()
+
+
+@pytest.mark.parametrize("case", ["missing", "empty", "a file", "compare folder",
+                                  "header cut", "data cut"])
+def test_report_on_what_is_not_a_whole_run_is_one_line(tmp_path, capsys, recorded, case):
+    target = tmp_path / "target"
+    if case == "empty":
+        target.mkdir()
+    elif case == "a file":
+        target.write_text("x")
+    elif case == "compare folder":
+        (target / "runs").mkdir(parents=True)
+        (target / "compare.json").write_text("{}")
+    elif case in ("header cut", "data cut"):
+        target.mkdir()
+        data = (recorded / "cycles.npy").read_bytes()
+        cut = 100 if case == "header cut" else len(data) - 1000
+        (target / "cycles.npy").write_bytes(data[:cut])
+    code, lines = _report(capsys, target)
+    assert code == 2
+    assert len(lines) == 1 and lines[0].startswith(f"rig: error: {target}"), lines
+
+
+def test_report_without_matplotlib_says_what_to_install(capsys, recorded, monkeypatch):
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib -> ImportError
+    code, lines = _report(capsys, recorded)
+    assert code == 2
+    assert lines == ["rig: error: rig report needs matplotlib: pip install 'rig[report]'"]
