@@ -28,22 +28,44 @@ def make(policy: str = "skip", max_consecutive: int = 3, max_per_s: int = 10):
 
 
 def test_histogram_percentiles_from_known_values():
-    h = Histogram(resolution=1e-6, limit=1e-3)
-    for us in range(1, 101):  # 1..100 µs, one each
+    h = Histogram()
+    for us in range(1, 101):  # 0.5..99.5 µs, one each
         h.add(us * 1e-6 - 0.5e-6)
     assert h.count == 100
-    assert h.percentile(50) == pytest.approx(50e-6)
-    assert h.percentile(99) == pytest.approx(99e-6)
+    # Nearest rank, within the bin's width (1 ns here).
+    assert h.percentile(50) == pytest.approx(49.5e-6, rel=2e-3)
+    assert h.percentile(99) == pytest.approx(98.5e-6, rel=2e-3)
     assert h.max == pytest.approx(99.5e-6)
     summary = h.summary_us()
-    assert summary["p50"] == pytest.approx(50.0)
+    assert summary["p50"] == pytest.approx(49.5, rel=2e-3)
     assert summary["max"] == pytest.approx(99.5)
 
 
+def test_histogram_resolves_nanoseconds_not_bin_edges():
+    """Lateness of tens of nanoseconds read 1.0 µs (a bin edge) before: issue 14."""
+    h = Histogram()
+    for i in range(1000):
+        h.add(20e-9 + 60e-9 * i / 999)  # 20..80 ns evenly
+    assert h.percentile(50) == pytest.approx(50e-9, abs=1.5e-9)
+    assert h.percentile(99) == pytest.approx(79.4e-9, abs=1.5e-9)
+    assert h.summary_us()["p50"] == pytest.approx(0.05, abs=0.002)
+
+
+def test_histogram_resolution_over_the_whole_range():
+    # 1 ns bins to 100 µs, 1 µs bins to 20.1 ms, then the maximum itself.
+    for value in (1.5e-6, 37e-6, 0.9e-3, 0.25, 40.0):
+        h = Histogram()
+        for _ in range(10):
+            h.add(value)
+        assert h.percentile(50) == pytest.approx(value, rel=2.5e-3)
+
+
 def test_histogram_overflow_reports_the_true_maximum():
-    h = Histogram(resolution=1e-6, limit=1e-3)
+    h = Histogram()
     h.add(5e-3)
-    assert h.percentile(50) == pytest.approx(5e-3)
+    assert h.percentile(50) == pytest.approx(5e-3, rel=2.5e-3)
+    h.add(1e7)  # beyond the last bin (~1100 s)
+    assert h.percentile(100) == pytest.approx(1e7)
     assert math.isnan(Histogram().percentile(50))
 
 

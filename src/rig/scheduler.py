@@ -12,10 +12,12 @@ the monitor allocates nothing that lives past the cycle and the collector never 
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import ctypes
 import ctypes.util
 import gc
+import itertools
 import math
 import os
 import time
@@ -24,49 +26,69 @@ from dataclasses import dataclass
 
 
 class Histogram:
-    """Counts in fixed bins of `resolution` seconds up to `limit`, plus an overflow bin."""
+    """Counts of durations in 1 ns bins below 100 µs, then 1 µs bins to 20.1 ms, plus an
+    overflow bin (whose values are reported by the maximum).
 
-    def __init__(self, resolution: float = 1e-6, limit: float = 0.02) -> None:
-        self.resolution = resolution
-        self.bins = round(limit / resolution)
-        self.counts = [0] * (self.bins + 1)
+    A cycle's wake-up lateness is tens of nanoseconds in lockstep, its compute time tens of
+    microseconds: 1 µs bins read 0.03 µs as "1 µs", a bin edge. Nanosecond bins resolve what
+    time.monotonic resolves, and `add` stays one multiply and one compare for every value
+    below 100 µs (the 1 ms path's budget allows nothing more), at ~1 MB of counts.
+    """
+
+    FINE = 100_000  # 1 ns bins: [0, 100 µs)
+    COARSE = 20_000  # 1 µs bins: [100 µs, 20.1 ms)
+
+    def __init__(self) -> None:
+        self.overflow = self.FINE + self.COARSE
+        self.counts = [0] * (self.overflow + 1)
         self.count = 0
         self.max = 0.0
         self.total = 0.0
 
     def add(self, value: float) -> None:
-        index = int(value / self.resolution) if value > 0.0 else 0
-        if index > self.bins:
-            index = self.bins
+        index = int(value * 1e9) if value > 0.0 else 0
+        if index >= 100_000:
+            index = 99_900 + int(value * 1e6)  # FINE - 100 µs, in µs bins
+            if index > self.overflow:
+                index = self.overflow
         self.counts[index] += 1
         self.count += 1
         self.total += value
         if value > self.max:
             self.max = value
 
-    def percentile(self, q: float) -> float:
-        """The upper edge of the bin holding the q-th percentile (0 < q <= 100), in seconds."""
+    def bin_edges(self, index: int) -> tuple[float, float]:
+        """Lower edge and width of bin `index`, in seconds."""
+        if index < self.FINE:
+            return index * 1e-9, 1e-9
+        return (index - self.FINE + 100) * 1e-6, 1e-6
+
+    def percentile(self, q: float, cumulative: list[int] | None = None) -> float:
+        """The q-th percentile (0 < q <= 100, nearest rank) in seconds, interpolated within its
+        bin as if the bin's values were evenly spread; never above the largest value seen.
+        (`cumulative`: the running sum of the counts, when the caller has it already.)"""
         if self.count == 0:
             return math.nan
-        rank = q / 100.0 * self.count
-        seen = 0
-        for index, n in enumerate(self.counts):
-            seen += n
-            if seen >= rank and n:
-                if index == self.bins:
-                    return self.max
-                return min((index + 1) * self.resolution, self.max)
-        return self.max
+        cum = cumulative if cumulative is not None else list(itertools.accumulate(self.counts))
+        rank = max(1, math.ceil(q / 100.0 * self.count - 1e-9))
+        index = bisect.bisect_left(cum, rank)
+        if index >= self.overflow:
+            return self.max
+        n = self.counts[index]
+        lower, width = self.bin_edges(index)
+        return min(lower + width * (rank - (cum[index] - n) - 0.5) / n, self.max)
 
     def summary_us(self) -> dict[str, float]:
-        """p50/p99/p99.9/max and mean in microseconds (NaN when nothing was measured)."""
+        """p50/p99/p99.9/max and mean in microseconds, to the nanosecond (NaN when nothing was
+        measured)."""
         def us(x: float) -> float:
-            return round(x * 1e6, 2) if math.isfinite(x) else math.nan
+            return round(x * 1e6, 3) if math.isfinite(x) else math.nan
 
+        cum = list(itertools.accumulate(self.counts))
         return {
-            "p50": us(self.percentile(50)),
-            "p99": us(self.percentile(99)),
-            "p999": us(self.percentile(99.9)),
+            "p50": us(self.percentile(50, cum)),
+            "p99": us(self.percentile(99, cum)),
+            "p999": us(self.percentile(99.9, cum)),
             "max": us(self.max if self.count else math.nan),
             "mean": us(self.total / self.count if self.count else math.nan),
         }
