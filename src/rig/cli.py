@@ -9,18 +9,48 @@ SIGTERM) when a signal ends a command outside a run (a run stops safely on it an
 
 from __future__ import annotations
 
-import argparse
+import _signal  # the C module: `import signal` builds its enums first, ~40 ms on a slow host
 import os
-import signal
 import sys
-import tempfile
-import traceback
-from collections.abc import Callable
-from datetime import datetime
-from pathlib import Path
 
-from rig import __version__
-from rig.errors import Interrupted, RigError
+SIGNALS = (_signal.SIGINT, _signal.SIGTERM)
+_NAMES = {_signal.SIGINT: "SIGINT", _signal.SIGTERM: "SIGTERM"}
+
+
+def _early_interrupt(signum: int, _frame: object) -> None:
+    """Before main() runs nothing needs cleaning up: say so on one line and exit."""
+    os.write(2, f"rig: interrupted ({_NAMES[signum]})\n".encode())
+    os._exit(128 + signum)
+
+
+def install_signal_handlers(handler=None) -> dict[int, object]:
+    """Route SIGINT and SIGTERM to `handler` (default: raise Interrupted); returns the
+    handlers they had.
+
+    A signal its starter ignores (nohup, a shell's background job) stays ignored.
+    """
+    previous = {}
+    for s in SIGNALS:
+        if _signal.getsignal(s) is not _signal.SIG_IGN:
+            previous[s] = _signal.signal(s, handler or _interrupt)
+    return previous
+
+
+# When this module is the `rig` command (the console script or `python -m rig.cli`), as soon
+# as it is imported, before anything heavier: a signal while the rest of it imports must not
+# kill the process silently or with a traceback. (Only the interpreter's own start-up, before
+# this line, is left to the default handlers.) Not when a program or a test imports it, nor in
+# the helper processes multiprocessing starts (their argv[0] is "-c").
+if __name__ == "__main__" or os.path.basename(sys.argv[0]) == "rig":
+    install_signal_handlers(_early_interrupt)
+
+import argparse  # noqa: E402 - after the handlers, on purpose
+import signal  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from rig import __version__  # noqa: E402
+from rig.errors import Interrupted, RigError  # noqa: E402
 
 EXIT_OK = 0
 EXIT_STOPPED = 1
@@ -207,8 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run one command; every way it can end is one line at most and an exit status."""
-    signals = (signal.SIGINT, signal.SIGTERM)
-    previous = {s: signal.signal(s, _interrupt) for s in signals}
+    signals = SIGNALS
+    previous = install_signal_handlers()
     try:
         return _dispatch(sys.argv[1:] if argv is None else list(argv))
     except KeyboardInterrupt as exc:  # Interrupted (SIGTERM or SIGINT) or Python's own SIGINT
@@ -264,6 +294,10 @@ def _one_line(exc: BaseException) -> str:
 def _saved(exc: BaseException) -> str:
     """Write exc's traceback to the run folder (when a run had one) or rig's state folder
     ($XDG_STATE_HOME/rig, ~/.local/state/rig, else the temporary folder); say where."""
+    import tempfile
+    import traceback
+    from datetime import datetime
+
     from rig import rundir
 
     text = "".join(traceback.format_exception(exc))

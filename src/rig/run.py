@@ -130,7 +130,7 @@ def _shm_error(exc: OSError, size: int) -> RigError:
 
 
 @contextlib.contextmanager
-def _sigint_ignored_by_children():
+def sigint_ignored_by_children():
     """Start processes with SIGINT ignored from their first instruction.
 
     Ctrl-C reaches every process of the terminal's group, helpers included, and a helper
@@ -565,7 +565,7 @@ class Run:
         if self.request.record:
             from rig.record.recorder import start_recorder
 
-            with _sigint_ignored_by_children():
+            with sigint_ignored_by_children():
                 helpers["recorder"] = start_recorder(self.out_dir, cycles.name, frames.name,
                                                      control.name)
             deadline = time.monotonic() + 10.0
@@ -577,7 +577,7 @@ class Run:
         if self.request.dashboard:
             from rig.dashboard import start_dashboard
 
-            with _sigint_ignored_by_children():
+            with sigint_ignored_by_children():
                 helpers["dashboard"] = start_dashboard(cycles.name, control.name)
         return helpers
 

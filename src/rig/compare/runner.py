@@ -11,6 +11,7 @@ itself while the pool works.
 from __future__ import annotations
 
 import multiprocessing
+import signal
 import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -22,8 +23,9 @@ from rig.compare.analysis import control_effort, disturbance_estimate
 from rig.compare.study import Task
 from rig.config import parse_experiment, parse_rig
 from rig.control.gains import resolve_gains
+from rig.errors import Interrupted
 from rig.plant import load_plant
-from rig.run import RunRequest, run_experiment
+from rig.run import RunRequest, run_experiment, sigint_ignored_by_children
 
 # What compare.json keeps of each run's summary.json (the rest stays in OUT/runs/<name>/).
 SUMMARY_KEYS = ("metrics", "saturation", "timing", "exit", "safety", "warnings", "cycles",
@@ -68,8 +70,22 @@ def _analyse(task: Task, out_dir: Path, period_s: float) -> dict[str, Any]:
     return analysis
 
 
+def _stopped_by_signal(result: dict[str, Any]) -> int | None:
+    exit_ = str(result.get("summary", {}).get("exit", ""))
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if exit_ == f"stopped: {sig.name} received":
+            return sig
+    return None
+
+
 def _run_packed(args: tuple[Task, Path]) -> dict[str, Any]:
-    return run_task(*args)
+    """A pool worker's task. A signal during its run (the pool's terminate() after Ctrl-C in
+    the parent) stopped the run safely; then the worker ends too, or terminate() would wait
+    for it forever."""
+    result = run_task(*args)
+    if _stopped_by_signal(result) is not None:
+        raise SystemExit(1)
+    return result
 
 
 def execute_all(tasks: Iterable[Task], runs_dir: Path, jobs: int,
@@ -86,13 +102,20 @@ def execute_all(tasks: Iterable[Task], runs_dir: Path, jobs: int,
         results[result["name"]] = result
         if progress is not None:
             progress(result, len(results), total)
+        signum = _stopped_by_signal(result)
+        if signum is not None:  # Ctrl-C or SIGTERM ended a run: it ends the study too
+            raise Interrupted(signum)
 
     if jobs <= 1:
         for task in recorded + plain:
             done(run_task(task, runs_dir))
         return results
     ctx = multiprocessing.get_context("spawn")
-    with ctx.Pool(jobs) as pool:
+    # The workers never see the terminal's Ctrl-C (it would be a traceback in each): this
+    # process does, and ends the pool (its workers' runs stop safely on the SIGTERM).
+    with sigint_ignored_by_children():
+        pool = ctx.Pool(jobs)
+    with pool:
         pending = pool.imap_unordered(_run_packed, [(t, runs_dir) for t in plain], chunksize=1)
         for task in recorded:
             done(run_task(task, runs_dir))
