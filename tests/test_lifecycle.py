@@ -293,3 +293,70 @@ def test_report_without_matplotlib_says_what_to_install(capsys, recorded, monkey
     code, lines = _report(capsys, recorded)
     assert code == 2
     assert lines == ["rig: error: rig report needs matplotlib: pip install 'rig[report]'"]
+
+
+# ---------------------------------------------------------------- every other command
+VIRTUAL = 'name = "v"\n[bus]\ninterface = "virtual"\nchannel = "{channel}"\n'
+COMMANDS = {
+    "emulate": ["emulate", "--rig", "{rig}"],
+    "monitor": ["monitor", "--rig", "{rig}"],
+    "check": ["check", "--seconds", "30"],
+    "goto": ["goto", "10", "--hold", "30", "--out", "{tmp}/goto"],
+    "config": ["config"],
+}
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_every_command_ends_on_a_signal_without_a_traceback(tmp_path, channel, command, sig):
+    rig = tmp_path / "rig.toml"
+    rig.write_text(VIRTUAL.format(channel=channel))
+    argv = [a.format(rig=rig, tmp=tmp_path) for a in COMMANDS[command]]
+    proc = rig_process(*argv, start_new_session=True, cwd=tmp_path)
+    try:
+        _wait_for("importing", proc, tmp_path)
+        time.sleep(0.5)  # somewhere in the command's work (or already done: config)
+        if proc.poll() is None:
+            os.killpg(proc.pid, sig)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert "Traceback" not in err, err
+    # 0: done before the signal, or `rig emulate`'s normal end; 1: a move stopped safely.
+    assert proc.returncode in (0, 1, 128 + sig), (proc.returncode, err)
+    if proc.returncode == 128 + sig:
+        assert err.strip().splitlines()[-1] == f"rig: interrupted ({sig.name})"
+    assert no_segments_left(proc.pid, wait_s=0.0) == []
+
+
+@needs_shm
+def test_ctrl_c_ends_rig_compare_and_its_workers(tmp_path):
+    out = tmp_path / "study"
+    proc = rig_process("compare", "--quick", "--jobs", "2", "--out", str(out),
+                       start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while (not list(out.glob("runs/*/cycles.npy")) and proc.poll() is None
+               and time.monotonic() < deadline):
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert "Traceback" not in err, err
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "rig: interrupted (SIGINT)"
+    assert not (out / "compare.json").exists()
+    # No worker of the study is left running (a zombie waiting for init to reap it may be).
+    deadline = time.monotonic() + 10
+    while _running_in_group(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _running_in_group(proc.pid) == []
+
+
+def _running_in_group(pgid: int) -> list[str]:
+    ps = subprocess.run(["ps", "-o", "stat=,cmd=", "-g", str(pgid)], capture_output=True,
+                        text=True, check=False).stdout.splitlines()
+    return [line for line in ps if line.strip() and not line.strip().startswith("Z")]

@@ -40,8 +40,10 @@ def install_signal_handlers(handler=None) -> dict[int, object]:
 # as it is imported, before anything heavier: a signal while the rest of it imports must not
 # kill the process silently or with a traceback. (Only the interpreter's own start-up, before
 # this line, is left to the default handlers.) Not when a program or a test imports it, nor in
-# the helper processes multiprocessing starts (their argv[0] is "-c").
-if __name__ == "__main__" or os.path.basename(sys.argv[0]) == "rig":
+# the helper processes multiprocessing spawns (they import it with the command's script, under
+# the command's argv, and handle signals their own way).
+if ((__name__ == "__main__" or os.path.basename(sys.argv[0]) == "rig")
+        and "multiprocessing.spawn" not in sys.modules):
     install_signal_handlers(_early_interrupt)
 
 import argparse  # noqa: E402 - after the handlers, on purpose
