@@ -199,7 +199,8 @@ class Cycle:
                     fb_latency if fb_latency >= 0.0 else float("nan"), compute, cmd_offset,
                     flags, drv.state & 0xFF, drv.fault_code & 0xFF,
                     link.tx_frames & 0xFFFFFFFF, link.rx_frames & 0xFFFFFFFF,
-                    drv.crc_errors, drv.counter_errors, link.error_frames, mon.misses,
+                    drv.crc_errors, drv.counter_errors, link.error_frames, link.tx_errors,
+                    mon.misses,
                     mon.longest_streak, self.feedback_missing, len(ilk.trips),
                 )
             if stop_reason is not None:

@@ -51,6 +51,7 @@ CYCLE_FIELDS: tuple[tuple[str, str], ...] = (
     ("crc_errors", "<u4"),
     ("counter_errors", "<u4"),
     ("error_frames", "<u4"),
+    ("tx_errors", "<u4"),  # sends the interface refused (ENOBUFS, bus down): Link.tx_errors
     ("deadline_misses", "<u4"),
     ("longest_miss_streak", "<u4"),
     ("feedback_missing", "<u4"),
