@@ -10,9 +10,12 @@ import time
 
 import numpy as np
 import pytest
+from rich.cells import cell_len
 from rich.console import Console
 
 from rig.dashboard import DashboardState, render, run_dashboard, sparkline, voltage_bar
+from rig.dashboard.plot import Series, braille_plot, value_range
+from rig.dashboard.render import bus_condition
 from rig.record.control import RunControl, RunState, StopSource
 from rig.record.layout import CYCLE_DTYPE, CondState, make_cycle_records
 from rig.record.ring import Ring
@@ -62,10 +65,99 @@ def records(n: int = 2000, **overrides) -> np.ndarray:
     return make_cycle_records(rows)
 
 
-def text_of(state: DashboardState) -> str:
-    console = Console(record=True, width=120, file=io.StringIO())
+def text_of(state: DashboardState, width: int = 120, height: int = 45) -> str:
+    console = Console(record=True, width=width, height=height, file=io.StringIO())
     console.print(render(state))
     return console.export_text()
+
+
+SIZES = ((80, 24), (120, 45), (200, 60))
+
+
+def assert_fits(text: str, width: int, height: int) -> list[str]:
+    """No line wider than the terminal (nothing wrapped) and no more lines than it has."""
+    lines = text.rstrip("\n").split("\n")
+    assert len(lines) <= height, f"{len(lines)} lines on a {width}x{height} terminal"
+    widest = max(cell_len(line) for line in lines)
+    assert widest <= width, f"a line of {widest} cells on a {width}x{height} terminal"
+    assert "…" not in text, "a value was cut"
+    return lines
+
+
+@pytest.mark.parametrize(("width", "height"), SIZES)
+def test_dashboard_fits_the_terminal_and_shows_everything(width, height):
+    state = DashboardState.from_records(records(6000), run_state="RUNNING",
+                                        meta={**META, "last_trip": None})
+    text = text_of(state, width, height)
+    lines = assert_fits(text, width, height)
+    assert len(lines) >= height - 1, "the trace takes the height that is left"
+    header = lines[0]
+    for word in ("step-60mm", "ABSMC", "RUNNING", "ENABLED", "t 6.0/10.0 s"):
+        assert word in header
+    for label in ("reference", "position", "+0.500 mm", "+7.50 V", "62.00 bar", "late",
+                  "feedback", "tx errors", "CRC/cnt", "cond", "misses"):
+        assert label in text, label
+    assert "s / q / Ctrl-C: safe stop" in lines[-1]
+    braille = [ln for ln in lines if any("\u2800" <= ch <= "\u28ff" for ch in ln)]
+    assert len(braille) >= 3, "the position and error traces are drawn"
+
+
+@pytest.mark.parametrize(("width", "height"), SIZES)
+def test_after_a_trip_the_final_frame_tells_the_truth(width, height):
+    cause = "tracking error: |e| = 5.21 mm > 5.00 mm for 10 cycles at t = 3.204 s"
+    meta = {**META, "last_trip": cause, "stop_reason": cause, "exit": f"stopped: {cause}"}
+    state = DashboardState.from_records(records(3000, trips=1), run_state="DONE", meta=meta)
+    text = text_of(state, width, height)
+    lines = assert_fits(text, width, height)
+    flat = " ".join(" ".join(lines).split())
+    assert cause in flat, "the trip text is shown whole"
+    assert "STOPPED" in lines[0] and "DONE" not in lines[0]
+    assert "ENABLED" not in text, "the safe stop has disabled the conditioner"
+    assert "0 V, off sent" in lines[0]
+    assert "safe stop" not in lines[-1], "no key offered once the run is over"
+
+
+def test_a_completed_run_says_completed():
+    meta = {**META, "last_trip": None, "stop_reason": None, "exit": "completed"}
+    state = DashboardState.from_records(records(), run_state="DONE", meta=meta)
+    header = text_of(state, 80, 24).splitlines()[0]
+    assert "COMPLETED" in header and "ENABLED" not in header
+
+
+def test_controllers_without_an_estimate_show_no_f_hat():
+    state = DashboardState.from_records(records(F_hat=0.0), run_state="RUNNING",
+                                        meta={**META, "controller": "smc"})
+    line = next(ln for ln in text_of(state).splitlines() if "F̂" in ln)
+    assert "—" in line and "+0.0" not in line
+
+
+def test_bus_state_and_transmit_errors():
+    quiet = DashboardState.from_records(records(), run_state="RUNNING", meta=META)
+    assert bus_condition(quiet) == ("ok", "green")
+    refused = records(2000)
+    refused["tx_errors"][1500:] = 3
+    state = DashboardState.from_records(refused, run_state="RUNNING", meta=META)
+    assert bus_condition(state)[0] == "send refused"
+    assert re.search(r"tx errors\s+3\s", text_of(state))
+    errors = records(2000)
+    errors["error_frames"][1800:] = 9
+    assert bus_condition(DashboardState.from_records(errors))[0] == "error frames"
+    silent = records(2000, rx_frames=5)
+    assert bus_condition(DashboardState.from_records(silent))[0] == "silent"
+
+
+def test_braille_plot_draws_a_line_in_its_box():
+    t = np.linspace(0.0, 1.0, 1000)
+    ramp = Series(t, t, "cyan")
+    rows = braille_plot([ramp], width=10, height=2, t_span=(0.0, 1.0), y_range=(0.0, 1.0))
+    assert len(rows) == 2 and all(row.cell_len == 10 for row in rows)
+    # a rising line: bottom-left and top-right cells are inked, top-left and bottom-right not
+    assert rows[1].plain[0] != " " and rows[0].plain[-1] != " "
+    assert rows[0].plain[0] == " " and rows[1].plain[-1] == " "
+    flat = Series(t, np.zeros_like(t), "red")
+    assert value_range([flat])[0] < 0.0 < value_range([flat])[1]
+    empty = braille_plot([Series(t, np.full_like(t, np.nan), "red")], 5, 1, (0, 1), (0, 1))
+    assert empty[0].plain == " " * 5
 
 
 def test_render_shows_the_known_values():
@@ -75,12 +167,12 @@ def test_render_shows_the_known_values():
     assert "+7.50 V" in text
     assert "62.00 bar" in text and "31.00 bar" in text
     assert "+123.4 m/s³" in text
-    lateness = next(line for line in text.splitlines() if "lateness" in line)
-    assert "49.5" in lateness and "98.0" in lateness and "99.0" in lateness
-    assert "180.0" in next(line for line in text.splitlines() if "feedback" in line)
-    assert "misses 7" in text and "streak 3" in text and "policy skip" in text
+    lateness = next(line for line in text.splitlines() if "late " in line)
+    assert re.search(r"late\s+50\s+98\s+99", lateness)
+    assert "180" in next(line for line in text.splitlines() if "feedback" in line)
+    assert "misses  7 streak 3" in text and "policy skip" in text
     assert "RUNNING" in text and "ENABLED" in text and "step-60mm" in text and "ABSMC" in text
-    assert "t 2.0 / 10.0 s" in text
+    assert "t 2.0/10.0 s" in text
     assert "virtual rig0 1 Mbit/s" in text
     assert "watchdog expired" in text
     assert "WARNING" not in text
@@ -88,14 +180,13 @@ def test_render_shows_the_known_values():
 
 def test_render_shows_fault_and_the_counter_rates():
     state = DashboardState.from_records(
-        records(cond_state=int(CondState.FAULT), cond_fault=9, trips=1), run_state="STOPPING"
+        records(cond_state=int(CondState.FAULT), cond_fault=6, trips=1), run_state="STOPPING"
     )
     text = text_of(state)
-    assert "FAULT" in text and "(fault 9)" in text and "STOPPING" in text
+    assert "FAULT" in text and "SENSOR_RANGE" in text and "STOPPING" in text
     # tx counter rises 2 per 1 ms cycle, rx 3: 2000 and 3000 frames per second
-    assert re.search(r"tx frames/s\s+2000\s", text)
-    assert re.search(r"rx frames/s\s+3000\s", text)
-    assert re.search(r"CRC errors\s+4\s", text) and re.search(r"error frames\s+6\s", text)
+    assert re.search(r"tx/rx /s\s+2000/3000\s", text)
+    assert re.search(r"CRC/cnt\s+4/5\s", text) and re.search(r"err frames\s+6\s", text)
 
 
 def test_a_reader_that_fell_behind_is_warned_about():
@@ -111,7 +202,7 @@ def test_indices_accumulate_over_all_records_seen():
     assert state.max_abs_error == pytest.approx(0.003)
     assert state.mean_abs_error == pytest.approx((10 * 0.001 + 30 * 0.003) / 40)
     text = text_of(state)
-    assert "M_e       3.000 mm" in text and "μ_e       2.500 mm" in text
+    assert re.search(r"M_e\s+3.000 mm", text) and re.search(r"μ_e\s+2.500 mm", text)
 
 
 def test_saturation_share_and_window():

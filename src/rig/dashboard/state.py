@@ -34,6 +34,11 @@ class DashboardState:
     error_samples: int = 0
     saturated: int = 0
     window: np.ndarray = field(default_factory=lambda: np.empty(0, CYCLE_DTYPE))
+    # The key hint: only keys that do something where this state is shown.
+    keys: str = "s / q / Ctrl-C: safe stop"
+    # What a listener decoded from the conditioner's own frames (STATUS, DIAG): state, fault,
+    # age_s of the last STATUS, watchdog_trips, crc, counter, late. Empty in a run.
+    status: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
     def from_records(cls, records: np.ndarray, lost: int = 0, **control: Any) -> DashboardState:
@@ -80,6 +85,10 @@ class DashboardState:
         if host_lost is not None:
             self.host_lost = host_lost
 
+    def set_status(self, **status: Any) -> None:
+        """Take what a listener decoded from the conditioner's STATUS / DIAG frames."""
+        self.status.update(status)
+
     # --- derived values (render reads these) --------------------------------------------
     @property
     def last(self) -> np.void | None:
@@ -105,6 +114,14 @@ class DashboardState:
         if len(values) == 0:
             return tuple(float("nan") for _ in (*qs, 0))
         return (*(float(v) for v in np.percentile(values, qs)), float(values.max()))
+
+    def increase(self, counter: str, span_s: float = 1.0) -> int:
+        """How much a cumulative counter rose over the last ``span_s`` (0 if not recorded)."""
+        w = self.window
+        if len(w) < 2 or counter not in (w.dtype.names or ()):
+            return 0
+        recent = w[w["t"] >= w["t"][-1] - span_s]
+        return int(recent[counter][-1]) - int(recent[counter][0])
 
     def rate(self, counter: str, span_s: float = 1.0) -> float:
         """Per-second increase of a cumulative counter over the last ``span_s`` of run time."""
