@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import re
 import threading
 
 import can
@@ -10,6 +11,8 @@ import pytest
 from rich.console import Console
 
 from rig.config import parse_experiment, parse_rig
+from rig.emulator.conditioner import Emulator
+from rig.emulator.config import EmulatorConfig
 from rig.errors import ConfigError
 from rig.monitor import monitor
 from rig.replay_cli import replay_run
@@ -34,10 +37,58 @@ def test_monitor_sees_a_run_started_elsewhere(tmp_path, channel):
                    record=False, quiet=True)).execute()
     watcher.join(timeout=30)
     assert result == [0]
-    text = out.getvalue()
+    counts = frame_counts(out.getvalue())
     for name in ("SYNC", "FEEDBACK", "COMMAND", "STATUS"):
-        line = next(ln for ln in text.splitlines() if f" {name} " in ln)
-        assert int(line.split()[-2]) > 0, line
+        assert counts[name] > 0, name
+
+
+def frame_counts(text: str) -> dict[str, int]:
+    """The monitor's closing "frames seen" table as {message: count}."""
+    rows = re.findall(r"^│ (\w+)\s+│\s+(\d+) │$", text, flags=re.MULTILINE)
+    return {name: int(n) for name, n in rows}
+
+
+def test_monitor_decodes_an_idle_conditioner(channel):
+    """No host on the bus: only the conditioner's STATUS, AUX and DIAG. The monitor shows its
+    state, fault and heartbeat from them, and offers no key it does not act on."""
+    emu_bus = can.Bus(interface="virtual", channel=channel)
+    emulator = Emulator(emu_bus, EmulatorConfig(mode="realtime", plant="bench"))
+    emulator.inject("no_heartbeat")
+    emulator.start_thread()
+    rig = parse_rig({"name": "w", "bus": {"interface": "virtual", "channel": channel}}, "<w>")
+    out = io.StringIO()
+    try:
+        assert monitor(rig, duration_s=0.5, once=True,
+                       console=Console(file=out, width=80, height=24)) == 0
+    finally:
+        emulator.stop()
+        emu_bus.shutdown()
+    text = out.getvalue()
+    counts = frame_counts(text)
+    assert counts["STATUS"] == 0 and counts["FEEDBACK"] == 0 and counts["AUX"] > 0
+    assert "none seen" in text  # no STATUS yet: the heartbeat is missing, not "—"
+
+
+def test_monitor_shows_the_conditioner_status(channel):
+    emu_bus = can.Bus(interface="virtual", channel=channel)
+    emulator = Emulator(emu_bus, EmulatorConfig(mode="realtime", plant="bench"))
+    emulator.start_thread()
+    rig = parse_rig({"name": "w", "bus": {"interface": "virtual", "channel": channel}}, "<w>")
+    out = io.StringIO()
+    try:
+        assert monitor(rig, duration_s=0.5, once=True,
+                       console=Console(file=out, width=80, height=24)) == 0
+    finally:
+        emulator.stop()
+        emu_bus.shutdown()
+    text = out.getvalue()
+    assert frame_counts(text)["STATUS"] >= 2  # every 100 ms
+    header = text.splitlines()[0]
+    assert "MONITOR" in header and "conditioner DISABLED" in header
+    assert re.search(r"state\s+DISABLED", text) and re.search(r"fault\s+NONE", text)
+    age = float(re.search(r"heartbeat\s+([\d.]+) s ago", text).group(1))
+    assert 0.0 <= age < 0.5
+    assert "safe stop" not in text and "Ctrl-C: leave" in text
 
 
 def test_monitor_on_a_silent_bus_says_so(channel):

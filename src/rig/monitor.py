@@ -15,7 +15,7 @@ from contextlib import ExitStack
 from typing import Any
 
 import can
-from rich.console import Console, Group
+from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
@@ -29,6 +29,11 @@ from rig.sim import EmbeddedRig
 BATCH = 200
 
 
+#: The host's identifiers: what a listener counts as "host tx".
+HOST_FRAMES = frozenset(("SYNC", "COMMAND", "CONFIG_REQ"))
+KEYS = "Ctrl-C: leave (the monitor only listens: it sends nothing and cannot stop a run)"
+
+
 class BusView:
     """What a listener has learnt from the frames it saw."""
 
@@ -36,14 +41,20 @@ class BusView:
         self.protocol = load_protocol()
         self.counts: Counter[str] = Counter()
         self.errors: Counter[str] = Counter()
-        self.command = (0.0, 0)
+        self.command = 0.0
         self.status: dict[str, Any] = {}
+        self.status_time: float | None = None
+        self.diag: dict[str, Any] = {}
         self.aux: dict[str, Any] = {}
         self.t0: float | None = None
         self.rows: list[dict[str, float]] = []
         self.feedbacks = 0
+        self._fed_since_status = False
 
     def take(self, msg: can.Message) -> None:
+        """Count and decode one frame; FEEDBACK (and, on an idle bus, STATUS) makes a record."""
+        if self.t0 is None:
+            self.t0 = msg.timestamp
         if msg.is_error_frame:
             self.errors["error frames"] += 1
             return
@@ -56,34 +67,56 @@ class BusView:
             self.errors[type(exc).__name__] += 1
             return
         self.counts[name] += 1
-        if self.t0 is None:
-            self.t0 = msg.timestamp
         if name == "COMMAND":
-            self.command = (values["ValveVoltage"], values["Enable"])
+            self.command = values["ValveVoltage"] if values["Enable"] else 0.0
         elif name == "STATUS":
-            self.status = values
+            self.status, self.status_time = values, msg.timestamp
+            if not self._fed_since_status:  # an idle bus: the conditioner's word is all there is
+                self.rows.append(self._row(msg.timestamp, {}))
+            self._fed_since_status = False
+        elif name == "DIAG":
+            self.diag = values
         elif name == "AUX":
             self.aux = values
         elif name == "FEEDBACK":
             self.feedbacks += 1
-            pa, pb = values["PressureA"], values["PressureB"]
-            u = self.command[0]
-            state = self.status.get("State", 3 if values["Fault"] else (
-                2 if values["Enabled"] else 1))
-            self.rows.append({
-                "seq": self.feedbacks, "t": msg.timestamp - self.t0, "y": values["Position"],
-                "x1": values["Position"], "pA": pa, "pB": pb, "PL": pa - pb, "u": u,
-                "sat": 1 if abs(u) >= 24.0 else 0,
-                "f_load": self.aux.get("LoadForce", float("nan")),
-                "cond_state": state, "cond_fault": self.status.get("FaultCode", 0),
-                "rx_frames": sum(self.counts.values()),
-                "crc_errors": self.errors["CrcError"],
-            })
+            self._fed_since_status = True
+            pa, pb, u = values["PressureA"], values["PressureB"], self.command
+            self.rows.append(self._row(msg.timestamp, {
+                "y": values["Position"], "x1": values["Position"], "pA": pa, "pB": pb,
+                "PL": pa - pb, "u": u, "sat": 1 if abs(u) >= 24.0 else 0,
+            }))
 
-    def drain_rows(self, state: DashboardState) -> None:
+    def _row(self, timestamp: float, values: dict[str, float]) -> dict[str, float]:
+        """A cycle record of what was seen up to ``timestamp``, with the bus counters."""
+        host = sum(n for name, n in self.counts.items() if name in HOST_FRAMES)
+        state = self.status.get("State", 0)
+        return {
+            "seq": len(self.rows), "t": timestamp - (self.t0 or timestamp),
+            "f_load": self.aux.get("LoadForce", float("nan")),
+            "cond_state": state, "cond_fault": self.status.get("FaultCode", 0),
+            "tx_frames": host, "rx_frames": sum(self.counts.values()) - host,
+            "crc_errors": self.errors["CrcError"], "counter_errors": 0,
+            "error_frames": self.errors["error frames"], **values,
+        }
+
+    def publish(self, state: DashboardState, now: float) -> None:
+        """Hand the new records and the conditioner's last STATUS / DIAG to the dashboard."""
         if self.rows:
             state.update(make_cycle_records(self.rows))
             self.rows.clear()
+        if self.status_time is not None:
+            status = self.protocol.status
+            state.set_status(
+                state=status.choice("State", self.status["State"]),
+                fault=status.choice("FaultCode", self.status["FaultCode"]),
+                age_s=max(0.0, now - self.status_time),
+                watchdog_trips=self.status["WatchdogTrips"],
+            )
+        if self.diag:
+            state.set_status(crc=self.diag["CrcErrors"], counter=self.diag["CounterErrors"],
+                             late=self.diag["LateCommands"])
+        state.set_status(frames={**self.counts, **self.errors})
 
     def table(self) -> Table:
         table = Table(title="frames seen")
@@ -101,7 +134,7 @@ def monitor(rig: RigProfile, duration_s: float | None = None, once: bool = False
     """Listen on the rig's bus and show what passes; returns 0, or 1 if nothing was seen."""
     console = console or Console()
     view = BusView()
-    state = DashboardState()
+    state = DashboardState(keys=KEYS)
     state.set_control(run_state="MONITOR", meta={"bus": rig.bus.describe(), "policy": "-",
                                                  "experiment": "monitor", "controller": "none"})
     end = None if duration_s is None else time.monotonic() + duration_s
@@ -124,13 +157,13 @@ def monitor(rig: RigProfile, duration_s: float | None = None, once: bool = False
                     if msg is None:
                         break
                     view.take(msg)
-                view.drain_rows(state)
+                view.publish(state, time.time())
                 if live is not None and time.monotonic() >= next_draw:
-                    live.update(Group(render(state), view.table()), refresh=True)
+                    live.update(render(state), refresh=True)
                     next_draw = time.monotonic() + 0.25
         except KeyboardInterrupt:
             pass
-    view.drain_rows(state)
+    view.publish(state, time.time())
     if once:
         console.print(render(state))
     console.print(view.table())
