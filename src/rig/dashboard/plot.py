@@ -8,7 +8,6 @@ previous column, so a fast signal stays a continuous line instead of scattered d
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -54,9 +53,39 @@ def _columns(s: Series, t0: float, t1: float, n_px: int) -> tuple[np.ndarray, np
         return lo, hi
     t, v = s.t[ok], s.values[ok]
     col = np.clip(((t - t0) / (t1 - t0) * n_px).astype(int), 0, n_px - 1)
-    np.fmin.at(lo, col, v)
-    np.fmax.at(hi, col, v)
+    order = np.argsort(col, kind="stable")  # time order already, in practice: a no-op
+    col, v = col[order], v[order]
+    starts = np.flatnonzero(np.r_[True, col[1:] != col[:-1]])
+    lo[col[starts]] = np.minimum.reduceat(v, starts)
+    hi[col[starts]] = np.maximum.reduceat(v, starts)
     return lo, hi
+
+
+def _pixels(s: Series, t_span: tuple[float, float], n_x: int, n_y: int,
+            y_range: tuple[float, float], scale: float) -> np.ndarray:
+    """The (n_y, n_x) pixels the series inks: each column from its samples' minimum to their
+    maximum, stretched to the previous column's middle so the line stays joined."""
+    lo, hi = _columns(s, t_span[0], t_span[1], n_x)
+    mid = (lo + hi) / 2
+    prev = np.r_[np.nan, mid[:-1]]
+    a, b = np.fmin(lo, prev), np.fmax(hi, prev)  # fmin/fmax: a NaN neighbour is ignored
+    y0, y1 = y_range
+    drawn = np.isfinite(lo)
+    top = np.round((y1 - np.minimum(np.where(drawn, b, y1), y1)) * scale)
+    bottom = np.round((y1 - np.maximum(np.where(drawn, a, y0), y0)) * scale)
+    rows = np.arange(n_y)[:, None]
+    return (rows >= top[None, :]) & (rows <= bottom[None, :]) & drawn[None, :]
+
+
+def _cells(pixels: np.ndarray) -> np.ndarray:
+    """Pack (4·h, 2·w) pixels into (h, w) braille dot bits."""
+    n_y, n_x = pixels.shape
+    blocks = pixels.reshape(n_y // 4, 4, n_x // 2, 2)
+    cells = np.zeros((n_y // 4, n_x // 2), dtype=np.int64)
+    for dx in range(2):
+        for dy in range(4):
+            cells |= blocks[:, dy, :, dx].astype(np.int64) * _DOT[dx][dy]
+    return cells
 
 
 def braille_plot(
@@ -74,38 +103,34 @@ def braille_plot(
     """
     width, height = max(1, width), max(1, height)
     n_x, n_y = 2 * width, 4 * height
-    bits = np.zeros((height, width), dtype=np.int32)
+    bits = np.zeros((height, width), dtype=np.int64)
     owner = np.full((height, width), -1)
     y0, y1 = y_range
     scale = (n_y - 1) / (y1 - y0) if y1 > y0 else 0.0
     for index, s in enumerate(series):
-        lo, hi = _columns(s, t_span[0], t_span[1], n_x)
-        prev = math.nan
-        for x in range(n_x):
-            if math.isnan(lo[x]):
-                prev = math.nan
-                continue
-            a, b = lo[x], hi[x]
-            if not math.isnan(prev):
-                a, b = min(a, prev), max(b, prev)
-            prev = (lo[x] + hi[x]) / 2
-            top = round((y1 - min(b, y1)) * scale)
-            bottom = round((y1 - max(a, y0)) * scale)
-            for py in range(max(0, top), min(n_y - 1, bottom) + 1):
-                bits[py // 4, x // 2] |= _DOT[x % 2][py % 4]
-                owner[py // 4, x // 2] = index
+        cells = _cells(_pixels(s, t_span, n_x, n_y, y_range, scale))
+        bits |= cells
+        owner[cells != 0] = index
     zero_row = -1
     if zero_line and y0 < 0.0 < y1:
         zero_row = round(y1 * scale) // 4
-    rows = []
-    for r in range(height):
-        line = Text(no_wrap=True, overflow="crop")
-        for c in range(width):
-            if bits[r, c]:
-                line.append(chr(_BRAILLE + int(bits[r, c])), style=series[owner[r, c]].style)
-            elif r == zero_row:
-                line.append("·", style="dim")
-            else:
-                line.append(" ")
-        rows.append(line)
-    return rows
+    styles = [s.style for s in series]
+    return [_row(bits[r].tolist(), owner[r].tolist(), styles, r == zero_row)
+            for r in range(height)]
+
+
+def _row(bits: list[int], owner: list[int], styles: list[str], zero: bool) -> Text:
+    """One text row, one span per run of cells in the same style (not one per cell)."""
+    blank = "·" if zero else " "
+    line = Text(no_wrap=True, overflow="crop")
+    run, run_owner = [], -2
+    for cell, who in zip(bits, owner, strict=True):
+        who = who if cell else -1
+        if who != run_owner and run:
+            line.append("".join(run), style=styles[run_owner] if run_owner >= 0 else "dim")
+            run = []
+        run_owner = who
+        run.append(chr(_BRAILLE + cell) if cell else blank)
+    if run:
+        line.append("".join(run), style=styles[run_owner] if run_owner >= 0 else "dim")
+    return line

@@ -398,12 +398,17 @@ def _footer(state: DashboardState) -> Text:
     return Text(keys, style="dim", no_wrap=True, overflow="ellipsis")
 
 
+def panel_rows(tall: bool) -> int:
+    """Rows inside each panel: the less urgent sixth row only on a tall terminal."""
+    return 6 if tall else 5
+
+
 def _panel_rows(state: DashboardState, width: int, tall: bool) -> list[Table]:
     """The six panels: one row on a wide terminal, two rows of three otherwise."""
     last = state.last
     columns = 6 if width >= WIDE else 3
     inner = width // columns - 4
-    rows = 6 if tall else 5
+    rows = panel_rows(tall)
     panels = [_tracking(state, last), _valve(state, last, inner),
               _hydraulics(state, last, tall),
               _status(state) if state.status else _timing(state),
@@ -433,9 +438,11 @@ class Dashboard:
         state = self.state
         top = [_header(state, state.last, width), *_alerts(state)]
         tall = height >= TALL
-        bottom: list[RenderableType] = [*_panel_rows(state, width, tall), _footer(state)]
-        sized = options.update(width=width, height=None)
-        used = sum(len(console.render_lines(part, sized, pad=False)) for part in top + bottom)
+        grids = _panel_rows(state, width, tall)
+        bottom: list[RenderableType] = [*grids, _footer(state)]
+        # The panels' height is fixed; only the alerts (wrapped text) need measuring.
+        alerts = sum(len(text.wrap(console, width)) for text in top[1:])
+        used = 1 + alerts + len(grids) * (panel_rows(tall) + 2) + 1
         yield from top
         yield _trace(state, width, max(4, height - used))
         yield from bottom
