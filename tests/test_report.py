@@ -14,7 +14,9 @@ from rig.record.npyfile import NpyAppender
 from rig.report import (
     ReportDependencyError,
     ReportError,
+    _deadlines,
     error_indices,
+    scoring_window,
     step_responses,
     write_report,
 )
@@ -79,10 +81,47 @@ def test_report_writes_the_paper_figures_and_indices(tmp_path):
     assert idx["mu_e"] == pytest.approx(0.001 * 2 / math.pi, rel=1e-2)  # mean |sin|
     assert f"| {idx['M_e'] * 1e3:.4f} |" in md
     assert f"| {idx['mu_e'] * 1e3:.4f} |" in md
-    assert "| lateness | 24.5 | 49.0 | 49.0 |" in md
+    assert "| wake-up lateness after the tick | 24.5 | 49.0 | 49.0 |" in md
+    assert "fb_latency" not in md and "feedback latency (SYNC sent → FEEDBACK received)" in md
     assert "| deadline_misses | 1 |" in md
     assert "| controller | ABSMC |" in md and "| metrics.M_e_mm | 1.0 |" in md
     assert "![tracking](tracking.png)" in md
+
+
+def test_report_scores_the_summarys_window(tmp_path):
+    """report.md's M_e is the summary's, over its scoring window, not the whole run's."""
+    pytest.importorskip("matplotlib")
+    rows = sine_rows(3000)
+    for row in rows[:500]:
+        row["y"] = row["xd"] - 0.005  # a 5 mm error during the ramp-in, outside the window
+    window = [1.0, 2.999]
+    write_run(tmp_path, rows, {"metrics": {"M_e_mm": 1.0, "window_s": window}})
+    write_report(tmp_path)
+    md = (tmp_path / "report.md").read_text()
+    cycles = np.load(tmp_path / "cycles.npy")
+    scored = cycles[(cycles["t"] >= 1.0) & (cycles["t"] <= 2.999)]
+    m_e = error_indices(scored)["M_e"]
+    assert m_e == pytest.approx(0.001, rel=1e-3)  # not the 5 mm of the ramp-in
+    assert f"| M_e (max \\|e\\|) | {m_e * 1e3:.4f} |" in md
+    assert "Over t = 1.000 … 2.999 s, the summary's scoring window." in md
+    assert scoring_window(cycles, {}) == (0.0, pytest.approx(2.999))
+
+
+def test_disturbance_plot_only_where_there_is_an_estimate(tmp_path):
+    pytest.importorskip("matplotlib")
+    smc = [{**row, "F_hat": 0.0} for row in sine_rows(500)]  # SMC / PID: no F estimate
+    write_run(tmp_path, smc)
+    names = {p.name for p in write_report(tmp_path)}
+    assert "disturbance.png" not in names and "control.png" in names
+
+
+def test_timing_plot_marks_the_deadlines_from_the_run(tmp_path):
+    (tmp_path / "config.json").write_text(json.dumps(
+        {"rig": {"cycle": {"period_s": 0.002, "feedback_deadline_s": 0.0005,
+                           "command_deadline_s": 0.0007}}}))
+    assert _deadlines(tmp_path) == {"period": 0.002, "feedback": 0.0005, "command": 0.0007}
+    (tmp_path / "config.json").write_text("{}")
+    assert _deadlines(tmp_path) == {"period": 1e-3}
 
 
 def test_step_run_gets_the_settling_band(tmp_path):

@@ -3,14 +3,19 @@
 Reads ``cycles.npy`` (the recorder's structured array) and ``summary.json`` (the host's, if
 present) and writes into the run directory:
 
-- ``tracking.png``   reference x_d and position y (mm) against time (the paper's Figs. 4, 9)
-- ``error.png``      tracking error e = x_d - y (mm) (Figs. 5, 10)
-- ``control.png``    valve voltage u, applied and before saturation, with the ±24 V limits (6, 11)
-- ``disturbance.png`` the uncertainty estimate F̂ (m/s³) beside the recorded load force (N) (7)
+- ``tracking.png``   reference x_d and position y (mm) against time, the scoring window shaded
+  (the paper's Figs. 4, 9)
+- ``error.png``      tracking error e = x_d - y (mm), the scoring window and ±M_e marked (5, 10)
+- ``control.png``    valve voltage u, applied and before saturation, on an axis that fits it,
+  beside a gauge of the range used within the ±24 V limits (6, 11)
+- ``disturbance.png`` the uncertainty estimate F̂ (m/s³) with the load's share of F (−ḟ/m, same
+  units) and, in its own panel, the load force (N) (7); not drawn for controllers without F̂
 - ``step.png``       for step references: the response with the ±2 % settling band (Fig. 17)
-- ``timing.png``     loop timing: wake-up lateness, feedback latency, compute time
-- ``report.md``      the indices M_e, μ_e, σ_e (paper eq. 34), step indices (settling time,
-  overshoot, steady-state error; Table 5), timing percentiles, counters and the summary.
+- ``timing.png``     loop timing histograms on log scales with the period and the feedback and
+  command deadlines marked
+- ``report.md``      the indices M_e, μ_e, σ_e (paper eq. 34) over the summary's scoring window,
+  step indices (settling time, overshoot, steady-state error; Table 5), timing percentiles,
+  counters and the summary.
 
 matplotlib is an optional extra (``rig[report]``): it is imported only here, on use, with the
 non-interactive Agg backend so the report also works on a headless CI machine.
@@ -168,101 +173,256 @@ def timing_percentiles(cycles: np.ndarray) -> dict[str, tuple[float, float, floa
 
 
 # --- figures -------------------------------------------------------------------------------
-def _figure(plt, ylabel: str):
-    fig, ax = plt.subplots(figsize=(8, 4), dpi=100)
+#: The timing fields in words, with what they measure.
+TIMING_LABELS = {
+    "lateness": "wake-up lateness after the tick",
+    "fb_latency": "feedback latency (SYNC sent → FEEDBACK received)",
+    "compute": "compute (estimate + control + encode)",
+    "cmd_offset": "command sent, after the tick",
+}
+
+
+def scoring_window(cycles: np.ndarray, summary: dict[str, Any]) -> tuple[float, float]:
+    """The window the summary scored M_e over (the whole run when it names none)."""
+    window = (summary.get("metrics") or {}).get("window_s")
+    t = cycles["t"]
+    if (isinstance(window, list) and len(window) == 2
+            and all(isinstance(v, (int, float)) and math.isfinite(v) for v in window)):
+        return float(window[0]), float(window[1])
+    return float(t[0]), float(t[-1])
+
+
+def _in_window(cycles: np.ndarray, window: tuple[float, float]) -> np.ndarray:
+    t = cycles["t"]
+    return cycles[(t >= window[0]) & (t <= window[1])]
+
+
+def _figure(plt, ylabel: str, title: str):
+    fig, ax = plt.subplots(figsize=(9, 4.6), dpi=110)
     ax.set_xlabel("Time (s)")
     ax.set_ylabel(ylabel)
+    ax.set_title(title)
     ax.grid(True, alpha=0.3)
     return fig, ax
 
 
-def _save(plt, fig, ax, path: Path, legend: bool = True) -> Path:
-    if legend:
-        ax.legend(loc="best")
+def _save(plt, fig, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
     return path
 
 
-def _plots(plt, cycles: np.ndarray, steps: list[StepResponse], run_dir: Path) -> list[Path]:
-    t = cycles["t"]
-    names = cycles.dtype.names
-    written = []
+def _shade_window(ax, window: tuple[float, float], label: bool = True) -> None:
+    ax.axvspan(*window, color="tab:green", alpha=0.07, lw=0,
+               label=f"scoring window {window[0]:g}–{window[1]:g} s" if label else None)
 
-    fig, ax = _figure(plt, "Position (mm)")
+
+def _tracking_plot(plt, cycles, window, path: Path) -> Path:
+    fig, ax = _figure(plt, "Position (mm)", "Tracking: reference and measured position")
+    _shade_window(ax, window)
+    t = cycles["t"]
     ax.plot(t, cycles["xd"] * 1e3, label="reference $x_d$", color="k", lw=1.0, ls="--")
     ax.plot(t, cycles["y"] * 1e3, label="position $y$", color="tab:red", lw=1.0)
-    ax.set_title("Tracking")
-    written.append(_save(plt, fig, ax, run_dir / "tracking.png"))
+    _legend_below(ax, 3)
+    return _save(plt, fig, path)
 
-    fig, ax = _figure(plt, "Tracking error (mm)")
-    ax.plot(t, (cycles["xd"] - cycles["y"]) * 1e3, color="tab:blue", lw=0.8, label="$e = x_d - y$")
-    ax.set_title("Tracking error")
-    written.append(_save(plt, fig, ax, run_dir / "error.png"))
 
-    fig, ax = _figure(plt, "Control input (V)")
+def _error_plot(plt, cycles, window, path: Path) -> Path:
+    """e against time with the scoring window shaded and M_e drawn at its instant."""
+    fig, ax = _figure(plt, "Tracking error $e = x_d - y$ (mm)", "Tracking error")
+    _shade_window(ax, window)
+    t, e = cycles["t"], (cycles["xd"] - cycles["y"]) * 1e3
+    ax.plot(t, e, color="tab:blue", lw=0.7, label="$e$")
+    scored = _in_window(cycles, window)
+    err = np.abs(scored["xd"] - scored["y"]) * 1e3
+    if len(err) and np.isfinite(err).any():
+        i = int(np.nanargmax(err))
+        m_e, t_m = float(err[i]), float(scored["t"][i])
+        for sign in (1, -1):
+            ax.axhline(sign * m_e, color="tab:red", lw=0.8, ls="--",
+                       label=f"±$M_e$ = {m_e:.4f} mm (in the window)" if sign > 0 else None)
+        e_m = float((scored["xd"][i] - scored["y"][i]) * 1e3)
+        ax.plot([t_m], [e_m], "o", color="tab:red", ms=5)
+        ax.annotate(f"$M_e$ at {t_m:.3f} s", (t_m, e_m), textcoords="offset points",
+                    xytext=(6, 6 if e_m >= 0 else -14), color="tab:red", fontsize=9)
+        ax.set_ylim(-1.6 * m_e, 1.6 * m_e)  # an error outside the window may leave the axes
+    _legend_below(ax, 3)
+    return _save(plt, fig, path)
+
+
+def _legend_below(ax, columns: int) -> None:
+    """The legend under the axes, where it hides no data."""
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=columns, fontsize=8,
+              frameon=False)
+
+
+def _control_plot(plt, cycles, path: Path) -> Path:
+    """u on an axis that fits it, beside a gauge of the range used within the ±24 V limits."""
+    fig, (ax, gauge) = plt.subplots(1, 2, figsize=(9, 4.6), dpi=110, sharey=False,
+                                    gridspec_kw={"width_ratios": [12, 1]})
+    t, u = cycles["t"], cycles["u"]
+    names = cycles.dtype.names
     if "u_raw" in names:
-        ax.plot(t, cycles["u_raw"], color="0.6", lw=0.8, label="$u$ before saturation")
-    ax.plot(t, cycles["u"], color="tab:green", lw=0.8, label="$u$ applied")
+        ax.plot(t, cycles["u_raw"], color="0.65", lw=0.8, label="$u$ before saturation")
+    ax.plot(t, u, color="tab:green", lw=0.8, label="$u$ applied")
+    peak = float(np.nanmax(np.abs(u))) if np.isfinite(u).any() else 0.0
+    raw = cycles["u_raw"] if "u_raw" in names else u
+    top = max(peak, float(np.nanmax(np.abs(raw))) if np.isfinite(raw).any() else 0.0)
+    if top >= 0.7 * U_MAX:  # near the limits: show them on the same axis
+        for limit in (-U_MAX, U_MAX):
+            ax.axhline(limit, color="tab:red", lw=0.8, ls="--")
+        ax.set_ylim(-1.1 * max(top, U_MAX), 1.1 * max(top, U_MAX))
+    else:
+        ax.set_ylim(-1.15 * max(top, 0.01), 1.15 * max(top, 0.01))
+    ax.set_xlabel("Time (s)")
+    ax.set_ylabel("Valve voltage $u$ (V)")
+    ax.set_title(f"Control input: peak |u| {peak:.2f} V = {peak / U_MAX * 100:.0f} % of ±24 V")
+    ax.grid(True, alpha=0.3)
+    _legend_below(ax, 2)
+    lo, hi = (float(np.nanmin(u)), float(np.nanmax(u))) if np.isfinite(u).any() else (0, 0)
+    gauge.axhspan(-U_MAX, U_MAX, color="0.92")
+    gauge.axhspan(lo, hi, color="tab:green", alpha=0.8)
     for limit in (-U_MAX, U_MAX):
-        ax.axhline(limit, color="k", lw=0.6, ls=":")
-    ax.set_title("Valve voltage")
-    written.append(_save(plt, fig, ax, run_dir / "control.png"))
+        gauge.axhline(limit, color="tab:red", lw=1.2, ls="--")
+    gauge.set_ylim(-1.1 * U_MAX, 1.1 * U_MAX)
+    gauge.set_xticks([])
+    gauge.yaxis.tick_right()
+    gauge.set_yticks([-24, -12, 0, 12, 24])
+    gauge.set_title("range used\nof ±24 V", fontsize=8)
+    return _save(plt, fig, path)
 
-    if "F_hat" in names and np.isfinite(cycles["F_hat"]).any():
-        # F̂ estimates the lumped uncertainty F of the model (ERRATA eq 5), in m/s³, not a force:
-        # the load force it answers to (−ḟ/m is its share of F) goes on its own axis, in N.
-        fig, ax = _figure(plt, r"$\hat F$ (m/s³)")
-        ax.plot(t, cycles["F_hat"], color="tab:purple", lw=0.8, label=r"estimate $\hat F$")
-        if "f_load" in names and np.isfinite(cycles["f_load"]).any():
-            force_ax = ax.twinx()
-            force_ax.plot(t, cycles["f_load"], color="k", lw=0.8, ls="--",
-                          label="load force (load cell)")
-            force_ax.set_ylabel("Load force (N)")
-            force_ax.legend(loc="lower right")
-        ax.set_title("Disturbance estimation")
-        written.append(_save(plt, fig, ax, run_dir / "disturbance.png"))
 
-    if steps:
-        fig, ax = _figure(plt, "Position (mm)")
-        ax.plot(t, cycles["xd"] * 1e3, color="k", lw=1.0, ls="--", label="reference")
-        ax.plot(t, cycles["y"] * 1e3, color="tab:red", lw=1.0, label="position")
-        for i, s in enumerate(steps):
-            band = SETTLING_BAND * abs(s.target - s.start) * 1e3
-            ax.fill_between(
-                [s.t_start, s.t_end],
-                s.target * 1e3 - band,
-                s.target * 1e3 + band,
-                color="tab:orange",
-                alpha=0.25,
-                label="±2 % band" if i == 0 else None,
-            )
-            if math.isfinite(s.settling_time):
-                ax.axvline(
-                    s.t_start + s.settling_time,
-                    color="tab:orange",
-                    lw=0.8,
-                    label="settled" if i == 0 else None,
-                )
-        ax.set_title("Step response")
-        written.append(_save(plt, fig, ax, run_dir / "step.png"))
+def _model_mass(summary: dict[str, Any]) -> float | None:
+    """The controller model's moving mass in kg, to put the load in F's units (or None)."""
+    from rig.plant import PlantConfigError, load_plant
 
-    timing = {
-        name: cycles[name][np.isfinite(cycles[name])] * 1e6
-        for name in ("lateness", "fb_latency", "compute")
-        if name in names and np.isfinite(cycles[name]).any()
-    }
-    if timing:
-        fig, ax = plt.subplots(figsize=(8, 4), dpi=100)
-        for name, values in timing.items():
-            ax.hist(values, bins=100, histtype="step", label=name, log=True)
-        ax.set_xlabel("Time (µs)")
-        ax.set_ylabel("Cycles")
-        ax.set_title("Loop timing")
-        ax.grid(True, alpha=0.3)
-        written.append(_save(plt, fig, ax, run_dir / "timing.png"))
-    return written
+    name = summary.get("model")
+    if not isinstance(name, str):
+        return None
+    try:
+        return float(load_plant(name).m)
+    except (PlantConfigError, OSError, ValueError, KeyError):
+        return None
+
+
+def _disturbance_plot(plt, cycles, summary, path: Path) -> Path | None:
+    """F̂ (m/s³) with the load's share of F in the same units, and the load force (N) apart.
+
+    F is the model's lumped uncertainty in the third state equation; a load force f enters it
+    as −ḟ/m. So the comparable curve is −ḟ/m (with the model's mass m), not f itself.
+    """
+    names = cycles.dtype.names
+    if "F_hat" not in names or not np.any(np.isfinite(cycles["F_hat"]) & (cycles["F_hat"] != 0)):
+        return None  # no estimate (SMC, PID): nothing to show
+    t = cycles["t"]
+    load = cycles["f_load"] if "f_load" in names else np.full(len(t), np.nan)
+    has_load = bool(np.isfinite(load).any() and np.nanmax(np.abs(load)) >= 1.0)
+    fig, axes = plt.subplots(2 if has_load else 1, 1, figsize=(9, 6 if has_load else 4),
+                             dpi=110, sharex=True, squeeze=False)
+    ax = axes[0][0]
+    ax.plot(t, cycles["F_hat"], color="tab:purple", lw=0.8, label=r"estimate $\hat F$")
+    mass = _model_mass(summary)
+    if has_load and mass:
+        # The load force arrives in AUX every 10 ms: differentiate it smoothed over 20 ms.
+        n = max(1, round(0.02 / max(float(np.median(np.diff(t))), 1e-6)))
+        padded = np.pad(np.nan_to_num(load), (n // 2, n - 1 - n // 2), mode="edge")
+        smooth = np.convolve(padded, np.ones(n) / n, mode="valid")
+        share = -np.gradient(smooth, t) / mass
+        ax.plot(t, share, color="k", lw=0.8, ls="--", alpha=0.7,
+                label=rf"load's share of $F$: $-\dot f/m$ (m = {mass:g} kg)")
+    ax.set_ylabel(r"$\hat F$ (m/s³)")
+    ax.set_title("Disturbance estimation" + ("" if has_load else ": no load force in this run"))
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper right", fontsize=9)
+    if has_load:
+        force = axes[1][0]
+        force.plot(t, load, color="k", lw=0.9, label="load force $f$ (emulator / load cell)")
+        force.set_ylabel("Load force (N)")
+        force.grid(True, alpha=0.3)
+        force.legend(loc="upper right", fontsize=9)
+    axes[-1][0].set_xlabel("Time (s)")
+    return _save(plt, fig, path)
+
+
+def _step_plot(plt, cycles, steps: list[StepResponse], path: Path) -> Path:
+    fig, ax = _figure(plt, "Position (mm)", "Step response")
+    t = cycles["t"]
+    ax.plot(t, cycles["xd"] * 1e3, color="k", lw=1.0, ls="--", label="reference")
+    ax.plot(t, cycles["y"] * 1e3, color="tab:red", lw=1.0, label="position")
+    for i, s in enumerate(steps):
+        band = SETTLING_BAND * abs(s.target - s.start) * 1e3
+        ax.fill_between([s.t_start, s.t_end], s.target * 1e3 - band, s.target * 1e3 + band,
+                        color="tab:orange", alpha=0.25, label="±2 % band" if i == 0 else None)
+        if math.isfinite(s.settling_time):
+            ax.axvline(s.t_start + s.settling_time, color="tab:orange", lw=0.8,
+                       label="settled" if i == 0 else None)
+    ax.legend(loc="best")
+    return _save(plt, fig, path)
+
+
+def _deadlines(run_dir: Path) -> dict[str, float]:
+    """The cycle's period and the feedback / command deadlines from config.json, in s."""
+    try:
+        cycle = json.loads((run_dir / "config.json").read_text())["rig"]["cycle"]
+    except (OSError, ValueError, KeyError, TypeError):
+        cycle = {}
+    out = {"period": 1e-3}
+    for key, name in (("period_s", "period"), ("feedback_deadline_s", "feedback"),
+                      ("command_deadline_s", "command")):
+        value = cycle.get(key) if isinstance(cycle, dict) else None
+        if isinstance(value, (int, float)) and math.isfinite(value) and value > 0:
+            out[name] = float(value)
+    return out
+
+
+def _timing_plot(plt, cycles, deadlines: dict[str, float], path: Path) -> Path | None:
+    """Log-log histograms of the timing fields with the deadlines drawn."""
+    names = cycles.dtype.names
+    timing = {name: cycles[name][np.isfinite(cycles[name])] * 1e6
+              for name in TIMING_LABELS if name in names and np.isfinite(cycles[name]).any()}
+    if not timing:
+        return None
+    floor = 0.1  # µs: a zero lateness is counted in the first bin
+    top = max(float(v.max()) for v in timing.values())
+    top = max(top, deadlines["period"] * 1e6) * 1.5
+    bins = np.geomspace(floor, top, 120)
+    fig, ax = plt.subplots(figsize=(9, 5.5), dpi=110)
+    for name, values in timing.items():
+        zeros = int(np.count_nonzero(values < floor))
+        note = f" ({zeros} below {floor} µs in the first bin)" if zeros else ""
+        ax.hist(np.clip(values, floor, None), bins=bins, histtype="step", lw=1.1,
+                label=TIMING_LABELS[name] + note)
+    styles = {"period": ("tab:red", "-", "1 ms period: the cycle's deadline"),
+              "feedback": ("tab:orange", "--", "feedback deadline"),
+              "command": ("tab:brown", ":", "command deadline")}
+    for name, value in deadlines.items():
+        color, ls, label = styles[name]
+        ax.axvline(value * 1e6, color=color, ls=ls, lw=1.2,
+                   label=f"{label} ({value * 1e6:.0f} µs)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("Time (µs, log scale)")
+    ax.set_ylabel("Cycles (log scale)")
+    ax.set_title(f"Loop timing over {len(cycles)} cycles")
+    ax.grid(True, which="both", alpha=0.2)
+    _legend_below(ax, 2)
+    return _save(plt, fig, path)
+
+
+def _plots(plt, cycles: np.ndarray, steps: list[StepResponse], run_dir: Path,
+           summary: dict[str, Any] | None = None) -> list[Path]:
+    summary = summary or {}
+    window = scoring_window(cycles, summary)
+    written = [
+        _tracking_plot(plt, cycles, window, run_dir / "tracking.png"),
+        _error_plot(plt, cycles, window, run_dir / "error.png"),
+        _control_plot(plt, cycles, run_dir / "control.png"),
+        _disturbance_plot(plt, cycles, summary, run_dir / "disturbance.png"),
+        _step_plot(plt, cycles, steps, run_dir / "step.png") if steps else None,
+        _timing_plot(plt, cycles, _deadlines(run_dir), run_dir / "timing.png"),
+    ]
+    return [path for path in written if path is not None]
 
 
 # --- markdown ------------------------------------------------------------------------------
@@ -287,14 +447,19 @@ def _markdown(
     steps: list[StepResponse],
     figures: list[Path],
 ) -> str:
-    idx = error_indices(cycles)
+    window = scoring_window(cycles, summary)
+    idx = error_indices(_in_window(cycles, window))
     t = cycles["t"]
+    scored = ("the summary's scoring window" if (summary.get("metrics") or {}).get("window_s")
+              else "the whole run (no summary.json names a scoring window)")
     lines = [
         f"# Run report: {run_dir.name}",
         "",
         f"{len(cycles)} cycles, t = {t[0]:.3f} … {t[-1]:.3f} s.",
         "",
         "## Tracking indices (paper eq. 34)",
+        "",
+        f"Over t = {window[0]:.3f} … {window[1]:.3f} s, {scored}.",
         "",
         "| Index | Value (mm) |",
         "|---|---|",
@@ -327,7 +492,8 @@ def _markdown(
             "|---|---|---|---|",
         ]
         for name, (p50, p99, vmax) in timing.items():
-            lines.append(f"| {name} | {p50 * 1e6:.1f} | {p99 * 1e6:.1f} | {vmax * 1e6:.1f} |")
+            lines.append(f"| {TIMING_LABELS[name]} | {p50 * 1e6:.1f} | {p99 * 1e6:.1f} "
+                         f"| {vmax * 1e6:.1f} |")
         lines.append("")
     counters = [
         n
@@ -371,7 +537,7 @@ def write_report(run_dir: str | Path) -> list[Path]:
     summary = load_summary(run_dir)
     plt = _pyplot()
     steps = step_responses(cycles)
-    figures = _plots(plt, cycles, steps, run_dir)
+    figures = _plots(plt, cycles, steps, run_dir, summary)
     report = run_dir / REPORT_FILE
     report.write_text(_markdown(run_dir, cycles, summary, steps, figures), encoding="utf-8")
     return [*figures, report]
