@@ -166,3 +166,14 @@ def test_findings_follow_the_numbers() -> None:
     assert "is reproduced" in text and "ABSMC 0.1000 mm < SMC 0.5000 mm" in text
     reversed_ = {names["absmc"]: _fake(3.0), names["smc"]: _fake(0.5), names["pid"]: _fake(2)}
     assert "not reproduced (SMC < PID < ABSMC)" in ranking_findings(reversed_)[0]
+
+
+def test_the_stopped_footnote_only_under_tables_with_a_stopped_run():
+    from rig.compare.tables import STOPPED_NOTE, Section, note_stops
+
+    clean = Section("k", "t", ["M_e"], rows=[["0.215"], ["0.301"]])
+    note_stops(clean)
+    assert STOPPED_NOTE not in clean.notes
+    stopped = Section("k", "t", ["M_e"], rows=[["0.215"], ["4.1 †"]])
+    note_stops(stopped)
+    assert stopped.notes == [STOPPED_NOTE]

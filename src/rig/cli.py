@@ -67,7 +67,7 @@ def _print_summary(summary: dict, quiet: bool) -> None:
     rows = [
         ("exit", str(summary.get("exit"))),
         ("mode / bus", f"{summary.get('mode')} on {summary.get('bus')}"),
-        ("plant / model", f"{summary.get('plant')} / {summary.get('model')}"),
+        ("plant / model", f"{summary.get('plant') or 'another node'} / {summary.get('model')}"),
         ("cycles", f"{summary.get('cycles')} ({summary.get('duration_s')} s)"),
         ("M_e / μ_e / σ_e", "{} / {} / {} mm".format(*(
             _fmt(m.get(k)) for k in ("M_e_mm", "mu_e_mm", "sigma_e_mm")))),

@@ -126,6 +126,12 @@ def _mark(result: dict[str, Any], text: str) -> str:
 STOPPED_NOTE = "† the run was stopped by an interlock: its indices cover only the cycles before."
 
 
+def note_stops(sec: Section) -> None:
+    """Explain the † under a table only where one of its runs was stopped (carries a †)."""
+    if any(cell.endswith(" †") for row in sec.rows for cell in row):
+        sec.notes.append(STOPPED_NOTE)
+
+
 def position_section(key: str, paper_table: str, reference: str, title: str,
                      results: dict[str, dict[str, Any]], paper: dict[str, Any]) -> Section:
     recorded = reference == "sine"
@@ -160,7 +166,7 @@ def position_section(key: str, paper_table: str, reference: str, title: str,
         sec.notes.append("feasibility check (model plant): " + "; ".join(warnings))
     if reference == "quasi-sine-1hz":
         sec.notes.append("the paper column repeats Table 4, which is for the printed 10 Hz signal")
-    sec.notes.append(STOPPED_NOTE)
+    note_stops(sec)
     return sec
 
 
@@ -188,7 +194,7 @@ def step_section(results: dict[str, dict[str, Any]], paper: dict[str, Any]) -> S
         f"{traj['amplitude_m'] * 1e3:g} mm step at {traj['t_step_s']:g} s through a "
         f"{traj['prefilter_hz']:g} Hz 4th-order prefilter (the paper's step size is not stated); "
         "2 % band; steady-state error = mean |xd − y| over the last 0.5 s.")
-    sec.notes.append(STOPPED_NOTE)
+    note_stops(sec)
     return sec
 
 
@@ -227,7 +233,7 @@ def fig16_section(results: dict[str, dict[str, Any]], paper: dict[str, Any]) -> 
     sec.notes.append(f"paper: {paper['fig16']['note']}; unit {paper['fig16']['unit']}.")
     sec.notes.append("indices on the estimated acceleration x3 (observer) against ẍd; the "
                      "records run their natural length capped at the study's budget.")
-    sec.notes.append(STOPPED_NOTE)
+    note_stops(sec)
     return sec
 
 
@@ -246,7 +252,7 @@ def fig8_section(results: dict[str, dict[str, Any]], paper: dict[str, Any]) -> S
                              sat_pct(r), NOT_TABULATED, status(r)])
     sec.notes.append(f"paper (text only): {paper['fig8']['amplitude_trend']}; "
                      f"{paper['fig8']['frequency_trend']}.")
-    sec.notes.append(STOPPED_NOTE)
+    note_stops(sec)
     return sec
 
 
@@ -282,7 +288,7 @@ def disturbance_sections(results: dict[str, dict[str, Any]], paper: dict[str, An
                        "load force on the rod (ERRATA).")
     if fallback_note:
         track.notes.append(fallback_note)
-    track.notes.append(STOPPED_NOTE)
+    note_stops(track)
     est.notes.append("F_load = −ḟ/m − 4·A·βe·Ct·PL/(m·Vt) from the recorded load force and PL "
                      "with the emulated plant's parameters; F_lumped = ẋ3 + a1·x2 + a2·x3 − "
                      "b0·u with the controller's model and states (what σ' = F − F̂ − … "
