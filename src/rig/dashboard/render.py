@@ -319,7 +319,9 @@ def _axis_rows(rows: list[Text], hi: float, lo: float, unit: str) -> list[Text]:
     """The plot rows with the range's ends written on the left (top, bottom) and the unit."""
     out = []
     for i, row in enumerate(rows):
-        if i == 0:
+        if len(rows) == 1:
+            label = f"±{max(abs(hi), abs(lo)):.2g}"
+        elif i == 0:
             label = f"{hi:+.3g}"
         elif i == len(rows) - 1:
             label = f"{lo:+.3g}"
