@@ -338,9 +338,7 @@ def _trace_rows(state: DashboardState, width: int, height: int) -> list[Text]:
     w = state.window
     t = w["t"]
     t1 = float(t[-1]) if len(t) else state.window_s
-    span = (max(0.0, t1 - state.window_s), max(t1, state.window_s))
-    if t1 > state.window_s:
-        span = (t1 - state.window_s, t1)
+    span = (max(0.0, t1 - state.window_s), max(t1, state.window_s))  # fills from the left
     plot_w = max(4, width - _AXIS)
     n_u = height // 4 if height >= 16 else 0
     n_err = max(1, (height - n_u) // 3)
