@@ -21,7 +21,6 @@ from rich.text import Text
 
 from rig.dashboard.plot import Series, braille_plot, value_range
 from rig.dashboard.state import DashboardState
-from rig.protocol import load_protocol
 from rig.record.layout import CondState
 
 U_MAX = 24.0  # valve voltage full scale, V
@@ -96,7 +95,15 @@ def _count(last, name: str) -> str:
 
 @functools.cache
 def fault_name(code: int) -> str:
-    """The DBC's name of a conditioner fault code (NONE, WATCHDOG, ...)."""
+    """The DBC's name of a conditioner fault code (WATCHDOG, ...), "none" for 0.
+
+    The DBC is loaded (cantools, a second of the dashboard's start on a loaded machine) only
+    when a fault is shown, so the first frame of a run is not held up by it.
+    """
+    if code == 0:
+        return "none"
+    from rig.protocol import load_protocol
+
     return load_protocol().status.choice("FaultCode", code)
 
 
