@@ -51,6 +51,7 @@ CYCLE_FIELDS: tuple[tuple[str, str], ...] = (
     ("crc_errors", "<u4"),
     ("counter_errors", "<u4"),
     ("error_frames", "<u4"),
+    ("tx_errors", "<u4"),  # sends the interface refused (ENOBUFS, bus down): Link.tx_errors
     ("deadline_misses", "<u4"),
     ("longest_miss_streak", "<u4"),
     ("feedback_missing", "<u4"),
@@ -193,6 +194,7 @@ CYCLE_UNITS: dict[str, tuple[str, str]] = {
     "crc_errors": ("", "CRC errors since the run's start"),
     "counter_errors": ("", "rolling-counter errors since the run's start"),
     "error_frames": ("", "CAN error frames since the run's start"),
+    "tx_errors": ("", "sends the interface refused (ENOBUFS, bus down) since the run's start"),
     "deadline_misses": ("", "deadline misses since the run's start"),
     "longest_miss_streak": ("", "longest run of consecutive deadline misses"),
     "feedback_missing": ("", "cycles without valid feedback since the run's start"),
