@@ -1,0 +1,206 @@
+"""The oscillation interlock's detector: a sustained limit cycle of the position loop.
+
+A loop the gains were not made for (twice the moving mass, say) can run a limit cycle that no
+other limit sees: the valve swings rail to rail, the chambers between 0 and supply, yet no
+saturated run lasts and the error stays inside its limit. What such a loop does that a healthy
+one never does is move the piston at frequencies the reference does not ask for. So the detector
+compares the piston's motion above the reference's slow band with the reference's own motion
+there:
+
+    e_hp, xd_hp   the tracking error e = xd − y and the reference xd through the same 4th-order
+                  Butterworth high-pass at `highpass_hz`; y_hp = xd_hp − e_hp (it is linear)
+    P_y, P_x      the power of y_hp and xd_hp: exponential moving averages of their squares
+                  with time constant `window_s`
+    excess        P_y − allowance²·P_x      [m²]
+    statistic     sqrt(max(excess, 0))      [m rms]: how much the piston oscillates beyond
+                  `allowance` times what the reference asks for in that band
+
+and trips when the statistic has stayed above `threshold_m` for longer than `hold_s`.
+
+Why these signals. The valve command u carries the reference's own high-frequency content
+(feedforward; rail-to-rail saturation on the paper's 10 Hz quasi-sine, which the valve cannot
+follow) and a healthy fast loop's small chatter: a power limit on u alone trips on clean runs.
+The piston's motion beyond the reference's does not: on a reference that cannot be followed
+the piston moves LESS than asked (excess < 0); a broadband reference tracked well (stochastic,
+El Centro) moves it as much as asked, which the allowance covers; a limit cycle moves it at its
+own frequency whatever the reference does. The 4th-order high-pass keeps the large slow part of
+a reference (60 mm at 1 Hz leaks 0.2 mm at 4 Hz) out of the allowance. What it cannot see: a
+valve chattering so fast that the piston does not follow it (the saturation interlock and the
+recorded SATURATED flags are for that).
+
+Bound. For a limit cycle of rms a (after the high-pass) on a quiet reference, P_y reaches
+threshold² after −window_s·ln(1 − threshold²/a²) (≤ 0.29·window_s for a ≥ 2·threshold), then
+the hold runs, after the high-pass has settled (about half a period of the limit cycle): at the
+defaults a limit cycle of amplitude ≥ 3·threshold_m at ≥ 5 Hz trips within 0.25 s of its
+onset (tests/test_oscillation.py).
+
+API (stable; `rig tune`'s margins use `first_trip` to see the limit cycle as this interlock does):
+
+    OscillationParams(threshold_m, highpass_hz, window_s, allowance, hold_s)  frozen, checked
+    OscillationDetector(params, period)
+        .update(error, reference) -> bool   True from the cycle it trips in (latched)
+        .statistic() -> float               m rms, the current value
+        .peak() -> float                    m rms, the largest value since the start
+        .tripped, .trip_cycle               latched state, index of the tripping update
+    first_trip(error, reference, period=1e-3, params=OscillationParams()) -> int | None
+    peak_statistic(error, reference, period=1e-3, params=OscillationParams()) -> float
+
+`error` and `reference` are per-cycle arrays (or any sequence of floats) in metres, e.g.
+`cycles["xd"] − cycles["y"]` and `cycles["xd"]` of a recorded cycles.npy. The array functions
+run the very same `update` over them, so a recorded run trips at exactly the index the live
+interlock tripped at.
+
+`update` runs on the 1 ms path: plain floats, no allocation, O(1).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
+
+# Accepted range of each parameter (inclusive); config.py reads [limits] oscillation with these.
+RANGES: dict[str, tuple[float, float]] = {
+    "threshold_m": (1e-5, 0.05),
+    "highpass_hz": (0.5, 50.0),
+    "window_s": (0.005, 0.5),
+    "allowance": (0.0, 10.0),
+    "hold_s": (0.0, 0.2),
+}
+
+
+@dataclass(frozen=True)
+class OscillationParams:
+    """The detector's parameters, in SI units; each must be finite and inside RANGES."""
+
+    threshold_m: float = 2.0e-3
+    highpass_hz: float = 4.0
+    window_s: float = 0.05
+    allowance: float = 2.0
+    hold_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            low, high = RANGES[f.name]
+            if not (isinstance(value, (int, float)) and math.isfinite(value)
+                    and low <= value <= high):
+                raise ValueError(f"oscillation {f.name}: must be a finite number in "
+                                 f"[{low:g}, {high:g}], got {value!r}")
+
+
+class OscillationDetector:
+    """The per-cycle detector; see the module docstring for what it computes and why."""
+
+    def __init__(self, params: OscillationParams, period: float) -> None:
+        if not (math.isfinite(period) and period > 0.0 and params.highpass_hz * period < 0.25):
+            raise ValueError(f"oscillation: high-pass {params.highpass_hz:g} Hz needs a period "
+                             f"below {0.25 / params.highpass_hz:g} s, got {period!r}")
+        self.params = params
+        self.period = period
+        # 4th-order Butterworth high-pass as two biquads (Q = 0.541, 1.307), bilinear transform
+        # with the cut-off prewarped: b = n·(1, −2, 1), a = (1, a1, a2) per section.
+        k = math.tan(math.pi * params.highpass_hz * period)
+        (self._b, self._a1, self._a2), (self._c, self._d1, self._d2) = (
+            _section(k, 1.0 / (2.0 * math.cos(math.pi * j / 8.0))) for j in (1, 3))
+        self._alpha = min(1.0, period / params.window_s)
+        self._allow2 = params.allowance * params.allowance
+        self._threshold2 = params.threshold_m * params.threshold_m
+        self._hold = math.floor(params.hold_s / period + 1e-9)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the state before the first update (filters primed by the next sample)."""
+        self._primed = False
+        self._e1 = self._e2 = self._e3 = self._e4 = 0.0
+        self._x1 = self._x2 = self._x3 = self._x4 = 0.0
+        self._py = self._px = 0.0
+        self._excess = 0.0
+        self._peak = 0.0
+        self._run = 0
+        self._n = 0
+        self.tripped = False
+        self.trip_cycle = -1
+
+    def update(self, error: float, reference: float) -> bool:
+        """One cycle's tracking error and reference [m]; True once the detector has tripped."""
+        b = self._b
+        if not self._primed:  # a constant input's steady state: no start-up transient
+            self._primed = True
+            self._e1, self._e2 = -b * error, b * error
+            self._x1, self._x2 = -b * reference, b * reference
+        a1 = self._a1
+        a2 = self._a2
+        c = self._c
+        d1 = self._d1
+        d2 = self._d2
+        # Transposed direct form II, two states per section and signal: e, then xd.
+        v = b * error + self._e1
+        self._e1 = self._e2 - 2.0 * b * error - a1 * v
+        self._e2 = b * error - a2 * v
+        eh = c * v + self._e3
+        self._e3 = self._e4 - 2.0 * c * v - d1 * eh
+        self._e4 = c * v - d2 * eh
+        v = b * reference + self._x1
+        self._x1 = self._x2 - 2.0 * b * reference - a1 * v
+        self._x2 = b * reference - a2 * v
+        xh = c * v + self._x3
+        self._x3 = self._x4 - 2.0 * c * v - d1 * xh
+        self._x4 = c * v - d2 * xh
+        yh = xh - eh  # the piston's own motion in the band (the filter is linear)
+        alpha = self._alpha
+        py = self._py = self._py + alpha * (yh * yh - self._py)
+        px = self._px = self._px + alpha * (xh * xh - self._px)
+        excess = self._excess = py - self._allow2 * px
+        if excess > self._peak:
+            self._peak = excess
+        n = self._n
+        self._n = n + 1
+        if excess > self._threshold2:
+            self._run += 1
+            if self._run > self._hold and not self.tripped:
+                self.tripped = True
+                self.trip_cycle = n
+        else:
+            self._run = 0
+        return self.tripped
+
+    def statistic(self) -> float:
+        """The error's oscillation beyond the allowance now [m rms]."""
+        return math.sqrt(self._excess) if self._excess > 0.0 else 0.0
+
+    def peak(self) -> float:
+        """The largest statistic since the start [m rms]."""
+        return math.sqrt(self._peak)
+
+
+def _section(k: float, q: float) -> tuple[float, float, float]:
+    """(n, a1, a2) of one high-pass biquad with prewarped k = tan(π·f·T) and quality q."""
+    n = 1.0 / (1.0 + k / q + k * k)
+    return n, 2.0 * (k * k - 1.0) * n, (1.0 - k / q + k * k) * n
+
+
+def _run(error: Sequence[float], reference: Sequence[float], period: float,
+         params: OscillationParams, until_trip: bool) -> OscillationDetector:
+    if len(error) != len(reference):
+        raise ValueError(f"error and reference differ in length: {len(error)} vs "
+                         f"{len(reference)}")
+    detector = OscillationDetector(params, period)
+    update = detector.update
+    for e, x in zip(error, reference, strict=True):
+        if update(float(e), float(x)) and until_trip:
+            break
+    return detector
+
+
+def first_trip(error: Sequence[float], reference: Sequence[float], period: float = 1e-3,
+               params: OscillationParams = OscillationParams()) -> int | None:
+    """Index of the first sample at which the interlock's detector trips, or None."""
+    detector = _run(error, reference, period, params, until_trip=True)
+    return detector.trip_cycle if detector.tripped else None
+
+
+def peak_statistic(error: Sequence[float], reference: Sequence[float], period: float = 1e-3,
+                   params: OscillationParams = OscillationParams()) -> float:
+    """The largest statistic over the whole arrays [m rms]: its margin to `params.threshold_m`."""
+    return _run(error, reference, period, params, until_trip=False).peak()
