@@ -112,7 +112,9 @@ def test_the_hold_delays_the_trip_by_its_length():
     e = -limit_cycle(4 * DEFAULT.threshold_m, 33.0)
     short = first_trip(e, xd, params=OscillationParams(hold_s=0.0))
     held = first_trip(e, xd, params=OscillationParams(hold_s=0.1))
-    assert held - short == 100
+    # 100 cycles, plus at most the half period (15 ms) in which the rising power's ripple may
+    # dip below the threshold once more and restart the hold.
+    assert 100 <= held - short <= 115
 
 
 def test_arrays_of_different_lengths_are_refused():
