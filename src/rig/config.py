@@ -13,6 +13,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from rig.oscillation import RANGES as OSCILLATION_RANGES
+from rig.oscillation import OscillationParams
 from rig.tomlschema import Table, read_toml
 
 U_MAX = 24.0
@@ -60,6 +62,20 @@ class Limit:
 
 
 @dataclass(frozen=True)
+class OscillationLimit(Limit):
+    """[limits] oscillation: `value` is the detector's threshold [m rms] (rig.oscillation)."""
+
+    highpass_hz: float = OscillationParams.highpass_hz
+    window_s: float = OscillationParams.window_s
+    allowance: float = OscillationParams.allowance
+    hold_s: float = OscillationParams.hold_s
+
+    def params(self) -> OscillationParams:
+        return OscillationParams(self.value, self.highpass_hz, self.window_s, self.allowance,
+                                 self.hold_s)
+
+
+@dataclass(frozen=True)
 class LimitSettings:
     position_min_m: Limit = Limit(-0.12, "stop")
     position_max_m: Limit = Limit(0.12, "stop")
@@ -71,6 +87,8 @@ class LimitSettings:
     # A live 16-bit channel with sensor noise never repeats its code this long while enabled;
     # a piston held perfectly still on a very clean A/D might, hence "indicate" by default.
     sensor_frozen_s: Limit = Limit(0.25, "indicate")
+    # A sustained limit cycle: the piston oscillating beyond what the reference asks for.
+    oscillation: OscillationLimit = OscillationLimit(OscillationParams.threshold_m, "stop")
     u_max_v: float = U_MAX
 
 
@@ -115,6 +133,25 @@ def _limit(t: Table, key: str, default: Limit) -> Limit:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise t.error(key, f"expected a number or {{value, action}}, got {value!r}")
     return Limit(float(value), default.action)
+
+
+def _oscillation(t: Table) -> OscillationLimit:
+    """`oscillation = 0.002` (the threshold, m rms) or a table of value, action and the
+    detector's parameters; each finite and inside rig.oscillation.RANGES."""
+    key = "oscillation"
+    default = LimitSettings.oscillation
+    if not t.has(key):
+        return default
+    low, high = OSCILLATION_RANGES["threshold_m"]
+    if not isinstance(t.raw(key), dict):
+        return OscillationLimit(t.float(key, minimum=low, maximum=high), default.action)
+    sub = Table(t.raw(key), t.source, f"{t.prefix}.{key}")
+    params = {name: sub.float(name, getattr(default, name), minimum=lo, maximum=hi)
+              for name, (lo, hi) in OSCILLATION_RANGES.items() if name != "threshold_m"}
+    limit = OscillationLimit(sub.float("value", default.value, minimum=low, maximum=high),
+                             sub.str("action", default.action, ACTIONS), **params)
+    sub.done()
+    return limit
 
 
 def _relative(base: Path | None, value: str) -> Path:
@@ -183,11 +220,16 @@ def parse_rig(data: dict[str, Any], source: str, path: Path | None = None) -> Ri
                     "supply_min_pa", "sensor_frozen_s",
                 )
             },
+            oscillation=_oscillation(lt),
             u_max_v=u_max,
         )
         if limits.position_min_m.value >= limits.position_max_m.value:
             raise lt.error("position_min_m", "must be below position_max_m")
         lt.done()
+    if limits.oscillation.highpass_hz * cycle.period_s >= 0.25:  # the filter's own bound
+        raise top.error("limits.oscillation.highpass_hz",
+                        f"must be below {0.25 / cycle.period_s:g} Hz for a {cycle.period_s:g} s "
+                        f"cycle, got {limits.oscillation.highpass_hz!r}")
     conditioner = ConditionerSettings()
     if (cd := top.table("conditioner")) is not None:
         fw = cd.str("firmware_min", "1.0")

@@ -161,7 +161,7 @@ class Cycle:
                 self.saturated_cycles += 1
                 flags |= SATURATED
             reason = ilk.check(
-                k, t, y, pa, pb, xd - y, got, sat, drv.supply_pressure,
+                k, t, y, pa, pb, xd - y, xd, got, sat, drv.supply_pressure,
                 (k - self.heartbeat_cycle) * period, drv.fault, drv.estop, fault_name,
                 drv.foreign_host_frames,
             )

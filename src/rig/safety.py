@@ -13,6 +13,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from rig.config import LimitSettings
+from rig.oscillation import OscillationDetector
+
+OSCILLATION = "oscillation (m rms)"
 
 
 @dataclass
@@ -60,6 +63,10 @@ class Interlocks:
         # Consecutive cycles each channel (position, pA, pB) repeated its previous value.
         self._run_y = self._run_a = self._run_b = 0
         self._last_y = self._last_a = self._last_b = math.nan
+        # The limit-cycle detector (rig.oscillation), fed every cycle with valid feedback; one
+        # per run, never reset, so its update can be held here.
+        self.oscillation = OscillationDetector(limits.oscillation.params(), period)
+        self._oscillating = self.oscillation.update
 
     def _trip(self, name: str, cycle: int, t: float, value: float, limit: float,
               action: str, detail: str = "") -> str | None:
@@ -69,13 +76,15 @@ class Interlocks:
         return self.trips[-1].describe() if action == "stop" else None
 
     def check(self, cycle: int, t: float, position: float, pressure_a: float,
-              pressure_b: float, error: float, feedback_ok: bool, saturated: bool,
-              supply: float, heartbeat_age: float, cond_fault: bool, estop: bool,
-              fault_name: Callable[[], str] = str, foreign_frames: int = 0) -> str | None:
+              pressure_b: float, error: float, reference: float, feedback_ok: bool,
+              saturated: bool, supply: float, heartbeat_age: float, cond_fault: bool,
+              estop: bool, fault_name: Callable[[], str] = str,
+              foreign_frames: int = 0) -> str | None:
         """All interlocks for one cycle; each indicates once per run, stops at once.
 
         `fault_name` names the conditioner's latched fault; it is called only on a trip.
         `foreign_frames` counts SYNC/COMMAND/CONFIG_REQ frames sent by another node.
+        `reference` is the cycle's xd (error = xd − position), for the oscillation detector.
         """
         if foreign_frames or estop or cond_fault or heartbeat_age > self.heartbeat_timeout_s:
             return self._conditioner_trips(cycle, t, heartbeat_age, cond_fault, estop,
@@ -126,6 +135,10 @@ class Interlocks:
                                 self._supply_min, lim.supply_min_pa.action)
             if reason:
                 return reason
+        if self._oscillating(error, reference) and OSCILLATION not in self.tripped:
+            osc = self.oscillation
+            return self._trip(OSCILLATION, cycle, t, osc.statistic(), osc.params.threshold_m,
+                              lim.oscillation.action)
         return None
 
     def _conditioner_trips(self, cycle: int, t: float, heartbeat_age: float, cond_fault: bool,

@@ -1,0 +1,178 @@
+"""The oscillation interlock through the whole stack: it stops the mass x2 limit cycle, stays
+silent on the comparative study's clean runs, and its [limits] key is read strictly.
+
+The faulty plant is the shipped bench plant with twice the moving mass: ABSMC with the shipped
+bench gains runs a ±24 V limit cycle on it (the valve saturates from ~0.75 s of the paper's
+sine on), which no other interlock sees.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tomllib
+
+from rig.cli import main
+from rig.compare.study import build_tasks
+from rig.config import LimitSettings, parse_experiment, parse_rig
+from rig.errors import ConfigError
+from rig.oscillation import RANGES, first_trip, peak_statistic
+from rig.run import Run, RunRequest
+from rig.safety import OSCILLATION
+
+T = 1e-3
+THRESHOLD = LimitSettings().oscillation.value
+BOUND = round(0.25 / T)  # cycles from the onset
+
+
+def mass2_plant(tmp_path: Path) -> Path:
+    """The shipped bench plant with twice its moving mass, as a plant TOML."""
+    text = (resources.files("rig") / "data" / "plants" / "bench.toml").read_text()
+    mass = tomllib.loads(text)["m"]
+    lines = [f"m = {2 * mass}" if line.startswith("m =") else line
+             for line in text.splitlines()]
+    assert f"m = {2 * mass}" in lines
+    path = tmp_path / "mass2.toml"
+    path.write_text("\n".join(lines).replace('name = "bench"', 'name = "bench-mass2"') + "\n")
+    return path
+
+
+def mass2_rig(tmp_path: Path, channel: str, oscillation: str = "") -> Path:
+    plant = mass2_plant(tmp_path)
+    path = tmp_path / "rig.toml"
+    path.write_text(
+        f'name = "mass2"\n[bus]\ninterface = "virtual"\nchannel = "{channel}"\n'
+        f'[emulator]\nplant = "{plant}"\nmode = "lockstep"\nseed = 1\n'
+        + (f"[limits]\noscillation = {oscillation}\n" if oscillation else ""))
+    return path
+
+
+def cli(capsys, *argv: str) -> tuple[int, str]:
+    code = main(list(argv))
+    return code, capsys.readouterr().err
+
+
+def test_the_mass_x2_limit_cycle_is_stopped_within_the_bound(tmp_path, capsys, channel):
+    out = tmp_path / "run"
+    code, _ = cli(capsys, "run", "--lockstep", "--no-dashboard", "--rig",
+                  str(mass2_rig(tmp_path, channel)), "--duration", "2", "--out", str(out))
+    summary = json.loads((out / "summary.json").read_text())
+    assert code != 0
+    assert summary["exit"].startswith(f"stopped: {OSCILLATION}")
+    (trip,) = summary["safety"]["trips"]
+    assert trip["name"] == OSCILLATION and trip["action"] == "stop"
+    assert trip["value"] > trip["limit"] == THRESHOLD
+    # Onset: the first cycle the valve hits its rail. The trip is within the bound of it.
+    rec = np.load(out / "cycles.npy")
+    i_trip = round(trip["time_s"] / T)
+    i_sat = int(np.argmax(rec["sat"] == 1))
+    assert rec["sat"][i_sat] == 1
+    assert i_sat - BOUND <= i_trip <= i_sat + BOUND
+    assert len(rec) == i_trip + 1 and rec["u"][-1] == 0.0  # the tripping cycle sent 0 V
+    # The recorded arrays give the very same trip through the array function.
+    assert first_trip(rec["xd"] - rec["y"], rec["xd"]) == i_trip
+
+
+def test_indicate_reports_the_limit_cycle_and_lets_the_run_go_on(tmp_path, capsys, channel):
+    out = tmp_path / "run"
+    rig = mass2_rig(tmp_path, channel, '{ value = 0.0035, action = "indicate" }')
+    code, _ = cli(capsys, "run", "--lockstep", "--no-dashboard", "--rig", str(rig),
+                  "--duration", "1.5", "--out", str(out))
+    summary = json.loads((out / "summary.json").read_text())
+    assert code == 0 and summary["exit"] == "completed"
+    assert summary["cycles"] == 1500
+    (trip,) = [t for t in summary["safety"]["trips"] if t["name"] == OSCILLATION]
+    assert trip["action"] == "indicate" and 0.5 < trip["time_s"] < 1.5
+
+
+def clean_tasks():
+    return [t for t in build_tasks(quick=True) if t.group == "table"]
+
+
+@pytest.mark.parametrize("task", clean_tasks(), ids=lambda t: f"{t.reference}-{t.controller}")
+def test_the_studys_clean_runs_are_silent_with_margin(tmp_path, task):
+    # Every reference x controller of `rig compare --quick` on the bench plant with the shipped
+    # bench gains, through the whole stack: no oscillation trip, and the detector's peak at
+    # less than half its threshold (on the bench plant the full study peaks at 0.32 mm against
+    # 3.5 mm).
+    source = f"test: {task.name}"
+    run = Run(RunRequest(rig=parse_rig(task.rig_table(), source),
+                         experiment=parse_experiment(task.experiment_table(), source),
+                         lockstep=True, record=False, quiet=True, out_dir=tmp_path / "run"))
+    summary = run.execute()
+    assert not [t for t in summary["safety"]["trips"] if t["name"] == OSCILLATION]
+    n = run.trace.n
+    assert n == round(task.duration_s / T)
+    xd = np.frombuffer(run.trace.xd)[:n]
+    y = np.frombuffer(run.trace.y)[:n]
+    assert peak_statistic(xd - y, xd) < 0.5 * THRESHOLD
+
+
+def test_every_shipped_profile_has_the_interlock_on():
+    root = Path(__file__).resolve().parents[1]
+    for path in (root / "src/rig/data/rigs/sim.toml", root / "hil/rigs/bench.toml",
+                 root / "hil/rigs/vcan.toml"):
+        with path.open("rb") as f:
+            limit = parse_rig(tomllib.load(f), str(path), path).limits.oscillation
+        assert limit.action == "stop" and limit.value == THRESHOLD, path
+    assert LimitSettings().oscillation.action == "stop"
+
+
+def rig_with(oscillation) -> dict:
+    return {"name": "x", "limits": {"oscillation": oscillation}}
+
+
+def test_both_forms_are_read():
+    assert parse_rig(rig_with(0.003), "<t>").limits.oscillation.value == 0.003
+    limit = parse_rig(rig_with({"value": 0.004, "action": "indicate", "highpass_hz": 6.0,
+                                "window_s": 0.1, "allowance": 3.0, "hold_s": 0.0}),
+                      "<t>").limits.oscillation
+    params = limit.params()
+    assert (limit.action, params.threshold_m, params.highpass_hz, params.window_s,
+            params.allowance, params.hold_s) == ("indicate", 0.004, 6.0, 0.1, 3.0, 0.0)
+
+
+BAD = [math.nan, math.inf, -math.inf, -1.0, 1e9, "2 mm", True]
+
+
+@pytest.mark.parametrize("bad", BAD)
+def test_a_bad_threshold_is_refused_in_either_form(bad):
+    for form in (bad, {"value": bad}):
+        with pytest.raises(ConfigError, match=r"limits\.oscillation"):
+            parse_rig(rig_with(form), "<t>")
+
+
+@pytest.mark.parametrize("key", sorted(set(RANGES) - {"threshold_m"}))
+@pytest.mark.parametrize("bad", BAD)
+def test_a_bad_parameter_is_refused(key, bad):
+    with pytest.raises(ConfigError, match=rf"limits\.oscillation\.{key}"):
+        parse_rig(rig_with({"value": 0.002, key: bad}), "<t>")
+
+
+@pytest.mark.parametrize(("table", "needle"), [
+    ({"value": 0.002, "action": "ignore"}, "action"),
+    ({"value": 0.002, "cutoff_hz": 5.0}, "cutoff_hz"),
+])
+def test_an_unknown_action_or_key_is_refused(table, needle):
+    with pytest.raises(ConfigError, match=needle):
+        parse_rig(rig_with(table), "<t>")
+
+
+def test_a_high_pass_the_cycle_cannot_carry_is_refused():
+    doc = {"name": "x", "cycle": {"period_s": 0.1, "feedback_deadline_s": 0.04,
+                                  "command_deadline_s": 0.06}}
+    with pytest.raises(ConfigError, match=r"limits\.oscillation\.highpass_hz"):
+        parse_rig(doc, "<t>")
+
+
+def test_a_bad_oscillation_limit_is_one_line_exit_2(tmp_path, capsys, channel):
+    rig = mass2_rig(tmp_path, channel, "nan")
+    code, err = cli(capsys, "run", "--lockstep", "--no-dashboard", "--rig", str(rig))
+    assert code == 2
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert str(rig) in err and "limits.oscillation" in err and "finite" in err
