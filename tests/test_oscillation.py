@@ -117,6 +117,14 @@ def test_the_hold_delays_the_trip_by_its_length():
     assert 100 <= held - short <= 115
 
 
+def test_a_non_finite_sample_fails_safe():
+    # A NaN would poison the filters for good and silence every comparison: it trips instead,
+    # after the hold, like a limit cycle.
+    e = np.zeros(N)
+    e[ONSET] = math.nan
+    assert first_trip(e, np.zeros(N)) == ONSET + round(DEFAULT.hold_s / T)
+
+
 def test_arrays_of_different_lengths_are_refused():
     with pytest.raises(ValueError, match="differ in length"):
         first_trip(np.zeros(10), np.zeros(11))

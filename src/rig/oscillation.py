@@ -50,7 +50,9 @@ API (stable; `rig tune`'s margins use `first_trip` to see the limit cycle as thi
 run the very same `update` over them, so a recorded run trips at exactly the index the live
 interlock tripped at.
 
-`update` runs on the 1 ms path: plain floats, no allocation, O(1).
+`update` runs on the 1 ms path: plain floats, no allocation, O(1). A non-finite input poisons
+the filters for good; it is counted as above the threshold, so the detector fails safe (trips
+after the hold) instead of going silent.
 """
 
 from __future__ import annotations
@@ -126,7 +128,8 @@ class OscillationDetector:
 
     def statistic(self) -> float:
         """The piston's oscillation beyond the allowance now [m rms]."""
-        return math.sqrt(max(self._read()[0], 0.0))
+        excess = self._read()[0]
+        return math.sqrt(excess) if excess > 0.0 else (excess if excess != excess else 0.0)
 
     def peak(self) -> float:
         """The largest statistic since the start [m rms]."""
@@ -172,7 +175,7 @@ def _detector(b: float, a1: float, a2: float, c: float, d1: float, d2: float, al
         excess = py - allow2 * px
         if excess > peak:
             peak = excess
-        if excess > threshold2:
+        if not excess <= threshold2:  # a NaN sample poisons the filters: counted as a trip
             run += 1
             if run > hold and not tripped:
                 tripped = True
