@@ -114,7 +114,12 @@ class World:
         """Put `value` where `section.key` lives; returns the file that must be named."""
         head, _, rest = section.partition(".")
         if head == "rig":
-            (self.rig if not rest else self.rig.setdefault(rest, {}))[key] = value
+            table = self.rig
+            for part in rest.split(".") if rest else ():
+                if not isinstance(table.get(part), dict):
+                    table[part] = {}
+                table = table[part]
+            table[key] = value
             return self.tmp / "rig.toml"
         if head == "experiment":
             (self.experiment if not rest else self.experiment.setdefault(rest, {}))[key] = value

@@ -15,6 +15,8 @@ from pathlib import Path
 from typing import Any
 
 from rig.checks import check_bus_options, check_rig
+from rig.oscillation import RANGES as OSCILLATION_RANGES
+from rig.oscillation import OscillationParams
 from rig.schema import (
     NAME_MAX,
     count,
@@ -76,6 +78,20 @@ class Limit:
 
 
 @dataclass(frozen=True)
+class OscillationLimit(Limit):
+    """[limits] oscillation: `value` is the detector's threshold [m rms] (rig.oscillation)."""
+
+    highpass_hz: float = OscillationParams.highpass_hz
+    window_s: float = OscillationParams.window_s
+    allowance: float = OscillationParams.allowance
+    hold_s: float = OscillationParams.hold_s
+
+    def params(self) -> OscillationParams:
+        return OscillationParams(self.value, self.highpass_hz, self.window_s, self.allowance,
+                                 self.hold_s)
+
+
+@dataclass(frozen=True)
 class LimitSettings:
     position_min_m: Limit = Limit(-0.12, "stop")
     position_max_m: Limit = Limit(0.12, "stop")
@@ -87,6 +103,8 @@ class LimitSettings:
     # A live 16-bit channel with sensor noise never repeats its code this long while enabled;
     # a piston held perfectly still on a very clean A/D might, hence "indicate" by default.
     sensor_frozen_s: Limit = Limit(0.25, "indicate")
+    # A sustained limit cycle: the piston oscillating beyond what the reference asks for.
+    oscillation: OscillationLimit = OscillationLimit(OscillationParams.threshold_m, "stop")
     u_max_v: float = U_MAX
 
 
@@ -163,6 +181,20 @@ _LIMITS = register("rig.limits", section(
     limit("sensor_frozen_s", "s", 0.0, 60.0, "a channel repeating its exact code", above=True),
     positive("u_max_v", "V", U_MAX, "valve voltage limit", default=U_MAX),
 ))
+_OSC_DOC = {
+    "highpass_hz": ("Hz", "the detector's high-pass: the band above the reference's"),
+    "window_s": ("s", "time constant of the power estimates"),
+    "allowance": ("", "how much of the reference's own high-band motion is allowed"),
+    "hold_s": ("s", "how long the statistic must stay above the threshold"),
+}
+_OSCILLATION = register("rig.limits.oscillation", section(
+    number("value", "m", *OSCILLATION_RANGES["threshold_m"],
+           "threshold: the piston's motion beyond the reference's, rms",
+           default=OscillationParams.threshold_m),
+    text("action", "what a trip does", default="stop", choices=ACTIONS),
+    *(number(key, unit, *OSCILLATION_RANGES[key], doc, default=getattr(OscillationParams, key))
+      for key, (unit, doc) in _OSC_DOC.items()),
+))
 _CONDITIONER = register("rig.conditioner", section(
     integer("protocol_version", 0, 255, "must equal the host DBC's ProtocolVersion",
             default=None),
@@ -193,6 +225,23 @@ def _limit(t: Table, key: str, default: Limit) -> Limit:
         return default
     value, action = t.field(_LIMITS[key])
     return Limit(float(value), action or default.action)
+
+
+def _oscillation(t: Table) -> OscillationLimit:
+    """`oscillation = 0.0035` (the threshold, m rms) or a table of value, action and the
+    detector's parameters, each read through its schema field."""
+    key = "oscillation"
+    default = LimitSettings.oscillation
+    if not t.has(key):
+        t.raw(key)
+        return default
+    raw = t.raw(key)
+    if not isinstance(raw, dict):
+        return OscillationLimit(_OSCILLATION["value"].check(raw, t.where(key)), default.action)
+    sub = Table(raw, t.source, f"{t.prefix}.{key}")
+    values = sub.fields(_OSCILLATION)
+    sub.done()
+    return OscillationLimit(**values)
 
 
 def _relative(base: Path | None, value: str) -> Path:
@@ -237,6 +286,7 @@ def _limits(top: Table, period: float) -> LimitSettings:
     defaults = LimitSettings()
     limits = LimitSettings(
         **{key: _limit(lt, key, getattr(defaults, key)) for key in _LIMIT_KEYS},
+        oscillation=_oscillation(lt),
         u_max_v=lt.field(_LIMITS["u_max_v"]),
     )
     if limits.position_min_m.value >= limits.position_max_m.value:
@@ -283,6 +333,10 @@ def parse_rig(data: dict[str, Any], source: str, path: Path | None = None) -> Ri
         realtime = RealtimeSettings(**r.fields(_REALTIME))
         r.done()
     limits = _limits(top, cycle.period_s)
+    if limits.oscillation.highpass_hz * cycle.period_s >= 0.25:  # the filter's own bound
+        raise top.error("limits.oscillation.highpass_hz",
+                        f"must be below {0.25 / cycle.period_s:g} Hz for a {cycle.period_s:g} s "
+                        f"cycle, got {limits.oscillation.highpass_hz!r}")
     conditioner = _conditioner(top)
     model_plant = "paper"
     if (m := top.table("model")) is not None:
