@@ -116,6 +116,20 @@ class Plant:
         if self._delay is not None:
             self._delay.reset(0.0)
 
+    def set_state(self, y: float, v: float, PL: float, u: float = 0.0) -> None:
+        """Start from a measured state instead of rest: y [m], v [m/s], PL [Pa], with the
+        input u [V] held for ever before (spool settled at ksv·u, delay line full of u), plant
+        time 0. Used to simulate the model along a recording from any instant (rig.identify).
+        """
+        p = self.params
+        self.reset(min(p.y_max, max(p.y_min, float(y))))
+        self.v = float(v)
+        self.PL = float(PL)
+        u = max(-p.u_max, min(p.u_max, float(u)))
+        self.xv = p.ksv * u
+        if self._delay is not None:
+            self._delay.reset(u)
+
     @property
     def pA(self) -> float:
         """Chamber A pressure [Pa] (symmetric valve, return at 0 Pa)."""

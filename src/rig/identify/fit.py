@@ -1,0 +1,237 @@
+"""Output-error least squares of the plant parameters on a recording.
+
+The model (rig.identify.simulate: the project's Plant, driven by the recorded commands as the
+conditioner drives it) is simulated over the fit window and its position and both chamber
+pressures are compared with the measured ones, each channel divided by its measured standard
+deviation so that metres and pascals weigh alike. The window is cut into segments, each started
+from the measured state (position, its smoothed derivative, the measured load pressure): an
+integrating plant simulated open loop for seconds drifts away with the smallest flow-gain
+error, which would make the cost a narrow valley; short segments keep it well conditioned and
+still span many periods of every mode. scipy.optimize.least_squares (trust region reflective,
+bounds keep every value physical) minimises it with a forward-difference Jacobian.
+
+Uncertainty: cov = s²·(JᵀJ)⁻¹ with s² the residual variance (through the SVD of J, so a
+near-singular direction gives a huge, not a failed, standard error). A parameter whose
+relative standard error exceeds REL_SE_MAX, or that ends on a bound, is reported as not
+identifiable from this data. The residuals are coloured (model error, friction switches), so
+these standard errors are lower bounds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rig.identify.simulate import FIT_PLANT_DT, chamber_pressures, simulate
+from rig.plant import PlantParams
+
+REL_SE_MAX = 0.10  # relative standard error above which a parameter is not identified
+DIFF_STEP = 1e-3  # relative step of the finite-difference Jacobian (friction is not smooth)
+MAX_NFEV = 60  # residual evaluations of least_squares (Jacobian columns not counted)
+CHANNELS = ("position", "pA", "pB")
+
+
+@dataclass(frozen=True)
+class Param:
+    """One fitted parameter: PlantParams field, meaning, unit, first guess when the prior has
+    none (0), bounds, and the floor under |value| for its relative standard error."""
+
+    name: str
+    label: str
+    unit: str
+    default: float
+    lower: float
+    upper: float
+    floor: float
+
+
+PARAMS = (
+    Param("beta_e", "bulk modulus", "Pa", 7e8, 1e7, 1e10, 1e7),
+    Param("B", "viscous damping", "N·s/m", 1e3, 0.0, 1e6, 50.0),
+    Param("Ct", "leakage", "m³/(s·Pa)", 1e-12, 0.0, 1e-9, 1e-13),
+    Param("K", "spring rate", "N/m", 1e3, 0.0, 1e7, 100.0),
+    Param("coulomb", "Coulomb friction", "N", 50.0, 0.0, 1e5, 10.0),
+    Param("w", "valve flow gain (area gradient)", "m", 0.05, 1e-5, 10.0, 1e-4),
+    Param("valve_bw_hz", "valve bandwidth", "Hz", 200.0, 5.0, 2000.0, 5.0),
+    Param("valve_zeta", "valve damping", "-", 0.7, 0.1, 3.0, 0.05),
+    Param("delay_s", "transport delay", "s", 2e-4, 0.0, 5e-3, 5e-5),
+    Param("m", "moving mass", "kg", 100.0, 0.1, 1e6, 1.0),
+)
+BY_NAME = {p.name: p for p in PARAMS}
+
+
+@dataclass
+class Recording:
+    """The samples the fit uses, SI: u[k] commanded after sample k, y/pa/pb measured."""
+
+    u: np.ndarray
+    y: np.ndarray
+    pa: np.ndarray
+    pb: np.ndarray
+    v: np.ndarray  # velocity smoothed from y, for segment starts
+    period: float
+    actuation_s: float  # sample-to-D/A time of each command
+
+    @property
+    def pl(self) -> np.ndarray:
+        return self.pa - self.pb
+
+
+@dataclass
+class Estimate:
+    name: str
+    value: float
+    se: float
+    start: float
+    identified: bool
+    reason: str = ""
+
+    @property
+    def rel_se(self) -> float:
+        return self.se / max(abs(self.value), BY_NAME[self.name].floor)
+
+
+@dataclass
+class FitResult:
+    plant: PlantParams
+    estimates: list[Estimate]
+    nrmse_fit: dict[str, float]
+    nrmse_validation: dict[str, float]
+    iterations: int
+    evaluations: int
+    status: str
+    condition: float
+    weakest: str
+    extra: dict = field(default_factory=dict)
+
+
+def segments(start: int, stop: int, length: int) -> list[tuple[int, int]]:
+    """[i0, i1) pieces of the sample range, each at least half a segment long."""
+    cuts = [*range(start, stop, length), stop]
+    if len(cuts) > 2 and cuts[-1] - cuts[-2] < length // 2:
+        del cuts[-2]
+    return list(itertools.pairwise(cuts))
+
+
+def simulate_segment(params: PlantParams, rec: Recording, i0: int, i1: int,
+                     dt: float = FIT_PLANT_DT,
+                     burn: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Model y, pA, pB at samples i0+1 .. i1, simulated from the measured state at sample
+    i0 − burn (the burn-in lets the error of that state decay: its smoothed velocity misses
+    the perturbation's fast content and the spool's state is not measured)."""
+    start = max(0, i0 - burn)
+    u_before = float(rec.u[start - 1]) if start > 0 else 0.0
+    y, pl = simulate(params, rec.u[start:i1].tolist(), float(rec.y[start]),
+                     float(rec.v[start]), float(rec.pl[start]), u_before, rec.period,
+                     rec.actuation_s, dt)
+    skip = i0 - start
+    pa, pb = chamber_pressures(params, pl[skip:])
+    return y[skip:], pa, pb
+
+
+class Problem:
+    """The residual vector of a parameter vector θ (values divided by their first guess)."""
+
+    def __init__(self, rec: Recording, base: PlantParams, names: list[str],
+                 pieces: list[tuple[int, int]], burn: int, dt: float = FIT_PLANT_DT) -> None:
+        self.rec = rec
+        self.burn = burn
+        self.base = base
+        self.names = names
+        self.pieces = pieces
+        self.dt = dt
+        self.scale = np.array([_start(base, n) for n in names])
+        idx = np.concatenate([np.arange(i0 + 1, i1 + 1) for i0, i1 in pieces])
+        self.measured = [rec.y[idx], rec.pa[idx], rec.pb[idx]]
+        self.sigma = [max(float(np.std(m)), 1e-12) for m in self.measured]
+
+    def params(self, theta: np.ndarray) -> PlantParams:
+        values = {n: float(s * t) for n, s, t in zip(self.names, self.scale, theta, strict=True)}
+        return dataclasses.replace(self.base, **values)
+
+    def simulated(self, theta: np.ndarray) -> list[np.ndarray]:
+        params = self.params(theta)
+        parts = [simulate_segment(params, self.rec, i0, i1, self.dt, self.burn)
+                 for i0, i1 in self.pieces]
+        return [np.concatenate([p[c] for p in parts]) for c in range(3)]
+
+    def residual(self, theta: np.ndarray) -> np.ndarray:
+        sim = self.simulated(theta)
+        return np.concatenate([(s - m) / sg for s, m, sg in
+                               zip(sim, self.measured, self.sigma, strict=True)])
+
+
+def _start(base: PlantParams, name: str) -> float:
+    value = float(getattr(base, name))
+    return value if value > 0.0 else BY_NAME[name].default
+
+
+def nrmse(sim: list[np.ndarray], measured: list[np.ndarray]) -> dict[str, float]:
+    """Per channel: rms(simulated − measured) / std(measured) (0 = perfect, 1 = the mean)."""
+    return {c: float(np.sqrt(np.mean((s - m) ** 2)) / max(float(np.std(m)), 1e-12))
+            for c, s, m in zip(CHANNELS, sim, measured, strict=True)}
+
+
+def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[int, int],
+        validate_range: tuple[int, int], segment_n: int, burn: int,
+        dt: float = FIT_PLANT_DT) -> FitResult:
+    """Fit `names` of `base` on the samples of fit_range; validate on validate_range. Each
+    simulated piece starts `burn` samples before the samples it is scored on."""
+    from scipy.optimize import least_squares
+
+    problem = Problem(rec, base, names, segments(*fit_range, segment_n), burn, dt)
+    lower = np.array([BY_NAME[n].lower for n in names]) / problem.scale
+    upper = np.array([BY_NAME[n].upper for n in names]) / problem.scale
+    theta0 = np.clip(np.ones(len(names)), lower + 1e-9, upper - 1e-9)
+    res = least_squares(problem.residual, theta0, bounds=(lower, upper), method="trf",
+                        diff_step=DIFF_STEP, x_scale="jac", max_nfev=MAX_NFEV)
+    plant = problem.params(res.x)
+    se, condition, weakest = _uncertainty(res.jac, res.fun, names)
+    estimates = []
+    for i, name in enumerate(names):
+        value = float(getattr(plant, name))
+        est = Estimate(name, value, float(se[i] * problem.scale[i]), float(problem.scale[i]),
+                       True)
+        if res.active_mask[i] != 0:
+            est.identified, est.reason = False, "ended on its bound"
+        elif not est.rel_se <= REL_SE_MAX:
+            est.identified = False
+            est.reason = f"relative standard error {_pct(est.rel_se)} > {REL_SE_MAX:.0%}"
+        estimates.append(est)
+    fit_sim = problem.simulated(res.x)
+    v_sim = simulate_segment(plant, rec, *validate_range, dt, burn)
+    i0, i1 = validate_range
+    v_meas = [rec.y[i0 + 1:i1 + 1], rec.pa[i0 + 1:i1 + 1], rec.pb[i0 + 1:i1 + 1]]
+    return FitResult(
+        plant=plant, estimates=estimates, nrmse_fit=nrmse(fit_sim, problem.measured),
+        nrmse_validation=nrmse(list(v_sim), v_meas), iterations=int(res.njev or 0),
+        evaluations=int(res.nfev), status=str(res.message), condition=condition,
+        weakest=weakest)
+
+
+def _uncertainty(jac: np.ndarray, fun: np.ndarray,
+                 names: list[str]) -> tuple[np.ndarray, float, str]:
+    """Standard errors of θ from s²·(JᵀJ)⁻¹, J's condition number (columns scaled to unit
+    norm) and the weakest direction written as a combination of the parameters."""
+    dof = max(1, len(fun) - len(names))
+    s2 = float(fun @ fun) / dof
+    _, sv, vt = np.linalg.svd(jac, full_matrices=False)
+    inv = np.where(sv > sv[0] * 1e-12, 1.0 / np.maximum(sv, 1e-300) ** 2, 1e24)
+    cov = (vt.T * inv) @ vt * s2
+    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    norms = np.linalg.norm(jac, axis=0)
+    scaled = jac / np.where(norms > 0, norms, 1.0)
+    _, sv_n, vt_n = np.linalg.svd(scaled, full_matrices=False)
+    condition = float(sv_n[0] / sv_n[-1]) if sv_n[-1] > 0 else math.inf
+    weak = vt_n[-1]
+    order = np.argsort(-np.abs(weak))[:3]
+    weakest = " ".join(f"{weak[i]:+.2f}·{names[i]}" for i in order if abs(weak[i]) > 0.1)
+    return se, condition, weakest
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.3g} %" if math.isfinite(x) else "∞"

@@ -1,0 +1,116 @@
+"""The excitation run (an ordinary `rig run` with a perturbed loop) and its recording.
+
+The run is rig.run.Run, unchanged: pre-roll, interlocks, recorder, dashboard, safe stop and
+summary are those of every run. Two things are set on it before it executes, as rig goto sets
+its reference: the controller becomes an ExcitedController around the experiment's own, and
+the position interlocks are narrowed to the operator's window (never widened).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rig.config import Experiment, Limit, RigProfile
+from rig.errors import ConfigError, RigError
+from rig.identify.excitation import ExcitedController, excitation_buffer
+from rig.identify.fit import Recording
+from rig.identify.settings import IdentifySettings
+from rig.plant import PlantConfigError, PlantParams, load_plant
+from rig.run import Run, RunRequest
+from rig.sim import EmbeddedRig
+
+SMOOTH_WINDOW = 11  # samples of the Savitzky-Golay derivative that starts each segment
+
+
+class IdentifyError(RigError):
+    """The run did not record what the fit needs (stopped early, recorder lost)."""
+
+
+def windowed(rig: RigProfile, settings: IdentifySettings) -> RigProfile:
+    """The rig with its position interlocks narrowed to the identification window."""
+    lim = rig.limits
+    lo = Limit(max(lim.position_min_m.value, settings.position_min_m), "stop")
+    hi = Limit(min(lim.position_max_m.value, settings.position_max_m), "stop")
+    if lo.value >= hi.value:
+        raise ConfigError(f"identify.position_min_m: the window [{settings.position_min_m:g}, "
+                          f"{settings.position_max_m:g}] m is outside the rig's soft limits")
+    return dataclasses.replace(rig, limits=dataclasses.replace(
+        lim, position_min_m=lo, position_max_m=hi))
+
+
+def build_run(rig: RigProfile, experiment: Experiment, settings: IdentifySettings,
+              lockstep: bool | None, out_dir: Path | None, dashboard: bool,
+              quiet: bool) -> Run:
+    """The excitation run, validated (nothing is sent until execute())."""
+    request = RunRequest(rig=windowed(rig, settings), experiment=experiment, lockstep=lockstep,
+                         out_dir=out_dir, dashboard=dashboard, quiet=quiet,
+                         extra_meta={"identify": settings.signal})
+    run = Run(request)
+    period = rig.cycle.period_s
+    buffer = excitation_buffer(settings.signal, run.n_cycles + 1, period, settings.start_s,
+                               settings.f_min_hz, settings.f_max_hz, settings.amplitude_v,
+                               settings.period_s)
+    u_max = min(float(run.model.u_max), rig.limits.u_max_v)
+    run.controller = ExcitedController(run.controller, buffer, u_max)
+    return run
+
+
+def prior_plant(rig: RigProfile, settings: IdentifySettings, override: str | None) -> PlantParams:
+    """The plant whose geometry is known and whose values start the fit."""
+    name = override or settings.prior or rig.model_plant
+    try:
+        return load_plant(name)
+    except PlantConfigError as exc:
+        raise ConfigError(f"prior: {exc}") from None
+
+
+def emulator_truth(rig: RigProfile, experiment: Experiment) -> tuple[PlantParams, float] | None:
+    """The emulated plant and its conditioner's dead time, or None on a physical bench."""
+    if not rig.emulated:
+        return None
+    embedded = EmbeddedRig.from_profile(rig, experiment, True)
+    return load_plant(embedded.config.plant), embedded.config.dead_time_s
+
+
+def read_summary(run_dir: Path) -> dict[str, Any]:
+    try:
+        return json.loads((run_dir / "summary.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{run_dir}: summary.json: cannot read: {exc}") from None
+
+
+def load_recording(run_dir: Path, summary: dict[str, Any],
+                   dead_time_s: float | None) -> Recording:
+    """The run's cycles.npy as a Recording. The sample-to-D/A time is the emulator's dead
+    time in lockstep and the median measured one (command sent − sync) in real time."""
+    from scipy.signal import savgol_filter
+
+    path = run_dir / "cycles.npy"
+    try:
+        cycles = np.load(path)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{path}: cannot read: {exc}") from None
+    missing = [f for f in ("t", "u", "y", "pA", "pB", "cmd_offset", "lateness")
+               if f not in (cycles.dtype.names or ())]
+    if missing:
+        raise ConfigError(f"{path}: {missing[0]}: missing column (not a rig recording?)")
+    period = float(summary.get("duration_s", 0.0)) / max(1, int(summary.get("cycles", 1)))
+    if not period > 0.0:
+        period = float(np.median(np.diff(cycles["t"]))) if len(cycles) > 1 else 1e-3
+    if summary.get("mode") == "lockstep" and dead_time_s is not None:
+        actuation = dead_time_s
+    else:
+        offsets = cycles["cmd_offset"] - cycles["lateness"]
+        actuation = float(np.clip(np.median(offsets[np.isfinite(offsets)]), 0.0, 0.9 * period))
+    y = np.asarray(cycles["y"], float)
+    window = min(SMOOTH_WINDOW, len(y) - (1 - len(y) % 2))
+    v = (savgol_filter(y, window, 2, deriv=1, delta=period) if window >= 5
+         else np.gradient(y, period))
+    return Recording(u=np.asarray(cycles["u"], float), y=y, pa=np.asarray(cycles["pA"], float),
+                     pb=np.asarray(cycles["pB"], float), v=v, period=period,
+                     actuation_s=actuation)
