@@ -174,6 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
     from rig.bench import register as register_bench
 
     register_bench(sub)
+    from rig.identify import register as register_identify
+    register_identify(sub)
     return parser
 
 

@@ -106,7 +106,9 @@ class FitResult:
     status: str
     condition: float
     weakest: str
-    extra: dict = field(default_factory=dict)
+    #: Per window ('fit', 'validation'): sample indices, simulated and measured channels.
+    traces: dict[str, tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]] = field(
+        default_factory=dict)
 
 
 def segments(start: int, stop: int, length: int) -> list[tuple[int, int]]:
@@ -145,7 +147,7 @@ class Problem:
         self.pieces = pieces
         self.dt = dt
         self.scale = np.array([_start(base, n) for n in names])
-        idx = np.concatenate([np.arange(i0 + 1, i1 + 1) for i0, i1 in pieces])
+        self.index = idx = np.concatenate([np.arange(i0 + 1, i1 + 1) for i0, i1 in pieces])
         self.measured = [rec.y[idx], rec.pa[idx], rec.pb[idx]]
         self.sigma = [max(float(np.std(m)), 1e-12) for m in self.measured]
 
@@ -210,7 +212,8 @@ def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[in
         plant=plant, estimates=estimates, nrmse_fit=nrmse(fit_sim, problem.measured),
         nrmse_validation=nrmse(list(v_sim), v_meas), iterations=int(res.njev or 0),
         evaluations=int(res.nfev), status=str(res.message), condition=condition,
-        weakest=weakest)
+        weakest=weakest, traces={"fit": (problem.index, fit_sim, problem.measured),
+                                 "validation": (np.arange(i0 + 1, i1 + 1), list(v_sim), v_meas)})
 
 
 def _uncertainty(jac: np.ndarray, fun: np.ndarray,

@@ -1,0 +1,130 @@
+"""`rig identify`: the excitation run, the fit of its recording, the plant file and report.
+
+Everything the operator gave is checked before the bus opens (profile, experiment, [identify]
+table, prior plant, scipy present); the run is an ordinary one (its own summary.json,
+cycles.npy, frames.log in the run folder); the fit reads the recording back from that folder,
+so `--from-run` refits a recording without running again.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rig.config import load_rig
+from rig.errors import ConfigError
+from rig.identify.fit import PARAMS, FitResult, fit
+from rig.identify.render import Context, write_json, write_markdown, write_plant, write_plots
+from rig.identify.runner import (
+    IdentifyError,
+    build_run,
+    emulator_truth,
+    load_recording,
+    prior_plant,
+    read_summary,
+)
+from rig.identify.settings import load_identify_experiment
+
+BURN_S = 0.15  # s simulated before each scored piece, from the measured state
+
+
+@dataclass
+class Options:
+    """What the command line asked for."""
+
+    experiment: str | None = None
+    rig: str | None = None
+    out: Path | None = None
+    lockstep: bool = False
+    dashboard: bool = True
+    quiet: bool = False
+    unknown_mass: bool = False
+    mass: float | None = None
+    prior: str | None = None
+    from_run: Path | None = None
+
+
+def require_scipy() -> None:
+    try:
+        import scipy.optimize
+        import scipy.signal  # noqa: F401
+    except ImportError:
+        raise ConfigError("identify: needs scipy: pip install 'rig[identify]'") from None
+
+
+def _say(opts: Options, text: str) -> None:
+    if not opts.quiet:
+        print(text, file=sys.stderr, flush=True)
+
+
+def identify(opts: Options) -> tuple[FitResult, Path]:
+    """Run (unless --from-run), fit and write; returns the fit and the output folder."""
+    require_scipy()
+    rig = load_rig(opts.rig)
+    experiment, settings = load_identify_experiment(opts.experiment, rig.cycle.period_s,
+                                                    rig.limits.u_max_v)
+    prior = prior_plant(rig, settings, opts.prior)
+    if opts.mass is not None:
+        prior = dataclasses.replace(prior, m=opts.mass)
+    truth = emulator_truth(rig, experiment)
+    if opts.from_run is not None:
+        out = opts.from_run
+        summary = read_summary(out)
+    else:
+        run = build_run(rig, experiment, settings, True if opts.lockstep else None, opts.out,
+                        opts.dashboard, opts.quiet)
+        for warning in run.warnings:
+            _say(opts, f"rig: warning: {warning}")
+        out = run.out_dir
+        summary = run.execute()
+    started = time.monotonic()
+    rec = load_recording(out, summary, truth[1] if truth else None)
+    period = rec.period
+    need = round(settings.needed_s / period)
+    if len(rec.u) < need:
+        reason = (summary.get("safety") or {}).get("stop_reason") or summary.get("exit")
+        raise IdentifyError(f"{out}: the run recorded {len(rec.u) * period:.2f} s, the fit "
+                            f"needs {settings.needed_s:g} s ({reason}); nothing fitted")
+    i0 = round(settings.excited_from_s / period)
+    i1 = i0 + round(settings.fit_s / period)
+    v1 = len(rec.u) - 1
+    v0 = max(i1, v1 - round(settings.validate_s / period))
+    ps = float(np.median(rec.pa[i0:i1] + rec.pb[i0:i1]))
+    if not ps > 0.0:
+        raise IdentifyError(f"{out}: pA + pB is {ps:g} Pa: no supply pressure in the recording")
+    base = dataclasses.replace(prior, Ps=ps, name=f"{rig.name}-identified")
+    unknown_mass = opts.unknown_mass or settings.unknown_mass
+    names = [p.name for p in PARAMS if p.name != "m" or unknown_mass]
+    _say(opts, f"rig identify: fitting {', '.join(names)} on {settings.fit_s:g} s of {out}")
+    result = fit(rec, base, names, (i0, i1), (v0, v1), round(settings.segment_s / period),
+                 round(BURN_S / period))
+    ctx = Context(rig=rig.name, experiment=experiment.name, run_dir=out,
+                  mode=str(summary.get("mode")), prior=prior.name, actuation_s=rec.actuation_s,
+                  ps_measured=ps, fit_s=(i0 * period, i1 * period),
+                  validate_s=(v0 * period, v1 * period), truth=truth[0] if truth else None,
+                  elapsed_s=time.monotonic() - started)
+    dest = opts.out if opts.from_run is not None and opts.out is not None else out
+    _write(dest, result, ctx, period, opts)
+    return result, dest
+
+
+def _write(out: Path, result: FitResult, ctx: Context, period: float, opts: Options) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    write_plant(out / "plant.toml", result, ctx)
+    write_json(out / "identify.json", result, ctx)
+    plots: list[str] = []
+    note = None
+    try:
+        plots = write_plots(out, result, period)
+    except ImportError:
+        note = "No plots: they need matplotlib (pip install 'rig[report]')."
+        _say(opts, f"rig: warning: {note}")
+    write_markdown(out / "identify.md", result, ctx, plots, note)
+    for e in result.estimates:
+        if not e.identified:
+            _say(opts, f"rig: warning: {e.name}: not identifiable from this data ({e.reason})")

@@ -1,0 +1,206 @@
+"""What `rig identify` writes: plant.toml, identify.json, identify.md and its plots.
+
+plant.toml has exactly the keys of the shipped plant files (rig.plant.loader reads it, so it
+goes wherever a plant set does: a rig's [model] plant, the emulator's plant, `rig tune
+--model`), each fitted value with its standard error as a comment. identify.json holds the
+same figures for programs (a robust tune draws plants from the standard errors).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from rig.identify.fit import BY_NAME, CHANNELS, FitResult
+from rig.plant import PlantParams
+
+GOAL = 0.10  # relative error to the emulator's truth the identification aims at
+_UNITS = {"m": "kg", "A": "m²", "B": "N·s/m", "K": "N/m", "beta_e": "Pa", "Vt": "m³",
+          "Ct": "m³/(s·Pa)", "Cd": "-", "w": "m", "ksv": "m/V", "rho": "kg/m³", "Ps": "Pa",
+          "stroke": "m", "coulomb": "N", "valve_bw_hz": "Hz", "valve_zeta": "-", "delay_s": "s",
+          "u_max": "V"}
+
+
+@dataclass
+class Context:
+    """Where the figures came from, for the report's header."""
+
+    rig: str
+    experiment: str
+    run_dir: Path
+    mode: str
+    prior: str
+    actuation_s: float
+    ps_measured: float
+    fit_s: tuple[float, float]
+    validate_s: tuple[float, float]
+    truth: PlantParams | None
+    elapsed_s: float
+
+
+def _num(x: float) -> str:
+    return f"{x:.6g}"
+
+
+def write_plant(path: Path, result: FitResult, ctx: Context) -> None:
+    """plant.toml: every PlantParams field, fitted ones commented with their SE."""
+    est = {e.name: e for e in result.estimates}
+    lines = [f"# Identified by `rig identify` on rig {ctx.rig!r}, run {ctx.run_dir}.",
+             "# Fitted values: ± one standard error (a lower bound: the residuals are coloured).",
+             f"# Fixed (known geometry, from plant {ctx.prior!r}): the uncommented ones; Ps is "
+             "the measured pA + pB."]
+    for f in fields(PlantParams):
+        value = getattr(result.plant, f.name)
+        if f.name == "name":
+            lines.append(f'name = "{value}"')
+            continue
+        text = f"{f.name} = {_num(value)}"
+        note = _UNITS[f.name]
+        if f.name in est:
+            e = est[f.name]
+            note = f"{note}, fitted ± {e.se:.3g}" + ("" if e.identified
+                                                     else f" NOT IDENTIFIED: {e.reason}")
+        elif f.name == "Ps":
+            note = f"{note}, measured"
+        lines.append(f"{text:<28s} # {note}")
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def write_json(path: Path, result: FitResult, ctx: Context) -> None:
+    truth = ctx.truth
+    doc: dict[str, Any] = {
+        "plant": {f.name: getattr(result.plant, f.name) for f in fields(PlantParams)},
+        "parameters": {e.name: {
+            "value": e.value, "se": e.se, "rel_se": _finite(e.rel_se), "start": e.start,
+            "identified": e.identified, "reason": e.reason,
+            "truth": getattr(truth, e.name) if truth else None,
+        } for e in result.estimates},
+        "nrmse_fit": result.nrmse_fit, "nrmse_validation": result.nrmse_validation,
+        "condition": _finite(result.condition), "weakest_direction": result.weakest,
+        "evaluations": result.evaluations, "status": result.status,
+        "actuation_s": ctx.actuation_s, "Ps_measured": ctx.ps_measured,
+        "fit_window_s": list(ctx.fit_s), "validation_window_s": list(ctx.validate_s),
+        "run_dir": str(ctx.run_dir), "prior": ctx.prior, "mode": ctx.mode,
+    }
+    path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def error(e_value: float, truth: float) -> float | None:
+    """Relative error to the truth (None when the truth is 0)."""
+    return (e_value - truth) / truth if truth else None
+
+
+def _table(result: FitResult, truth: PlantParams | None) -> list[str]:
+    head = "| parameter | estimate | ± SE | rel. SE | start |"
+    rule = "|---|---:|---:|---:|---:|"
+    if truth:
+        head += " emulator's truth | error |"
+        rule += "---:|---:|"
+    rows = [head + " identified |", rule + "---|"]
+    for e in result.estimates:
+        p = BY_NAME[e.name]
+        row = (f"| {p.label} `{e.name}` [{p.unit}] | {_num(e.value)} | {e.se:.2g} | "
+               f"{_pct(e.rel_se)} | {_num(e.start)} |")
+        if truth:
+            t = getattr(truth, e.name)
+            err = error(e.value, t)
+            row += f" {_num(t)} | {'–' if err is None else f'{100 * err:+.2f} %'} |"
+        rows.append(row + (" yes |" if e.identified else f" **no**: {e.reason} |"))
+    return rows
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.2g} %" if math.isfinite(x) else "∞"
+
+
+def goal_line(result: FitResult, truth: PlantParams) -> str:
+    """How many identified parameters are within GOAL of the truth."""
+    scored = [(e, error(e.value, getattr(truth, e.name))) for e in result.estimates
+              if e.identified]
+    within = [e.name for e, err in scored if err is not None and abs(err) <= GOAL]
+    missed = [f"{e.name} ({100 * err:+.1f} %)" for e, err in scored
+              if err is not None and abs(err) > GOAL]
+    line = (f"Goal (every identifiable parameter within {GOAL:.0%} of the emulator's truth): "
+            f"{len(within)} of {len(scored)} within")
+    return line + (f"; missed: {', '.join(missed)}." if missed else ": **met**.")
+
+
+def write_markdown(path: Path, result: FitResult, ctx: Context, plots: list[str],
+                   plot_note: str | None) -> None:
+    lines = [f"# rig identify: {ctx.rig}", "",
+             f"Run `{ctx.run_dir}` ({ctx.experiment}, {ctx.mode}); prior (known geometry, "
+             f"first guess) `{ctx.prior}`; supply pressure measured as median(pA + pB) = "
+             f"{ctx.ps_measured / 1e5:.2f} bar; sample-to-D/A time {ctx.actuation_s * 1e3:.3f} "
+             f"ms (not part of `delay_s`). Fitted on {ctx.fit_s[0]:.2f}–{ctx.fit_s[1]:.2f} s, "
+             f"validated on the held-out {ctx.validate_s[0]:.2f}–{ctx.validate_s[1]:.2f} s; "
+             f"{result.evaluations} model evaluations, {ctx.elapsed_s:.0f} s; {result.status}",
+             "", "## Estimates", "", *_table(result, ctx.truth), ""]
+    if ctx.truth:
+        lines += [goal_line(result, ctx.truth), ""]
+    bad = [e for e in result.estimates if not e.identified]
+    for e in bad:
+        lines.append(f"- **warning**: `{e.name}` is not identifiable from this data: "
+                     f"{e.reason}; its value in plant.toml is the fit's, not a measurement.")
+    lines += ([""] if bad else []) + [
+        f"Standard errors: s²·(JᵀJ)⁻¹ at the optimum; condition number of the column-scaled "
+        f"Jacobian {result.condition:.3g}, weakest direction {result.weakest or '–'}. The "
+        "residuals are coloured (friction switches, unmodelled dynamics on a real bench), so "
+        "they are lower bounds.", "", "## Fit quality (NRMSE = rms(simulated − measured) / "
+        "std(measured))", "", "| channel | fit window | held-out window |", "|---|---:|---:|"]
+    for c in CHANNELS:
+        lines.append(f"| {c} | {100 * result.nrmse_fit[c]:.2f} % | "
+                     f"{100 * result.nrmse_validation[c]:.2f} % |")
+    lines += ["", "## Plots", ""]
+    lines += [f"![{p}]({p})" for p in plots] or [plot_note or ""]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def write_plots(out: Path, result: FitResult, period: float) -> list[str]:
+    """validation.png (held-out window), fit.png (the first fitted second), residuals.png."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = []
+    for key, title in (("validation", "held-out window"), ("fit", "fit window (first 1 s)")):
+        idx, sim, meas = result.traces[key]
+        keep = slice(None) if key == "validation" else slice(0, round(1.0 / period))
+        t = idx[keep] * period
+        fig, axes = plt.subplots(3, 1, sharex=True, figsize=(10, 7.5))
+        for ax, c, s, m, scale, unit in zip(axes, CHANNELS, sim, meas, (1e3, 1e-5, 1e-5),
+                                            ("mm", "bar", "bar"), strict=True):
+            ax.plot(t, m[keep] * scale, lw=1.0, label="measured")
+            ax.plot(t, s[keep] * scale, lw=1.0, ls="--", label="simulated (fitted model)")
+            ax.set_ylabel(f"{c} [{unit}]")
+            ax.grid(alpha=0.3)
+        axes[0].legend(loc="upper right")
+        axes[0].set_title(f"rig identify: measured vs simulated, {title}")
+        axes[-1].set_xlabel("time since enable [s]")
+        fig.tight_layout()
+        fig.savefig(out / f"{key}.png", dpi=110)
+        plt.close(fig)
+        names.append(f"{key}.png")
+    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(10, 7.5))
+    for key in ("fit", "validation"):
+        idx, sim, meas = result.traces[key]
+        for ax, c, s, m, scale, unit in zip(axes, CHANNELS, sim, meas, (1e6, 1e-3, 1e-3),
+                                            ("µm", "kPa", "kPa"), strict=True):
+            ax.plot(idx * period, (m - s) * scale, ".", ms=1.0, label=f"{key} window")
+            ax.set_ylabel(f"{c} residual [{unit}]")
+            ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", markerscale=8)
+    axes[0].set_title("rig identify: residuals (measured − simulated)")
+    axes[-1].set_xlabel("time since enable [s]")
+    fig.tight_layout()
+    fig.savefig(out / "residuals.png", dpi=110)
+    plt.close(fig)
+    return [*names, "residuals.png"]
+
