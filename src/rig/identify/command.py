@@ -68,7 +68,7 @@ def identify(opts: Options) -> tuple[FitResult, Path]:
     rig = load_rig(opts.rig)
     experiment, settings = load_identify_experiment(opts.experiment, rig.cycle.period_s,
                                                     rig.limits.u_max_v)
-    prior = prior_plant(rig, settings, opts.prior)
+    prior = prior_plant(rig, experiment, settings, opts.prior)
     if opts.mass is not None:
         prior = dataclasses.replace(prior, m=opts.mass)
     truth = emulator_truth(rig, experiment)

@@ -60,13 +60,20 @@ def build_run(rig: RigProfile, experiment: Experiment, settings: IdentifySetting
     return run
 
 
-def prior_plant(rig: RigProfile, settings: IdentifySettings, override: str | None) -> PlantParams:
-    """The plant whose geometry is known and whose values start the fit."""
-    name = override or settings.prior or rig.model_plant
+def prior_plant(rig: RigProfile, experiment: Experiment, settings: IdentifySettings,
+                override: str | None) -> PlantParams:
+    """The plant whose geometry is known and whose values start the fit: --prior, else the
+    experiment's identify.prior, else the rig's [model] plant."""
+    if override:
+        name, where = override, "--prior"
+    elif settings.prior:
+        name, where = settings.prior, f"{experiment.source}: identify.prior"
+    else:
+        name, where = rig.model_plant, f"{rig.source or '<rig>'}: model.plant"
     try:
         return load_plant(name)
     except PlantConfigError as exc:
-        raise ConfigError(f"prior: {exc}") from None
+        raise ConfigError(f"{where}: {exc}") from None
 
 
 def emulator_truth(rig: RigProfile, experiment: Experiment) -> tuple[PlantParams, float] | None:

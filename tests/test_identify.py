@@ -1,0 +1,210 @@
+"""rig identify on the embedded emulator, where the truth is the emulator's plant file.
+
+The runs are short lockstep identifications (3 s; 1 s fitted, 0.5 s held out) of the bench
+plant. The estimates must come back within TOLERANCE of the bench plant's values, a
+perturbation turned down to nothing must leave parameters reported as not identifiable, bad
+input is one line with exit 2 and nothing run, and the written plant.toml must load and run
+as the controllers' model and as the emulator's plant.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+from array import array
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rig.cli import main
+from rig.control.pid import PID
+from rig.identify.excitation import ExcitedController, excitation_buffer, multisine, prbs
+from rig.identify.fit import PARAMS, simulate_segment
+from rig.identify.runner import load_recording, read_summary
+from rig.plant import load_plant
+
+TOLERANCE = 0.05  # relative error to the truth for every fitted parameter (10 % is the goal)
+PERIOD = 1e-3
+_channels = itertools.count()
+
+RIG = """
+name = "identify-test"
+[bus]
+interface = "virtual"
+channel = "{channel}"
+[model]
+plant = "{model}"
+[emulator]
+plant = "{plant}"
+mode = "lockstep"
+seed = 3
+"""
+
+EXPERIMENT = """
+name = "identify"
+duration_s = 3.1
+[controller]
+name = "pid"
+gain_set = "bench"
+[controller.gains]
+kp = 60.0
+ki = 50.0
+kd = 0.0
+[trajectory]
+kind = "sine"
+amplitude_m = 0.015
+frequency_hz = 0.5
+ramp_s = 0.5
+[identify]
+amplitude_v = {amplitude}
+fit_s = 1.0
+validate_s = 0.5
+segment_s = 0.5
+"""
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def _rig(folder: Path, model: str = "paper", plant: str = "bench") -> Path:
+    channel = f"rig-identify-{os.getpid()}-{next(_channels)}"
+    return _write(folder / f"rig-{channel}.toml",
+                  RIG.format(channel=channel, model=model, plant=plant))
+
+
+def _identify(folder: Path, amplitude: float, *extra: str) -> tuple[int, Path]:
+    exp = _write(folder / f"identify-{amplitude:g}.toml", EXPERIMENT.format(amplitude=amplitude))
+    out = folder / f"out-{amplitude:g}"
+    code = main(["identify", str(exp), "--rig", str(_rig(folder)), "--out", str(out),
+                 "--no-dashboard", "--quiet", *extra])
+    return code, out
+
+
+@pytest.fixture(scope="module")
+def bench_fit(tmp_path_factory) -> Path:
+    code, out = _identify(tmp_path_factory.mktemp("identify"), 0.6, "--mass", "220")
+    assert code == 0
+    return out
+
+
+def test_estimates_within_tolerance_of_the_emulators_plant(bench_fit):
+    doc = json.loads((bench_fit / "identify.json").read_text())
+    truth = load_plant("bench")
+    fitted = doc["parameters"]
+    assert set(fitted) == {p.name for p in PARAMS} - {"m"}  # mass known: not fitted
+    for name, est in fitted.items():
+        expected = getattr(truth, name)
+        assert est["identified"], (name, est["reason"])
+        assert abs(est["value"] - expected) <= TOLERANCE * expected, (name, est["value"])
+        assert est["truth"] == expected
+    assert max(doc["nrmse_validation"].values()) < 0.05
+    text = (bench_fit / "identify.md").read_text()
+    assert "emulator's truth" in text and "**met**" in text
+    for png in ("validation.png", "fit.png", "residuals.png"):
+        assert (bench_fit / png).stat().st_size > 10_000
+
+
+def test_simulation_reproduces_the_recording_with_the_true_plant(bench_fit):
+    rec = load_recording(bench_fit, read_summary(bench_fit), 0.0003)  # emulator dead time
+    y, pa, _ = simulate_segment(load_plant("bench"), rec, 1500, 2500, burn=150)
+    # Sensor noise is 4 µm and 400 Pa (one A/D code each); the segment starts from noisy
+    # measurements, so allow a few codes.
+    assert np.sqrt(np.mean((y - rec.y[1501:2501]) ** 2)) < 30e-6
+    assert np.sqrt(np.mean((pa - rec.pa[1501:2501]) ** 2)) < 2e3
+
+
+def test_written_plant_loads_and_runs_as_model_and_emulator(bench_fit, tmp_path):
+    plant = load_plant(str(bench_fit / "plant.toml"))
+    doc = json.loads((bench_fit / "identify.json").read_text())
+    for name, est in doc["parameters"].items():
+        assert math.isclose(getattr(plant, name), est["value"], rel_tol=1e-5)
+    rig = _rig(tmp_path, model=str(bench_fit / "plant.toml"), plant=str(bench_fit / "plant.toml"))
+    out = tmp_path / "run"
+    code = main(["run", "--rig", str(rig), "--lockstep", "--duration", "1.5", "--no-dashboard",
+                 "--no-record", "--quiet", "--out", str(out)])
+    assert code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["plant"] == summary["model"] == "identify-test-identified"
+    assert summary["exit"] == "completed"
+
+
+def test_no_perturbation_leaves_parameters_unidentifiable(tmp_path, capsys):
+    code, out = _identify(tmp_path, 1e-4, "--mass", "220")
+    assert code == 0
+    doc = json.loads((out / "identify.json").read_text())
+    unidentified = {n for n, e in doc["parameters"].items() if not e["identified"]}
+    # Without the perturbation the loop only follows a 0.5 Hz sine: nothing reaches the
+    # valve's 100 Hz dynamics.
+    assert unidentified & {"valve_bw_hz", "valve_zeta", "delay_s"}
+    err = capsys.readouterr().err
+    for name in unidentified:
+        assert f"rig: warning: {name}: not identifiable from this data" in err
+    assert "**no**" in (out / "identify.md").read_text()
+
+
+@pytest.mark.parametrize(("table", "needle"), [
+    ("amplitude_v = -1.0", "identify.amplitude_v: must be > 0"),
+    ("amplitude_v = 20.0", "identify.amplitude_v: must be <= 12"),
+    ("f_min_hz = 200.0", "identify.f_min_hz: must be below f_max_hz"),
+    ("f_max_hz = 450.0", "identify.f_max_hz: must be <= 400"),
+    ("signal = \"chirp\"", "identify.signal"),
+    ("amplitud_v = 1.0", "identify.amplitud_v: unknown key"),
+    ("fit_s = 30.0", "duration_s: 3.1 s is shorter"),
+    ("position_min_m = 0.05", "identify.position_min_m: must be below position_max_m"),
+    ("prior = \"nonesuch\"", "identify.prior: nonesuch: no shipped plant"),
+])
+def test_bad_input_is_one_line_and_nothing_runs(tmp_path, capsys, table, needle):
+    key = table.split(" = ")[0]
+    lines = [line for line in EXPERIMENT.format(amplitude=0.6).splitlines()
+             if not line.startswith(f"{key} = ")]
+    text = "\n".join(lines).replace("[identify]", f"[identify]\n{table}") + "\n"
+    exp = _write(tmp_path / "bad.toml", text)
+    out = tmp_path / "out"
+    code = main(["identify", str(exp), "--rig", str(_rig(tmp_path)), "--out", str(out),
+                 "--no-dashboard", "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith("rig: error: ") and needle in err, err
+    assert not out.exists()
+
+
+def test_bad_mass_and_missing_run_are_one_line(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["identify", "--mass", "-3"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--mass" in err
+    code = main(["identify", "--from-run", str(tmp_path / "nothing"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "summary.json" in err
+
+
+def test_multisine_and_prbs_stay_in_their_band_and_amplitude():
+    n = 4000
+    ms = multisine(n, PERIOD, 0.5, 150.0, 0.6, 2.0)
+    assert math.isclose(np.max(np.abs(ms)), 0.6, rel_tol=1e-9)
+    spectrum = np.abs(np.fft.rfft(ms[:2000])) ** 2
+    freqs = np.fft.rfftfreq(2000, PERIOD)
+    band = (freqs >= 0.5) & (freqs <= 150.0)
+    assert spectrum[~band].sum() < 1e-9 * spectrum[band].sum()
+    assert np.count_nonzero(spectrum[band] > 1e-6 * spectrum.max()) >= 40
+    bits = prbs(n, PERIOD, 0.5, 150.0, 0.3)
+    assert set(np.unique(bits)) == {-0.3, 0.3}
+    buffer = excitation_buffer("multisine", n, PERIOD, 1.0, 0.5, 150.0, 0.6, 2.0)
+    assert all(v == 0.0 for v in buffer[:1000]) and max(abs(v) for v in buffer) <= 0.6
+
+
+def test_excited_controller_adds_the_buffer_and_saturates():
+    inner = PID(24.0, {"kp": 100.0, "ki": 0.0, "kd": 0.0})
+    ctl = ExcitedController(inner, array("d", [1.0, -2.0, 30.0]), 24.0)
+    ctl.reset()
+    outputs = [ctl.step(0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.0, PERIOD) for _ in range(4)]
+    assert outputs == [2.0, -1.0, 24.0, 1.0]  # kp·e = 1 V, plus 1, −2, 30 (clipped), then 0
+    assert ctl.saturated is False and ctl.u_raw == 1.0
+    ctl.reset()
+    assert ctl.step(0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.0, PERIOD) == 2.0
