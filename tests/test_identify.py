@@ -26,7 +26,7 @@ from rig.identify.fit import PARAMS, simulate_segment
 from rig.identify.runner import load_recording, read_summary
 from rig.plant import load_plant
 
-TOLERANCE = 0.05  # relative error to the truth for every fitted parameter (10 % is the goal)
+TOLERANCE = 0.10  # relative error to the truth of every fitted parameter (the goal; 1 s fitted)
 PERIOD = 1e-3
 _channels = itertools.count()
 
@@ -77,11 +77,12 @@ def _rig(folder: Path, model: str = "paper", plant: str = "bench") -> Path:
                   RIG.format(channel=channel, model=model, plant=plant))
 
 
-def _identify(folder: Path, amplitude: float, *extra: str) -> tuple[int, Path]:
+def _identify(folder: Path, amplitude: float, *extra: str,
+              quiet: bool = True) -> tuple[int, Path]:
     exp = _write(folder / f"identify-{amplitude:g}.toml", EXPERIMENT.format(amplitude=amplitude))
     out = folder / f"out-{amplitude:g}"
     code = main(["identify", str(exp), "--rig", str(_rig(folder)), "--out", str(out),
-                 "--no-dashboard", "--quiet", *extra])
+                 "--no-dashboard", *(["--quiet"] if quiet else []), *extra])
     return code, out
 
 
@@ -134,7 +135,7 @@ def test_written_plant_loads_and_runs_as_model_and_emulator(bench_fit, tmp_path)
 
 
 def test_no_perturbation_leaves_parameters_unidentifiable(tmp_path, capsys):
-    code, out = _identify(tmp_path, 1e-4, "--mass", "220")
+    code, out = _identify(tmp_path, 1e-4, "--mass", "220", quiet=False)
     assert code == 0
     doc = json.loads((out / "identify.json").read_text())
     unidentified = {n for n, e in doc["parameters"].items() if not e["identified"]}

@@ -9,7 +9,7 @@ reproduces its plant exactly, and every model detail (valve dynamics, stick-slip
 stops, orifice law) is the one the emulator and the controllers' model share.
 
 Speed: the fit simulates a few seconds of data for every Jacobian column of every iteration.
-Plant is plain-float RK4 (~2 µs a step); at plant_dt = 0.25 ms a recorded second costs ~30 ms,
+Plant is plain-float RK4 (~2 µs a step); at plant_dt = 0.1 ms a recorded second costs ~50 ms,
 where scipy's solve_ivp would cost seconds (the valve pole and the friction switches make it
 take tiny steps). Importable on its own (rig.identify.simulate) for `rig tune` and the margins.
 """
@@ -22,7 +22,9 @@ import numpy as np
 
 from rig.plant import Plant, PlantParams
 
-FIT_PLANT_DT = 2.5e-4  # s: RK4 step of the fit (the emulator's 0.1 ms changes y by ~0.2 %)
+# s: RK4 step of the fit, the emulator's. At 0.25 ms (40 % faster) the step's own error is
+# enough to move the delay/valve-phase trade-off: +27 % on delay_s for a 1.5x-mass plant.
+FIT_PLANT_DT = 1e-4
 
 
 def simulate(params: PlantParams, u: Sequence[float], y0: float, v0: float, PL0: float,
