@@ -209,3 +209,19 @@ def test_excited_controller_adds_the_buffer_and_saturates():
     assert ctl.saturated is False and ctl.u_raw == 1.0
     ctl.reset()
     assert ctl.step(0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.0, PERIOD) == 2.0
+
+
+def test_the_window_is_held_by_the_interlocks_and_a_short_run_is_exit_1(tmp_path, capsys):
+    text = EXPERIMENT.format(amplitude=0.6).replace(
+        "[identify]", "[identify]\nposition_min_m = -0.005\nposition_max_m = 0.005")
+    exp = _write(tmp_path / "narrow.toml", text)
+    out = tmp_path / "out"
+    code = main(["identify", str(exp), "--rig", str(_rig(tmp_path)), "--out", str(out),
+                 "--no-dashboard", "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 1 and err.count("\n") == 1 and "nothing fitted" in err, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert "position" in summary["safety"]["stop_reason"]  # the 15 mm sine left ±5 mm
+    y = np.load(out / "cycles.npy")["y"]
+    assert np.max(np.abs(y)) < 0.0055  # stopped at the window, not at the rig's ±120 mm
+    assert not (out / "plant.toml").exists()

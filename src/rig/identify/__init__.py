@@ -9,6 +9,7 @@ model driven by a recorded command sequence, importable for other tools (rig tun
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from rig.identify.simulate import simulate
@@ -22,13 +23,18 @@ def _cmd_identify(args: argparse.Namespace) -> int:
 
     from rig.identify.command import Options, identify
     from rig.identify.fit import BY_NAME
+    from rig.identify.runner import IdentifyError
 
     opts = Options(experiment=args.experiment, rig=args.rig,
                    out=Path(args.out) if args.out else None, lockstep=args.lockstep,
                    dashboard=not args.no_dashboard, quiet=args.quiet,
                    unknown_mass=args.unknown_mass, mass=args.mass, prior=args.prior,
                    from_run=Path(args.from_run) if args.from_run else None)
-    result, out = identify(opts)
+    try:
+        result, out = identify(opts)
+    except IdentifyError as exc:  # the run went wrong, the input was fine: exit 1, not 2
+        print(f"rig: error: {exc}", file=sys.stderr)
+        return 1
     if args.quiet:
         return 0
     table = Table(title=f"rig identify: {out}")

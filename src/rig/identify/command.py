@@ -83,6 +83,8 @@ def identify(opts: Options) -> tuple[FitResult, Path]:
         out = run.out_dir
         summary = run.execute()
     started = time.monotonic()
+    if summary.get("exit") != "completed":
+        _say(opts, f"rig: warning: the excitation run ended early: {summary.get('exit')}")
     rec = load_recording(out, summary, truth[1] if truth else None)
     period = rec.period
     need = round(settings.needed_s / period)
