@@ -198,11 +198,7 @@ def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[in
         value = float(getattr(plant, name))
         est = Estimate(name, value, float(se[i] * problem.scale[i]), float(problem.scale[i]),
                        True)
-        if res.active_mask[i] != 0:
-            est.identified, est.reason = False, "ended on its bound"
-        elif not est.rel_se <= REL_SE_MAX:
-            est.identified = False
-            est.reason = f"relative standard error {_pct(est.rel_se)} > {REL_SE_MAX:.0%}"
+        _classify(est, int(res.active_mask[i]))
         estimates.append(est)
     fit_sim = problem.simulated(res.x)
     v_sim = simulate_segment(plant, rec, *validate_range, dt, burn)
@@ -214,6 +210,23 @@ def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[in
         evaluations=int(res.nfev), status=str(res.message), condition=condition,
         weakest=weakest, traces={"fit": (problem.index, fit_sim, problem.measured),
                                  "validation": (np.arange(i0 + 1, i1 + 1), list(v_sim), v_meas)})
+
+
+def _classify(est: Estimate, active: int) -> None:
+    """Mark an estimate not identified (with the reason) if the data did not determine it.
+
+    A lower bound of 0 reached with a small standard error is a finding (no load spring, no
+    friction), not a failure; any other bound means the data could not place the value.
+    """
+    spec = BY_NAME[est.name]
+    if active < 0 and spec.lower == 0.0 and est.se <= REL_SE_MAX * spec.floor:
+        est.reason = "at its lower bound 0: none in the data"
+    elif active != 0:
+        bound = spec.lower if active < 0 else spec.upper
+        est.identified, est.reason = False, f"ended on its bound ({bound:g} {spec.unit})"
+    elif not est.rel_se <= REL_SE_MAX:
+        est.identified = False
+        est.reason = f"relative standard error {_pct(est.rel_se)} > {REL_SE_MAX:.0%}"
 
 
 def _uncertainty(jac: np.ndarray, fun: np.ndarray,

@@ -112,7 +112,8 @@ def _table(result: FitResult, truth: PlantParams | None) -> list[str]:
             t = getattr(truth, e.name)
             err = error(e.value, t)
             row += f" {_num(t)} | {'–' if err is None else f'{100 * err:+.2f} %'} |"
-        rows.append(row + (" yes |" if e.identified else f" **no**: {e.reason} |"))
+        note = f" ({e.reason})" if e.reason else ""
+        rows.append(row + (f" yes{note} |" if e.identified else f" **no**: {e.reason} |"))
     return rows
 
 
@@ -121,14 +122,19 @@ def _pct(x: float) -> str:
 
 
 def goal_line(result: FitResult, truth: PlantParams) -> str:
-    """How many identified parameters are within GOAL of the truth."""
-    scored = [(e, error(e.value, getattr(truth, e.name))) for e in result.estimates
-              if e.identified]
-    within = [e.name for e, err in scored if err is not None and abs(err) <= GOAL]
-    missed = [f"{e.name} ({100 * err:+.1f} %)" for e, err in scored
-              if err is not None and abs(err) > GOAL]
+    """How many identified parameters are within GOAL of the truth (a true 0 counts as met
+    when the estimate is below the parameter's floor, e.g. 100 N/m of spring)."""
+    within, missed = 0, []
+    scored = [e for e in result.estimates if e.identified]
+    for e in scored:
+        err = error(e.value, getattr(truth, e.name))
+        ok = abs(e.value) <= BY_NAME[e.name].floor if err is None else abs(err) <= GOAL
+        within += ok
+        if not ok:
+            missed.append(f"{e.name} ({_num(e.value)})" if err is None
+                          else f"{e.name} ({100 * err:+.1f} %)")
     line = (f"Goal (every identifiable parameter within {GOAL:.0%} of the emulator's truth): "
-            f"{len(within)} of {len(scored)} within")
+            f"{within} of {len(scored)} within")
     return line + (f"; missed: {', '.join(missed)}." if missed else ": **met**.")
 
 
