@@ -225,3 +225,14 @@ def test_the_window_is_held_by_the_interlocks_and_a_short_run_is_exit_1(tmp_path
     y = np.load(out / "cycles.npy")["y"]
     assert np.max(np.abs(y)) < 0.0055  # stopped at the window, not at the rig's ±120 mm
     assert not (out / "plant.toml").exists()
+
+
+def test_shipped_experiment_is_the_hil_one_and_matches_the_defaults():
+    from rig.identify.settings import IdentifySettings, load_identify_experiment
+
+    hil = Path(__file__).resolve().parents[1] / "hil" / "experiments" / "identify.toml"
+    shipped, settings = load_identify_experiment(None, PERIOD, 24.0)
+    from_hil, settings_hil = load_identify_experiment(hil, PERIOD, 24.0)
+    assert settings == settings_hil == IdentifySettings()
+    assert shipped.controller == from_hil.controller == "pid"
+    assert shipped.duration_s >= settings.needed_s
