@@ -157,6 +157,7 @@ def test_no_perturbation_leaves_parameters_unidentifiable(tmp_path, capsys):
     ("amplitud_v = 1.0", "identify.amplitud_v: unknown key"),
     ("fit_s = 30.0", "duration_s: 3.1 s is shorter"),
     ("position_min_m = 0.05", "identify.position_min_m: must be below position_max_m"),
+    ("position_min_m = 0.125\nposition_max_m = 0.2", "is outside the rig's soft limits"),
     ("prior = \"nonesuch\"", "identify.prior: nonesuch: no shipped plant"),
 ])
 def test_bad_input_is_one_line_and_nothing_runs(tmp_path, capsys, table, needle):

@@ -31,14 +31,15 @@ class IdentifyError(RigError):
     """The run did not record what the fit needs (stopped early, recorder lost)."""
 
 
-def windowed(rig: RigProfile, settings: IdentifySettings) -> RigProfile:
+def windowed(rig: RigProfile, settings: IdentifySettings, where: str) -> RigProfile:
     """The rig with its position interlocks narrowed to the identification window."""
     lim = rig.limits
     lo = Limit(max(lim.position_min_m.value, settings.position_min_m), "stop")
     hi = Limit(min(lim.position_max_m.value, settings.position_max_m), "stop")
     if lo.value >= hi.value:
-        raise ConfigError(f"identify.position_min_m: the window [{settings.position_min_m:g}, "
-                          f"{settings.position_max_m:g}] m is outside the rig's soft limits")
+        raise ConfigError(f"{where}: identify.position_min_m: the window "
+                          f"[{settings.position_min_m:g}, {settings.position_max_m:g}] m is "
+                          "outside the rig's soft limits")
     return dataclasses.replace(rig, limits=dataclasses.replace(
         lim, position_min_m=lo, position_max_m=hi))
 
@@ -47,7 +48,8 @@ def build_run(rig: RigProfile, experiment: Experiment, settings: IdentifySetting
               lockstep: bool | None, out_dir: Path | None, dashboard: bool,
               quiet: bool) -> Run:
     """The excitation run, validated (nothing is sent until execute())."""
-    request = RunRequest(rig=windowed(rig, settings), experiment=experiment, lockstep=lockstep,
+    request = RunRequest(rig=windowed(rig, settings, str(experiment.source)),
+                         experiment=experiment, lockstep=lockstep,
                          out_dir=out_dir, dashboard=dashboard, quiet=quiet,
                          extra_meta={"identify": settings.signal})
     run = Run(request)
