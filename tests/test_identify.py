@@ -140,8 +140,9 @@ def test_no_perturbation_leaves_parameters_unidentifiable(tmp_path, capsys):
     doc = json.loads((out / "identify.json").read_text())
     unidentified = {n for n, e in doc["parameters"].items() if not e["identified"]}
     # Without the perturbation the loop only follows a 0.5 Hz sine: nothing reaches the
-    # valve's 100 Hz dynamics.
-    assert unidentified & {"valve_bw_hz", "valve_zeta", "delay_s"}
+    # valve's 100 Hz dynamics (relative SE 76 %, 76 %, 17 %), while the slow motion and its
+    # friction reversals still determine the actuator's own parameters.
+    assert unidentified == {"valve_bw_hz", "valve_zeta", "delay_s"}
     err = capsys.readouterr().err
     for name in unidentified:
         assert f"rig: warning: {name}: not identifiable from this data" in err
