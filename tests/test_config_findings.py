@@ -253,11 +253,23 @@ def test_every_shipped_experiment_passes_every_check_on_every_shipped_rig(rig_pa
     import dataclasses
 
     from rig.config import load_experiment, load_rig
+    from rig.identify.settings import load_identify_experiment
     from rig.run import Run, RunRequest
 
     rig = dataclasses.replace(load_rig(rig_path), calibration_file=None)
     for path in EXPERIMENTS:
-        Run(RunRequest(rig=rig, experiment=load_experiment(path), lockstep=True, quiet=True))
+        if path.stem == "identify":  # rig identify's: its own loader, then an ordinary run
+            experiment, _ = load_identify_experiment(path, rig.cycle.period_s, rig.limits.u_max_v)
+        else:
+            experiment = load_experiment(path)
+        Run(RunRequest(rig=rig, experiment=experiment, lockstep=True, quiet=True))
+    assert bus_spy == []
+
+
+def test_rig_run_on_an_identification_experiment_points_at_rig_identify(capsys, bus_spy):
+    code = main(["run", str(ROOT / "hil" / "experiments" / "identify.toml"), "--lockstep",
+                 "--no-dashboard"])
+    refused(code, capsys.readouterr().err, "identify.toml: identify", "rig identify")
     assert bus_spy == []
 
 

@@ -27,6 +27,7 @@ from test_fuzz_toml import dump
 ROOT = Path(__file__).resolve().parent.parent
 SIM_RIG = ROOT / "hil" / "rigs" / "sim.toml"
 SINE = ROOT / "hil" / "experiments" / "sine.toml"
+IDENTIFY = ROOT / "hil" / "experiments" / "identify.toml"
 DATA = ROOT / "src" / "rig" / "data"
 FIELDS = list(all_fields())
 
@@ -149,6 +150,15 @@ class World:
             self.files["cal.toml"] = {key: value}
             self.rig["calibration"] = {"file": "cal.toml"}
             return self.tmp / "cal.toml"
+        if section == "cli.identify":
+            text = value if isinstance(value, str) else repr(value)
+            return self._argv(["identify", "--lockstep", "--mass", text, "--out",
+                               str(self.tmp / "run")])
+        if head == "identify":
+            self.experiment = read_toml(IDENTIFY)
+            self.experiment.setdefault("identify", {})[key] = value
+            self.identify = True
+            return self.tmp / "exp.toml"
         if section == "cli.bench":
             text = value if isinstance(value, str) else repr(value)
             return self._argv(BENCH_ARGV[key](text))
@@ -172,6 +182,9 @@ class World:
         (self.tmp / "exp.toml").write_text(dump(self.experiment))
         for name, doc in self.files.items():
             (self.tmp / name).write_text(dump(doc))
+        if getattr(self, "identify", False):
+            return ["identify", str(self.tmp / "exp.toml"), "--rig", str(self.tmp / "rig.toml"),
+                    "--lockstep", "--no-dashboard", "--quiet", "--out", str(self.tmp / "run")]
         return ["run", str(self.tmp / "exp.toml"), "--rig", str(self.tmp / "rig.toml"),
                 "--lockstep", "--duration", "0.05", "--no-record", "--no-dashboard", "--quiet",
                 "--out", str(self.tmp / "run"), *self.argv_extra]

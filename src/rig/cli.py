@@ -236,10 +236,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     from rig.bench import register as register_bench
     from rig.export import register as register_export
+    from rig.identify import register as register_identify
     from rig.runs import register as register_runs
 
     register_bench(sub)
     register_export(sub)
+    register_identify(sub)
     register_runs(sub)
     return parser
 

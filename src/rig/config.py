@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from rig.checks import check_bus_options, check_rig
+from rig.errors import ConfigError
 from rig.oscillation import RANGES as OSCILLATION_RANGES
 from rig.oscillation import OscillationParams
 from rig.schema import (
@@ -436,6 +437,9 @@ def _controller(top: Table, source: str) -> tuple[str, str, dict[str, Any]]:
 
 
 def parse_experiment(data: dict[str, Any], source: str, path: Path | None = None) -> Experiment:
+    if "identify" in data:  # rig identify reads that table and hands the rest here
+        raise ConfigError(f"{source}: identify: an identification experiment: run it with "
+                          f"`rig identify {source}`")
     top = Table(data, source)
     values = top.fields(_EXPERIMENT)
     exp_name = values["name"] or _sanitised(path.stem if path else "sine")
