@@ -1,0 +1,158 @@
+"""The linear cross-check: the loop linearised at mid-stroke, margins from python-control.
+
+Nothing here restates a control law or the plant equations: both halves of the loop are
+linearised numerically, by central differences on the project's own code about the operating
+point (piston at rest at mid-stroke, PL balancing the spring, spool centred, reference held):
+
+- the plant: the discrete map over one period of `rig.plant.Plant.advance` on the state
+  (y, ẏ, PL, spool position and rate), Coulomb friction removed (it has no small-signal gain:
+  at rest it is stiction, in motion a constant force) and the transport delay taken out and
+  put back exactly below;
+- the dead time D (the emulator's in-cycle sample-to-actuation time + the plant's delay +
+  any extra): with D = n·T + τ the input over a period is u_{k−n−1} for τ and u_{k−n} for
+  T − τ, so the map gets two input matrices (from `advance` over τ and over T − τ) and n + 1
+  delay states: exact for any D, no Padé approximation;
+- the host: the Observer and the controller stepped as the cycle steps them, differentiated
+  in their own states (observer x1, x2, d, last PL; F̂ for ABSMC, the integral for PID) and
+  in the measured y and PL. For ABSMC and SMC this is the small-signal gain of the law from
+  the error states: b0 at the operating PL, sat(σ/φ) = σ/φ inside the boundary layer.
+
+The open loop broken at the valve input is L = −H·P; `control.stability_margins` gives its
+gain, phase and delay margins (discrete time, the 1 ms period).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from rig.control import Observer, make_controller
+from rig.plant import Plant, PlantParams
+
+# The host's states as attribute names of the objects the cycle steps.
+# (attribute, finite-difference step): observer x1 [m], x2 [m/s], d [m/s²], PL [Pa]; F̂ [m/s³];
+# the PID integral [m·s]. Small enough that σ stays inside the boundary layer.
+OBSERVER_STATE = (("x1", 1e-6), ("x2", 1e-4), ("d", 1e-2), ("_PL", 1e3))
+CONTROLLER_STATE = {"absmc": (("F_hat", 1e-1),), "smc": (), "pid": (("integral", 1e-6),)}
+PLANT_STATE = ("y", "v", "PL", "xv", "_xv_rate")
+
+
+@dataclass(frozen=True)
+class LinearMargins:
+    """Margins of the linearised loop; gain in dB, delay in s; inf when there is no crossing."""
+
+    gain_db: float
+    phase_deg: float
+    delay_s: float
+    crossover_hz: float
+    closed_loop_stable: bool
+
+
+def _jacobian(fn: Callable[[np.ndarray], np.ndarray], x0: np.ndarray,
+              steps: np.ndarray) -> np.ndarray:
+    cols = []
+    for i, h in enumerate(steps):
+        dx = np.zeros_like(x0)
+        dx[i] = h
+        cols.append((fn(x0 + dx) - fn(x0 - dx)) / (2.0 * h))
+    return np.column_stack(cols) if cols else np.zeros((len(fn(x0)), 0))
+
+
+def _plant_map(params: PlantParams, period: float, tau: float
+               ) -> Callable[[np.ndarray], np.ndarray]:
+    """(state, u_old, u_new) -> state after one period: u_old for tau, then u_new."""
+    plant = Plant(dataclasses.replace(params, coulomb=0.0, delay_s=0.0))
+
+    def step(z: np.ndarray) -> np.ndarray:
+        plant.reset(0.0)
+        for name, value in zip(PLANT_STATE, z[:5], strict=True):
+            setattr(plant, name, float(value))
+        plant.advance(float(z[5]), tau)
+        plant.advance(float(z[6]), period - tau)
+        return np.array([getattr(plant, name) for name in PLANT_STATE])
+
+    return step
+
+
+def plant_model(params: PlantParams, period: float, dead_time_s: float):
+    """The plant with its dead time, u -> [y, PL], as a discrete control.StateSpace."""
+    import control
+
+    n = math.floor(dead_time_s / period + 1e-9)
+    tau = max(0.0, dead_time_s - n * period)
+    step = _plant_map(params, period, tau)
+    scales = np.array([1e-4, 1e-3, 1e4, 1e-7, 1e-4, 1e-2, 1e-2])
+    jac = _jacobian(step, np.zeros(7), scales)
+    phi, gam_old, gam_new = jac[:, :5], jac[:, 5], jac[:, 6]
+    size = 5 + n + 1  # plant states, then u_{k-1} ... u_{k-n-1}
+    a = np.zeros((size, size))
+    b = np.zeros((size, 1))
+    a[:5, :5] = phi
+    a[:5, 5 + n] += gam_old
+    if n == 0:
+        b[:5, 0] += gam_new
+    else:
+        a[:5, 5 + n - 1] += gam_new
+    b[5, 0] = 1.0
+    for j in range(1, n + 1):
+        a[5 + j, 5 + j - 1] = 1.0
+    c = np.zeros((2, size))
+    c[0, 0] = 1.0
+    c[1, 2] = 1.0
+    return control.ss(a, b, c, np.zeros((2, 1)), period)
+
+
+def host_model(controller: str, model: PlantParams, gain_set: str, gains: dict | None,
+               bandwidth_hz: float, period: float):
+    """Observer + controller at the operating point, [y, PL] -> u, as a control.StateSpace."""
+    import control
+
+    observer = Observer(model, bandwidth_hz, period)
+    law = make_controller(controller, model, gains, gain_set)
+    states = [(observer, *s) for s in OBSERVER_STATE]
+    states += [(law, *s) for s in CONTROLLER_STATE[controller]]
+    names = [(obj, attr) for obj, attr, _ in states]
+    ns = len(names)
+
+    def step(z: np.ndarray) -> np.ndarray:
+        observer.reset(0.0, 0.0)
+        law.reset()
+        for (obj, attr), value in zip(names, z[:ns], strict=True):
+            setattr(obj, attr, float(value))
+        y, pl = float(z[ns]), float(z[ns + 1])
+        observer.update(y, pl)
+        law.step(observer.x1, observer.x2, observer.x3, 0.0, 0.0, 0.0, 0.0, pl, period)
+        return np.array([*(getattr(obj, attr) for obj, attr in names), law.u_raw])
+
+    scales = np.array([h for _, _, h in states] + [1e-6, 1e3])  # then y [m], PL [Pa]
+    jac = _jacobian(step, np.zeros(ns + 2), scales)
+    return control.ss(jac[:ns, :ns], jac[:ns, ns:], jac[ns:, :ns], jac[ns:, ns:], period)
+
+
+def loop_margins(plant, host) -> LinearMargins:
+    """Margins of L = −H·P (negative feedback convention) and whether the loop is stable."""
+    import control
+
+    loop = -control.series(plant, host)
+    gm, pm, _, _, wgc, _ = control.stability_margins(loop)
+    closed = control.feedback(loop, 1)
+    stable = bool(np.all(np.abs(closed.poles()) < 1.0))
+    gain_db = 20.0 * math.log10(gm) if gm and math.isfinite(gm) else math.inf
+    if math.isfinite(pm) and wgc and math.isfinite(wgc):
+        delay = math.radians(pm) / wgc
+        crossover = wgc / (2.0 * math.pi)
+    else:
+        delay, crossover = math.inf, math.nan
+    return LinearMargins(gain_db, float(pm), delay, crossover, stable)
+
+
+def linear_margins(plant: PlantParams, model: PlantParams, controller: str, gain_set: str,
+                   dead_time_s: float, period: float, bandwidth_hz: float = 40.0,
+                   gains: dict | None = None) -> LinearMargins:
+    """The whole cross-check for one loop: plant (with dead time) and host, linearised."""
+    return loop_margins(plant_model(plant, period, dead_time_s),
+                        host_model(controller, model, gain_set, gains, bandwidth_hz, period))

@@ -1,0 +1,143 @@
+"""Gain and delay margins measured through the stack: bisection over probe runs.
+
+A probe is unstable when the limit-cycle detector trips on its recorded output u and tracking
+error e (after the reference's ramp-in), or when an interlock stops it. The detector is a
+parameter, `(u, e, period_s) -> first trip index or None`, so the same bisection runs with the
+oscillation interlock's detector on the stack and with any other on a test's loop.
+
+The gain margin is searched in dB on [0, GAIN_HI_DB], the delay margin on [0, DELAY_HI_S] of
+extra dead time; each step halves the bracket, so `steps` probes give the margin to within
+(hi − lo)/2^steps. The figure reported is the bracket's middle, with the bracket.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from rig.margins.probe import Loop, Probe, probe
+
+Detector = Callable[[np.ndarray, np.ndarray, float], "int | None"]
+GAIN_HI_DB = 30.0
+DELAY_HI_S = 0.020
+STEPS = 6  # 30 dB / 2^6 = 0.47 dB, 20 ms / 2^6 = 0.31 ms
+COARSE_STEPS = 4  # rig compare: 1.9 dB, 1.25 ms
+
+
+@dataclass(frozen=True)
+class Bracket:
+    """The boundary between the largest stable and the smallest unstable value tried.
+
+    lo is stable; hi is unstable when `bounded`, else the search's upper end was never
+    reached unstable (the margin is > lo). `unstable_at_zero`: the loop limit-cycles as it is.
+    """
+
+    lo: float
+    hi: float
+    bounded: bool
+    unstable_at_zero: bool = False
+    probes: int = 0
+
+    @property
+    def value(self) -> float:
+        if self.unstable_at_zero:
+            return 0.0
+        return 0.5 * (self.lo + self.hi) if self.bounded else self.lo
+
+
+def bisect(unstable: Callable[[float], bool], lo: float, hi: float, steps: int,
+           check_lo: bool = True) -> Bracket:
+    """Bracket the smallest x in [lo, hi] at which `unstable(x)` holds (monotone assumed)."""
+    probes = 0
+    if check_lo:
+        probes += 1
+        if unstable(lo):
+            return Bracket(lo, lo, True, unstable_at_zero=True, probes=probes)
+    bounded = False
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        probes += 1
+        if unstable(mid):
+            hi, bounded = mid, True
+        else:
+            lo = mid
+    return Bracket(lo, hi, bounded, probes=probes)
+
+
+def is_unstable(result: Probe, detector: Detector) -> bool:
+    """An interlock stop, or the detector's trip after the ramp-in."""
+    if result.stop_reason is not None:
+        return True
+    start = result.start_index
+    return detector(result.u[start:], result.e[start:], result.period_s) is not None
+
+
+@dataclass(frozen=True)
+class Margins:
+    """Measured margins: gain in dB, delay in s (extra dead time), each with its bracket."""
+
+    gain: Bracket
+    delay: Bracket
+
+    def as_dict(self) -> dict:
+        def one(b: Bracket, scale: float) -> dict:
+            return {"value": b.value * scale, "lo": b.lo * scale, "hi": b.hi * scale,
+                    "bounded": b.bounded, "unstable_as_is": b.unstable_at_zero,
+                    "probes": b.probes}
+
+        return {"gain_db": one(self.gain, 1.0), "delay_ms": one(self.delay, 1e3)}
+
+
+def measure(loop: Loop, detector: Detector, steps: int = STEPS,
+            run: Callable[..., Probe] = probe) -> Margins:
+    """Both margins of `loop`; the nominal loop is probed once and shared by both searches."""
+    nominal = is_unstable(run(loop), detector)
+    if nominal:
+        zero = Bracket(0.0, 0.0, True, unstable_at_zero=True, probes=1)
+        return Margins(zero, zero)
+    gain = bisect(lambda db: is_unstable(run(loop, gain=10.0 ** (db / 20.0)), detector),
+                  0.0, GAIN_HI_DB, steps, check_lo=False)
+    delay = bisect(lambda d: is_unstable(run(loop, extra_delay_s=d), detector),
+                   0.0, DELAY_HI_S, steps, check_lo=False)
+    # the shared nominal probe counted in each
+    return Margins(replace(gain, probes=gain.probes + 1), replace(delay, probes=delay.probes + 1))
+
+
+def passes(loop: Loop, detector: Detector, gain_db: float, delay_s: float,
+           run: Callable[..., Probe] = probe) -> bool:
+    """Cheap constraint check for the tuner: stable at +gain_db and at +delay_s (2 probes)."""
+    return not (is_unstable(run(loop, gain=10.0 ** (gain_db / 20.0)), detector)
+                or is_unstable(run(loop, extra_delay_s=delay_s), detector))
+
+
+def fmt_margin(b: Bracket, unit: str, scale: float = 1.0, digits: int = 1) -> str:
+    """'8.4 dB', '> 29.5 dB', 'unstable'."""
+    if b.unstable_at_zero:
+        return "unstable"
+    if not b.bounded:
+        return f"> {b.lo * scale:.{digits}f} {unit}"
+    return f"{b.value * scale:.{digits}f} {unit}"
+
+
+def fmt_linear(value: float, unit: str, digits: int = 1) -> str:
+    return "∞" if not math.isfinite(value) else f"{value:.{digits}f} {unit}"
+
+
+def limit_cycle_detector(rig) -> Detector:
+    """PROVISIONAL until rig.oscillation lands: high-pass rms of u over 0.2 s above 1 V."""
+
+    def detect(u: np.ndarray, e: np.ndarray, period_s: float) -> int | None:
+        n_avg = max(1, round(0.05 / period_s))
+        n_win = max(1, round(0.2 / period_s))
+        if len(u) < n_avg + n_win:
+            return None
+        kernel = np.ones(n_avg) / n_avg
+        hp = u[n_avg - 1:] - np.convolve(u, kernel, mode="valid")
+        power = np.convolve(hp * hp, np.ones(n_win) / n_win, mode="valid")
+        hits = np.flatnonzero(power > 1.0)
+        return int(hits[0]) + n_avg + n_win - 2 if len(hits) else None
+
+    return detect

@@ -1,0 +1,165 @@
+"""One short lockstep run of the full stack with the loop pushed towards instability.
+
+A margin is where the loop starts to limit-cycle, so each probe is `rig run --lockstep` on the
+embedded rig (host cycle, observer, controller, interlocks, emulator on the virtual bus) with
+one of two perturbations:
+
+- a gain factor k on the controller's output: the controller is wrapped so its unsaturated
+  voltage is multiplied by k before the ±u_max clip. The wrapper exists only in probe runs, so
+  the 1 ms path of every other run is untouched;
+- extra sample-to-actuation dead time, staged in the emulator's plant transport delay
+  (`delay_s`). The plant's delay line shifts the valve input by any real number of seconds
+  (not whole cycles), the host's timing and the emulator's in-cycle dead time stay what they
+  are, and a bench's extra latency — a slower conditioner, a longer bus — is exactly that.
+
+The probe returns the per-cycle output u and tracking error e the limit-cycle detector reads,
+and the interlock's stop reason: a probe that trips an interlock is unstable too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tempfile
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from rig.config import RealtimeSettings, RigProfile, parse_experiment
+from rig.errors import ConfigError
+from rig.plant import PlantConfigError, PlantParams, load_plant
+from rig.run import Run, RunRequest
+
+PROBE_S = 1.5  # a limit cycle grows from sensor noise to ±u_max within a few hundred ms
+PROBE_START_S = 0.5  # the detector ignores the reference's ramp-in
+# A small sine about mid-stroke: the piston keeps moving (Coulomb friction is then a constant
+# force, not stick-slip) near the operating point the linear cross-check linearises about.
+PROBE_TRAJECTORY = {"kind": "sine", "amplitude_m": 0.010, "frequency_hz": 1.0, "ramp_s": 0.3}
+
+
+@dataclass(frozen=True)
+class Loop:
+    """The loop a margin is measured on: an emulated rig, its plant, a controller, gains."""
+
+    rig: RigProfile
+    plant: PlantParams
+    controller: str
+    gain_set: str
+    gains: dict[str, float] | None = None  # overrides on top of gain_set (the tuner's candidates)
+    duration_s: float = PROBE_S
+
+
+@dataclass(frozen=True)
+class Probe:
+    """What one probe run produced, for the detector and the report."""
+
+    u: np.ndarray
+    e: np.ndarray
+    period_s: float
+    stop_reason: str | None
+    start_index: int
+
+
+class GainScaled:
+    """A controller whose unsaturated output is multiplied by `gain`, then clipped at ±u_max."""
+
+    __slots__ = ("gain", "inner", "name", "saturated", "u_max", "u_raw")
+
+    def __init__(self, inner, gain: float, u_max: float) -> None:
+        self.inner = inner
+        self.gain = gain
+        self.u_max = u_max
+        self.name = inner.name
+        self.reset()
+
+    @property
+    def sigma(self) -> float:
+        return self.inner.sigma
+
+    @property
+    def F_hat(self) -> float:
+        return self.inner.F_hat
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.u_raw = 0.0
+        self.saturated = False
+
+    def step(self, x1: float, x2: float, x3: float, xd: float, xd1: float, xd2: float,
+             xd3: float, PL: float, dt: float) -> float:
+        self.inner.step(x1, x2, x3, xd, xd1, xd2, xd3, PL, dt)
+        u = self.u_raw = self.gain * self.inner.u_raw
+        u_max = self.u_max
+        self.saturated = not -u_max <= u <= u_max
+        return u_max if u > u_max else (-u_max if u < -u_max else u)
+
+
+def emulator_plant(rig: RigProfile) -> PlantParams:
+    """The plant the rig's emulator runs (a shipped name, or a path relative to the profile)."""
+    if not rig.emulated:
+        raise ConfigError(f"{rig.source or '<rig>'}: emulator: margins and tuning run on the "
+                          "emulated rig (virtual bus with an [emulator] table); give one with "
+                          "--rig, and the bench's plant as its emulator.plant")
+    name = str(rig.emulator.get("plant", "bench"))
+    if name not in ("paper", "bench") and rig.source is not None:
+        name = str(rig.source.parent / name)
+    try:
+        return load_plant(name)
+    except PlantConfigError as exc:
+        raise ConfigError(f"{rig.source or '<rig>'}: emulator.plant: {exc}") from None
+
+
+def plant_toml(params: PlantParams) -> str:
+    """A PlantParams as the flat TOML `load_plant` reads (every field, SI units)."""
+    lines = []
+    for f in fields(params):
+        value = getattr(params, f.name)
+        lines.append(f'{f.name} = "{value}"' if isinstance(value, str)
+                     else f"{f.name} = {float(value)!r}")
+    return "\n".join(lines) + "\n"
+
+
+def lockstep_rig(rig: RigProfile, plant_path: Path, channel: str) -> RigProfile:
+    """The emulated rig in lockstep on its own virtual channel, its emulator running the plant
+    in `plant_path`; real-time set-up off (lockstep never sleeps)."""
+    return dataclasses.replace(
+        rig, realtime=RealtimeSettings(enabled=False),
+        bus=dataclasses.replace(rig.bus, channel=channel),
+        emulator={**rig.emulator, "plant": str(plant_path), "mode": "lockstep"})
+
+
+def lockstep_experiment(name: str, controller: str, gain_set: str, gains: dict | None,
+                        trajectory: dict, duration_s: float, start_s: float):
+    """An experiment as `rig.config.parse_experiment` reads it, with gain overrides."""
+    table = {"name": name, "duration_s": duration_s,
+             "controller": {"name": controller, "gain_set": gain_set, "gains": dict(gains or {})},
+             "trajectory": dict(trajectory), "metrics": {"start_s": start_s}}
+    return parse_experiment(table, f"rig {name}")
+
+
+def probe(loop: Loop, gain: float = 1.0, extra_delay_s: float = 0.0,
+          channel: str = "rig-margins") -> Probe:
+    """Run the loop once with the controller's output × gain and extra plant delay."""
+    with tempfile.TemporaryDirectory(prefix="rig-probe-") as tmp:
+        plant = dataclasses.replace(loop.plant, delay_s=loop.plant.delay_s + extra_delay_s)
+        path = Path(tmp) / "plant.toml"
+        path.write_text(plant_toml(plant))
+        rig = lockstep_rig(loop.rig, path, channel)
+        experiment = lockstep_experiment("margin-probe", loop.controller, loop.gain_set,
+                                         loop.gains, PROBE_TRAJECTORY, loop.duration_s,
+                                         PROBE_START_S)
+        run = Run(RunRequest(rig=rig, experiment=experiment, lockstep=True, record=False,
+                             quiet=True, out_dir=Path(tmp) / "run"))
+        if gain != 1.0:
+            run.controller = GainScaled(run.controller, gain, rig.limits.u_max_v)
+        summary = run.execute()
+    trace = run.trace
+    n = trace.n
+    u = np.array(np.frombuffer(trace.u, count=n))
+    e = np.frombuffer(trace.xd, count=n) - np.frombuffer(trace.y, count=n)
+    period = rig.cycle.period_s
+    reason = summary.get("safety", {}).get("stop_reason")
+    if getattr(run, "_exception", None) is not None:
+        reason = reason or f"{type(run._exception).__name__}: {run._exception}"
+    return Probe(u, e, period, reason, min(n, math.ceil(PROBE_START_S / period)))
