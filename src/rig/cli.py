@@ -174,6 +174,11 @@ def build_parser() -> argparse.ArgumentParser:
     from rig.bench import register as register_bench
 
     register_bench(sub)
+    from rig.margins import register as register_margins
+    from rig.tune import register as register_tune
+
+    register_margins(sub)
+    register_tune(sub)
     return parser
 
 

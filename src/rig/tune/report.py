@@ -1,0 +1,126 @@
+"""What `rig tune` leaves in its out folder: gains.toml, tune.md and tune.png.
+
+gains.toml is a complete gain set (every controller: the tuned one's gains, the others the
+bench set's), so `rig run`'s experiments (`[controller] gain_set = "…/gains.toml"`),
+`rig margins --gains` and `rig compare` take it as they take a shipped set.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+from rig.control.gains import GAIN_SPECS, load_gain_set
+from rig.tune.objective import INDICES
+
+
+def gains_toml(controller: str, gains: dict[str, float], header: list[str]) -> str:
+    base = load_gain_set("bench")
+    lines = [f"# {line}" for line in header]
+    for name in GAIN_SPECS:
+        table = {**base[name], **gains} if name == controller else base[name]
+        lines += ["", f"[{name}]"]
+        note = "tuned" if name == controller else "the bench set's"
+        lines += [f"{k} = {v!r}  # {GAIN_SPECS[name][k][0]}, {note}" for k, v in table.items()]
+    return "\n".join(lines) + "\n"
+
+
+def convergence_png(trials: list, path: Path) -> Path | None:
+    """Each trial's score and the best feasible so far, against the trial number."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return None
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    kinds = {"feasible": ("tab:green", "o"), "infeasible or not checked": ("tab:gray", "x")}
+    for label, (colour, marker) in kinds.items():
+        pts = [(t.number, t.value) for t in trials if t.value is not None
+               and bool(t.user_attrs.get("feasible")) == (label == "feasible")]
+        if pts:
+            ax.scatter(*zip(*pts, strict=True), c=colour, marker=marker, s=18, label=label)
+    best, xs, ys = math.inf, [], []
+    for t in sorted(trials, key=lambda t: t.number):
+        if t.value is not None and t.user_attrs.get("feasible"):
+            best = min(best, t.value)
+        if math.isfinite(best):
+            xs.append(t.number)
+            ys.append(best)
+    if xs:
+        ax.step(xs, ys, where="post", c="tab:blue", label="best feasible so far")
+    ax.axhline(1.0, c="tab:red", ls="--", lw=1, label="the paper's ABSMC (= 1)")
+    ax.set_yscale("log")
+    ax.set_xlabel("trial")
+    ax.set_ylabel("score: worst plant, mean of index / paper ABSMC")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _num(value: Any, digits: int = 4) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, float) and not math.isfinite(value):
+        return "∞"
+    return f"{value:.{digits}g}"
+
+
+def tune_md(spec, best, shipped, paper: dict[str, float], margins: dict[str, dict],
+            png: Path | None, n_trials: int, wall_s: float) -> str:
+    """The report: settings, gains and indices against the shipped set and the paper, margins."""
+    from rig.margins import margin_cells
+
+    lines = [f"# rig tune — {spec.controller.upper()}", "",
+             f"{n_trials} trials in the study ({wall_s:.0f} s this run); plants: "
+             f"{spec.draws} (the model and {spec.draws - 1} draws, ±{spec.spread:.0%} or ±2 "
+             f"standard errors per parameter; OUT/draws/); seed {spec.seed}; storage "
+             f"`{spec.storage}`.",
+             "Score: on each plant the mean over the indices below of ours / the paper's "
+             "published ABSMC figure (capped at 20), worst over the plants; lower is better.",
+             f"Constraints: no interlock trip, saturation <= {spec.max_saturation:.1%} of "
+             f"cycles, gain margin >= {spec.min_gain_db:g} dB and delay margin >= "
+             f"{spec.min_delay_ms:g} ms (stack probes, checked for each new best).", ""]
+    if best is None:
+        lines += ["**No feasible candidate yet**: no gains.toml written.", ""]
+    else:
+        lines += [f"Best: trial {best.number}, score {best.value:.4f}"
+                  + (f"; the shipped bench set (trial {shipped.number}) scores "
+                     f"{shipped.value:.4f}" if shipped is not None and shipped.value is not None
+                     else "") + ".", "", "## Gains", "",
+                  "| gain | unit | tuned | shipped (bench) |", "|---|---|---:|---:|"]
+        ship = load_gain_set("bench")[spec.controller]
+        for key, value in best.user_attrs["gains"].items():
+            unit = GAIN_SPECS[spec.controller][key][0]
+            lines.append(f"| {key} | {unit} | {_num(value)} | {_num(ship[key])} |")
+        lines += ["", "## Indices on the worst plant", "",
+                  "| index | tuned | shipped (bench) | paper ABSMC | tuned / paper |",
+                  "|---|---:|---:|---:|---:|"]
+        ours = best.user_attrs.get("indices") or {}
+        theirs = (shipped.user_attrs.get("indices") or {}) if shipped is not None else {}
+        for label, *_ in INDICES:
+            ratio = ours.get(label)
+            ratio = None if ratio is None else ratio / paper[label]
+            lines.append(f"| {label} | {_num(ours.get(label))} | {_num(theirs.get(label))} | "
+                         f"{_num(paper[label])} | {_num(ratio, 3)} |")
+        lines.append("")
+        lines.append("Units: mm for M_e, μ_e, σ_e and the steady-state error, s, %, m/s² for "
+                     "the acceleration records; short forms of the references (rig.tune."
+                     "objective.REFERENCES).")
+    if margins:
+        lines += ["", "## Margins on the model plant", "",
+                  "| gains | gain, stack | gain, linear | delay, stack | delay, linear |",
+                  "|---|---:|---:|---:|---:|"]
+        for name, doc in margins.items():
+            lines.append(f"| {name} | " + " | ".join(margin_cells(doc)) + " |")
+        lines += ["", "stack: bisection over lockstep probe runs (gain on the controller's "
+                  "output; extra dead time in the emulator's plant delay); linear: the loop "
+                  "linearised at mid-stroke, python-control (`rig margins`)."]
+    if png is not None:
+        lines += ["", "## Convergence", "", f"![convergence]({png.name})"]
+    return "\n".join(lines) + "\n"

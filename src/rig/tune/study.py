@@ -1,0 +1,232 @@
+"""The optuna study behind `rig tune`: storage, resumption, workers, constraints.
+
+The study is named for the controller and lives in any optuna storage: SQLite in the out
+folder by default (resumable: a second `rig tune` with a larger --trials goes on from where the
+first stopped, Ctrl-C included), or a server database several machines share (`--storage
+postgresql://… --worker`). Its first trial is the shipped bench set. The settings that define
+the study — controller, the plants it is scored on (stored in the study itself, so a worker on
+another machine scores on the very same draws), the constraints — are kept in the study's user
+attributes, and a run whose settings differ is refused in one line.
+
+Constraints (optuna's Trial.set_constraint, <= 0 is feasible): no interlock trip or stop, the
+saturated fraction of cycles below the limit, and — checked only for a candidate that would be
+the best feasible one so far, since each costs two probe runs — stable with +6 dB of gain and
++1 ms of dead time (`rig.margins.measure.passes`).
+
+Determinism: one worker with a seed gives the same trials every time (the sampler is seeded
+with the seed plus the number of trials already in the study, the plants are seeded and the
+emulator is too). Several workers do not: which worker asks the sampler first depends on timing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import multiprocessing
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rig.config import load_rig
+from rig.errors import ConfigError
+from rig.plant import PlantParams
+from rig.tune.draws import load_model, make_draws, write_draws
+from rig.tune.objective import CAP, QUICK, REFERENCES, evaluate, paper_figures
+from rig.tune.space import gains_from_params, shipped_params, suggest
+
+TUNE_EXTRA = "rig tune needs optuna: pip install -e '.[tune]'"
+
+
+@dataclass(frozen=True)
+class TuneSpec:
+    """Everything a worker process needs (picklable)."""
+
+    rig: str | None
+    model: str | None
+    controller: str
+    trials: int
+    draws: int
+    spread: float
+    seed: int
+    max_saturation: float
+    out: str
+    storage: str
+    quick: bool = False
+    min_gain_db: float = 6.0
+    min_delay_ms: float = 1.0
+
+    @property
+    def study_name(self) -> str:
+        return f"rig-tune-{self.controller}"
+
+    def identity(self) -> dict[str, Any]:
+        """What must agree between every run and worker of one study."""
+        return {"controller": self.controller, "quick": self.quick,
+                "max_saturation": self.max_saturation,
+                "min_gain_db": self.min_gain_db, "min_delay_ms": self.min_delay_ms}
+
+
+def require_optuna():
+    try:
+        import optuna
+    except ImportError:
+        from rig.errors import RigError
+
+        raise RigError(TUNE_EXTRA) from None
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    return optuna
+
+
+def storage_for(url: str):
+    optuna = require_optuna()
+    kwargs = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {}
+    try:
+        return optuna.storages.RDBStorage(url, engine_kwargs=kwargs)
+    except Exception as exc:  # sqlalchemy raises many kinds for a bad URL or server
+        raise ConfigError(f"--storage {url}: {type(exc).__name__}: "
+                          f"{str(exc).splitlines()[0][:200]}") from None
+
+
+def _plants(spec: TuneSpec, rig) -> list[PlantParams]:
+    from rig.margins.probe import emulator_plant
+
+    plant, errors = load_model(spec.model) if spec.model else (emulator_plant(rig), {})
+    return make_draws(plant, errors, spec.draws, spec.spread, spec.seed)
+
+
+def open_study(spec: TuneSpec, create: bool):
+    """Load (or, unless a worker, create) the study and check it was made with this spec."""
+    optuna = require_optuna()
+    storage = storage_for(spec.storage)
+    rig = load_rig(spec.rig)
+    try:
+        study = optuna.load_study(study_name=spec.study_name, storage=storage)
+    except KeyError:
+        if not create:
+            raise ConfigError(f"--storage {spec.storage}: no study {spec.study_name!r} yet "
+                              "(start it with `rig tune` without --worker first)") from None
+        study = optuna.create_study(study_name=spec.study_name, storage=storage,
+                                    direction="minimize", load_if_exists=True)
+    attrs = study.user_attrs
+    if "spec" not in attrs:
+        plants = [dataclasses.asdict(p) for p in _plants(spec, rig)]
+        study.set_user_attr("spec", spec.identity())
+        study.set_user_attr("plants", plants)
+        study.enqueue_trial(shipped_params(spec.controller), user_attrs={"shipped": True})
+    elif attrs["spec"] != spec.identity():
+        ours = spec.identity()
+        key = next(k for k in ours if attrs["spec"].get(k) != ours[k])
+        raise ConfigError(f"--storage {spec.storage}: study {spec.study_name!r}: {key}: made "
+                          f"with {attrs['spec'].get(key)!r}, this run asks {ours[key]!r}")
+    return study, rig
+
+
+def feasible_best(trials: list) -> Any | None:
+    ok = [t for t in trials if t.value is not None and t.user_attrs.get("feasible")]
+    return min(ok, key=lambda t: t.value) if ok else None
+
+
+class Objective:
+    """One process's view of the study: its rig, the plants on disk, the paper's figures."""
+
+    def __init__(self, spec: TuneSpec, study, rig, worker: int = 0) -> None:
+        self.spec, self.study, self.rig = spec, study, rig
+        self.plants = [PlantParams(**p) for p in study.user_attrs["plants"]]
+        folder = Path(spec.out) / "draws"
+        self.paths = write_draws(self.plants, folder)
+        self.paper = paper_figures()
+        self.channel = f"rig-tune-{worker}"
+
+    def __call__(self, trial) -> float:
+        optuna = require_optuna()
+        params = suggest(trial, self.spec.controller)
+        gains = gains_from_params(self.spec.controller, params)
+        done = self.study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+        best = feasible_best(done)
+        bound = best.value if best is not None else math.inf
+        worst, worst_eval, sat, complete = -math.inf, None, 0.0, True
+        for i, path in enumerate(self.paths):
+            ev = evaluate(self.rig, path, self.spec.controller, gains, self.paper, self.channel,
+                          QUICK if self.spec.quick else REFERENCES)
+            sat = max(sat, ev.saturation)
+            if ev.trip is not None or ev.score > worst:
+                worst, worst_eval = ev.score, ev
+                trial.set_user_attr("worst_draw", i)
+            if ev.trip is not None:
+                break
+            if worst >= bound and i + 1 < len(self.paths):
+                complete = False  # already no better than the best: the rest cannot help
+                break
+        tripped = worst_eval.trip is not None
+        margins = 0.0  # not checked
+        if complete and not tripped and sat <= self.spec.max_saturation and worst < bound:
+            margins = -1.0 if self._margins_hold(gains) else 1.0
+        trial.set_user_attr("gains", gains)
+        trial.set_user_attr("indices", worst_eval.indices)
+        trial.set_user_attr("trip", worst_eval.trip)
+        trial.set_user_attr("saturation", sat)
+        trial.set_user_attr("complete", complete)
+        trial.set_constraint("interlock", 1.0 if tripped else -1.0)
+        trial.set_constraint("saturation", sat - self.spec.max_saturation)
+        trial.set_constraint("margins", margins)
+        trial.set_user_attr("feasible", complete and not tripped and margins < 0.0
+                            and sat <= self.spec.max_saturation)
+        return CAP if tripped else worst
+
+    def _margins_hold(self, gains: dict[str, float]) -> bool:
+        from rig.margins.measure import limit_cycle_detector, passes
+        from rig.margins.probe import Loop
+
+        loop = Loop(self.rig, self.plants[0], self.spec.controller, "bench", gains)
+        return passes(loop, limit_cycle_detector(self.rig), self.spec.min_gain_db,
+                      self.spec.min_delay_ms * 1e-3)
+
+
+def sampler(spec: TuneSpec, study, offset: int = 0):
+    optuna = require_optuna()
+    return optuna.samplers.TPESampler(seed=spec.seed + len(study.trials) + offset,
+                                      multivariate=True)
+
+
+def optimize(spec: TuneSpec, worker: int = 0, create: bool = True,
+             callback: Callable[[Any, Any], None] | None = None) -> None:
+    """Run trials in this process until the study has spec.trials complete ones."""
+    optuna = require_optuna()
+    study, rig = open_study(spec, create)
+    study.sampler = sampler(spec, study, offset=1000 * worker)
+    objective = Objective(spec, study, rig, worker)
+    complete = (optuna.trial.TrialState.COMPLETE,)
+    left = spec.trials - len(study.get_trials(deepcopy=False, states=complete))
+    if left <= 0:
+        return
+    stop = optuna.study.MaxTrialsCallback(spec.trials, states=complete)
+    callbacks = [stop] + ([callback] if callback else [])
+    study.optimize(objective, n_trials=left, callbacks=callbacks, catch=())
+
+
+def _worker(spec: TuneSpec, worker: int) -> None:
+    optimize(spec, worker, create=False)
+
+
+def optimize_parallel(spec: TuneSpec, jobs: int, poll: Callable[[Any], None]) -> None:
+    """`jobs` spawned processes on the shared storage; `poll(study)` about once a second."""
+    study, _ = open_study(spec, create=True)  # created (and first trial queued) once, here
+    ctx = multiprocessing.get_context("spawn")
+    procs = [ctx.Process(target=_worker, args=(spec, w), daemon=True) for w in range(jobs)]
+    for p in procs:
+        p.start()
+    try:
+        while any(p.is_alive() for p in procs):
+            poll(study)
+            time.sleep(1.0)
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+            p.join()
+    poll(study)
+    failed = [p.exitcode for p in procs if p.exitcode]
+    if failed:
+        raise ConfigError(f"rig tune: {len(failed)} worker(s) failed (exit {failed[0]})")
