@@ -1,9 +1,10 @@
 """Gain and delay margins measured through the stack: bisection over probe runs.
 
-A probe is unstable when the limit-cycle detector trips on its recorded output u and tracking
-error e (after the reference's ramp-in), or when an interlock stops it. The detector is a
-parameter, `(u, e, period_s) -> first trip index or None`, so the same bisection runs with the
-oscillation interlock's detector on the stack and with any other on a test's loop.
+A probe is unstable when the limit-cycle detector trips on its recorded tracking error e and
+reference xd (after the reference's ramp-in), or when an interlock stops it. The detector is a
+parameter, `(e, xd, period_s) -> first trip index or None`, so the same bisection runs with the
+oscillation interlock's detector (`rig.oscillation.first_trip`) on the stack and with any other
+on a test's loop.
 
 The gain margin is searched in dB on [0, GAIN_HI_DB], the delay margin on [0, DELAY_HI_S] of
 extra dead time; each step halves the bracket, so `steps` probes give the margin to within
@@ -25,6 +26,7 @@ GAIN_HI_DB = 30.0
 DELAY_HI_S = 0.020
 STEPS = 6  # 30 dB / 2^6 = 0.47 dB, 20 ms / 2^6 = 0.31 ms
 COARSE_STEPS = 4  # rig compare: 1.9 dB, 1.25 ms
+MARGIN_THRESHOLD_M = 1.0e-5  # detector threshold [m rms] for a probe (limit_cycle_detector)
 
 
 @dataclass(frozen=True)
@@ -72,7 +74,7 @@ def is_unstable(result: Probe, detector: Detector) -> bool:
     if result.stop_reason is not None:
         return True
     start = result.start_index
-    return detector(result.u[start:], result.e[start:], result.period_s) is not None
+    return detector(result.e[start:], result.xd[start:], result.period_s) is not None
 
 
 @dataclass(frozen=True)
@@ -127,17 +129,20 @@ def fmt_linear(value: float, unit: str, digits: int = 1) -> str:
 
 
 def limit_cycle_detector(rig) -> Detector:
-    """PROVISIONAL until rig.oscillation lands: high-pass rms of u over 0.2 s above 1 V."""
+    """The oscillation interlock's detector, its threshold at the onset of a limit cycle.
 
-    def detect(u: np.ndarray, e: np.ndarray, period_s: float) -> int | None:
-        n_avg = max(1, round(0.05 / period_s))
-        n_win = max(1, round(0.2 / period_s))
-        if len(u) < n_avg + n_win:
-            return None
-        kernel = np.ones(n_avg) / n_avg
-        hp = u[n_avg - 1:] - np.convolve(u, kernel, mode="valid")
-        power = np.convolve(hp * hp, np.ones(n_win) / n_win, mode="valid")
-        hits = np.flatnonzero(power > 1.0)
-        return int(hits[0]) + n_avg + n_win - 2 if len(hits) else None
+    Same statistic, high-pass, window, allowance and hold as the rig's interlock; only the
+    threshold differs: the interlock stops a dangerous limit cycle (1 mm rms by default), a
+    margin is where one starts. On the probe's held reference the statistic's noise floor is
+    ~4.5 µm rms (sensor noise and quantisation); MARGIN_THRESHOLD_M is twice that.
+    """
+    from rig.oscillation import OscillationParams, first_trip
+
+    params = getattr(rig.limits, "oscillation", None)
+    params = params if isinstance(params, OscillationParams) else OscillationParams()
+    params = replace(params, threshold_m=MARGIN_THRESHOLD_M)
+
+    def detect(e: np.ndarray, xd: np.ndarray, period_s: float) -> int | None:
+        return first_trip(e, xd, period_s, params)
 
     return detect

@@ -12,8 +12,9 @@ one of two perturbations:
   (not whole cycles), the host's timing and the emulator's in-cycle dead time stay what they
   are, and a bench's extra latency — a slower conditioner, a longer bus — is exactly that.
 
-The probe returns the per-cycle output u and tracking error e the limit-cycle detector reads,
-and the interlock's stop reason: a probe that trips an interlock is unstable too.
+The probe returns the per-cycle output u, reference xd and tracking error e (the limit-cycle
+detector reads e and xd), and the interlock's stop reason: a probe that trips an interlock
+is unstable too.
 """
 
 from __future__ import annotations
@@ -33,9 +34,11 @@ from rig.run import Run, RunRequest
 
 PROBE_S = 1.5  # a limit cycle grows from sensor noise to ±u_max within a few hundred ms
 PROBE_START_S = 0.5  # the detector ignores the reference's ramp-in
-# A small sine about mid-stroke: the piston keeps moving (Coulomb friction is then a constant
-# force, not stick-slip) near the operating point the linear cross-check linearises about.
-PROBE_TRAJECTORY = {"kind": "sine", "amplitude_m": 0.010, "frequency_hz": 1.0, "ramp_s": 0.3}
+# Held at mid-stroke (the operating point the linear cross-check linearises about), with a
+# 5 mm step after the ramp-in to excite the loop. A held reference has nothing above the
+# detector's high-pass, so its allowance masks nothing and the detector sees the error's own
+# oscillation from the sensor-noise floor up.
+PROBE_TRAJECTORY = {"kind": "step", "amplitude_m": 0.005, "prefilter_hz": 5.0, "t_step_s": 0.6}
 
 
 @dataclass(frozen=True)
@@ -56,6 +59,7 @@ class Probe:
 
     u: np.ndarray
     e: np.ndarray
+    xd: np.ndarray
     period_s: float
     stop_reason: str | None
     start_index: int
@@ -157,9 +161,10 @@ def probe(loop: Loop, gain: float = 1.0, extra_delay_s: float = 0.0,
     trace = run.trace
     n = trace.n
     u = np.array(np.frombuffer(trace.u, count=n))
-    e = np.frombuffer(trace.xd, count=n) - np.frombuffer(trace.y, count=n)
+    xd = np.array(np.frombuffer(trace.xd, count=n))
+    e = xd - np.frombuffer(trace.y, count=n)
     period = rig.cycle.period_s
     reason = summary.get("safety", {}).get("stop_reason")
     if getattr(run, "_exception", None) is not None:
         reason = reason or f"{type(run._exception).__name__}: {run._exception}"
-    return Probe(u, e, period, reason, min(n, math.ceil(PROBE_START_S / period)))
+    return Probe(u, e, xd, period, reason, min(n, math.ceil(PROBE_START_S / period)))
