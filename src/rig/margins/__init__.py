@@ -43,7 +43,7 @@ def dead_time_s(rig) -> float:
 
 
 def loop_margins(rig, controller: str, gain_set: str, gains: dict | None = None,
-                 steps: int | None = None) -> dict[str, Any]:
+                 steps: int | None = None, observer_hz: float = 40.0) -> dict[str, Any]:
     """Measured and linear margins of one loop, as the JSON-ready dict every report uses."""
     from rig.margins.linear import linear_margins
     from rig.margins.measure import STEPS, limit_cycle_detector, measure
@@ -51,10 +51,10 @@ def loop_margins(rig, controller: str, gain_set: str, gains: dict | None = None,
     from rig.plant import load_plant
 
     plant = emulator_plant(rig)
-    loop = Loop(rig, plant, controller, gain_set, gains)
+    loop = Loop(rig, plant, controller, gain_set, gains, observer_hz)
     measured = measure(loop, limit_cycle_detector(rig), steps or STEPS)
     linear = linear_margins(plant, load_plant(rig.model_plant), controller, gain_set,
-                            dead_time_s(rig), rig.cycle.period_s, gains=gains)
+                            dead_time_s(rig), rig.cycle.period_s, observer_hz, gains)
     lin = {k: (v if not isinstance(v, float) or math.isfinite(v) else None)
            for k, v in asdict(linear).items()}
     lin["delay_ms"] = None if lin.pop("delay_s") is None else linear.delay_s * 1e3

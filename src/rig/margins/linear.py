@@ -41,6 +41,11 @@ CONTROLLER_STATE = {"absmc": (("F_hat", 1e-1),), "smc": (), "pid": (("integral",
 PLANT_STATE = ("y", "v", "PL", "xv", "_xv_rate")
 
 
+def plant_states(params: PlantParams) -> tuple[str, ...]:
+    """The plant's state: an ideal valve (valve_bw_hz = 0) has no spool state of its own."""
+    return PLANT_STATE if params.valve_bw_hz > 0.0 else PLANT_STATE[:3]
+
+
 @dataclass(frozen=True)
 class LinearMargins:
     """Margins of the linearised loop; gain in dB, delay in s; inf when there is no crossing."""
@@ -66,14 +71,16 @@ def _plant_map(params: PlantParams, period: float, tau: float
                ) -> Callable[[np.ndarray], np.ndarray]:
     """(state, u_old, u_new) -> state after one period: u_old for tau, then u_new."""
     plant = Plant(dataclasses.replace(params, coulomb=0.0, delay_s=0.0))
+    names = plant_states(params)
+    n = len(names)
 
     def step(z: np.ndarray) -> np.ndarray:
         plant.reset(0.0)
-        for name, value in zip(PLANT_STATE, z[:5], strict=True):
+        for name, value in zip(names, z[:n], strict=True):
             setattr(plant, name, float(value))
-        plant.advance(float(z[5]), tau)
-        plant.advance(float(z[6]), period - tau)
-        return np.array([getattr(plant, name) for name in PLANT_STATE])
+        plant.advance(float(z[n]), tau)
+        plant.advance(float(z[n + 1]), period - tau)
+        return np.array([getattr(plant, name) for name in names])
 
     return step
 
@@ -85,21 +92,22 @@ def plant_model(params: PlantParams, period: float, dead_time_s: float):
     n = math.floor(dead_time_s / period + 1e-9)
     tau = max(0.0, dead_time_s - n * period)
     step = _plant_map(params, period, tau)
-    scales = np.array([1e-4, 1e-3, 1e4, 1e-7, 1e-4, 1e-2, 1e-2])
-    jac = _jacobian(step, np.zeros(7), scales)
-    phi, gam_old, gam_new = jac[:, :5], jac[:, 5], jac[:, 6]
-    size = 5 + n + 1  # plant states, then u_{k-1} ... u_{k-n-1}
+    ns = len(plant_states(params))
+    scales = np.array([*(1e-4, 1e-3, 1e4, 1e-7, 1e-4)[:ns], 1e-2, 1e-2])
+    jac = _jacobian(step, np.zeros(ns + 2), scales)
+    phi, gam_old, gam_new = jac[:, :ns], jac[:, ns], jac[:, ns + 1]
+    size = ns + n + 1  # plant states, then u_{k-1} ... u_{k-n-1}
     a = np.zeros((size, size))
     b = np.zeros((size, 1))
-    a[:5, :5] = phi
-    a[:5, 5 + n] += gam_old
+    a[:ns, :ns] = phi
+    a[:ns, ns + n] += gam_old
     if n == 0:
-        b[:5, 0] += gam_new
+        b[:ns, 0] += gam_new
     else:
-        a[:5, 5 + n - 1] += gam_new
-    b[5, 0] = 1.0
+        a[:ns, ns + n - 1] += gam_new
+    b[ns, 0] = 1.0
     for j in range(1, n + 1):
-        a[5 + j, 5 + j - 1] = 1.0
+        a[ns + j, ns + j - 1] = 1.0
     c = np.zeros((2, size))
     c[0, 0] = 1.0
     c[1, 2] = 1.0
@@ -138,9 +146,14 @@ def loop_margins(plant, host) -> LinearMargins:
     import control
 
     loop = -control.series(plant, host)
-    gm, pm, _, _, wgc, _ = control.stability_margins(loop)
+    # On a grid of ~110 points a decade up to Nyquist: the state-space 'poly' method is
+    # ill-conditioned with a dozen delay states and its fallback grid misses crossings (a
+    # 3.7 dB margin read as 5.8 dB); this one costs ~1 s (python-control's frd margins).
+    omega = np.geomspace(1e-2, 0.999 * math.pi / loop.dt, 600)
+    gm, pm, _, _, wgc, _ = control.stability_margins(control.frd(loop, omega))
     closed = control.feedback(loop, 1)
-    stable = bool(np.all(np.abs(closed.poles()) < 1.0))
+    # <= 1 within rounding: a state with no effect (the PID integral at ki = 0) stays at z = 1
+    stable = bool(np.all(np.abs(closed.poles()) <= 1.0 + 1e-9))
     gain_db = 20.0 * math.log10(gm) if gm and math.isfinite(gm) else math.inf
     if math.isfinite(pm) and wgc and math.isfinite(wgc):
         delay = math.radians(pm) / wgc

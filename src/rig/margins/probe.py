@@ -50,6 +50,7 @@ class Loop:
     controller: str
     gain_set: str
     gains: dict[str, float] | None = None  # overrides on top of gain_set (the tuner's candidates)
+    observer_hz: float = 40.0  # the experiments' default observer bandwidth
     duration_s: float = PROBE_S
 
 
@@ -134,11 +135,13 @@ def lockstep_rig(rig: RigProfile, plant_path: Path, channel: str) -> RigProfile:
 
 
 def lockstep_experiment(name: str, controller: str, gain_set: str, gains: dict | None,
-                        trajectory: dict, duration_s: float, start_s: float):
+                        trajectory: dict, duration_s: float, start_s: float,
+                        observer_hz: float = 40.0):
     """An experiment as `rig.config.parse_experiment` reads it, with gain overrides."""
     table = {"name": name, "duration_s": duration_s,
              "controller": {"name": controller, "gain_set": gain_set, "gains": dict(gains or {})},
-             "trajectory": dict(trajectory), "metrics": {"start_s": start_s}}
+             "trajectory": dict(trajectory), "metrics": {"start_s": start_s},
+             "observer": {"kind": "observer", "bandwidth_hz": observer_hz}}
     return parse_experiment(table, f"rig {name}")
 
 
@@ -152,7 +155,7 @@ def probe(loop: Loop, gain: float = 1.0, extra_delay_s: float = 0.0,
         rig = lockstep_rig(loop.rig, path, channel)
         experiment = lockstep_experiment("margin-probe", loop.controller, loop.gain_set,
                                          loop.gains, PROBE_TRAJECTORY, loop.duration_s,
-                                         PROBE_START_S)
+                                         PROBE_START_S, loop.observer_hz)
         run = Run(RunRequest(rig=rig, experiment=experiment, lockstep=True, record=False,
                              quiet=True, out_dir=Path(tmp) / "run"))
         if gain != 1.0:

@@ -1,0 +1,125 @@
+"""rig margins: the bisection, the linear analysis on cases with a known answer, and the stack's
+measured margins against the linear ones on a plant the full stack hosts (an integrator-like
+actuator: ideal valve, no spring, no leakage, no friction, a well-damped 1 kg load)."""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+import pytest
+
+from rig.cli import main
+from rig.config import load_rig
+from rig.margins import loop_margins
+from rig.margins.linear import loop_margins as linear_loop
+from rig.margins.linear import plant_model
+from rig.margins.measure import bisect
+from rig.plant import load_plant
+
+T = 1e-3
+PLANT = """name = "integrator"
+m = 1.0
+A = 3.14e-4
+B = 1700.0
+K = 0.0
+beta_e = 5.0e8
+Vt = 1.388e-4
+Ct = 0.0
+Cd = 0.6
+w = 0.0820
+ksv = 1.2e-5
+rho = 900.0
+Ps = 1.3e7
+stroke = 0.25
+delay_s = 0.0097
+"""
+RIG = """name = "integrator"
+[bus]
+interface = "virtual"
+channel = "margins-test"
+[model]
+plant = "plant.toml"
+[emulator]
+plant = "plant.toml"
+seed = 1
+"""
+
+
+def test_bisect_brackets_the_boundary_to_its_resolution():
+    calls = []
+
+    def unstable(x):
+        calls.append(x)
+        return x > 3.3
+
+    b = bisect(unstable, 0.0, 10.0, 6)
+    assert b.bounded and b.lo <= 3.3 < b.hi
+    assert b.hi - b.lo == pytest.approx(10.0 / 2**6)
+    assert b.probes == len(calls) == 7
+    assert not bisect(lambda x: False, 0.0, 10.0, 3).bounded
+    assert bisect(lambda x: True, 0.0, 10.0, 3).unstable_at_zero
+
+
+def test_linear_margins_of_a_sampled_integrator_with_delay_match_the_analytic_figures():
+    """L(z) = K·T·z^-n/(z − 1): phase −π at ω = π/(2T(n + ½)), GM = 2·sin(ωT/2)/(K·T)."""
+    k, n = 20.0, 10
+    a = np.zeros((n + 1, n + 1))
+    a[0, 0] = 1.0
+    a[0, n] = T  # y_{k+1} = y_k + T·u_{k-n}
+    for j in range(1, n):
+        a[j + 1, j] = 1.0
+    b = np.zeros((n + 1, 1))
+    b[1, 0] = 1.0
+    c = np.zeros((2, n + 1))
+    c[0, 0] = 1.0
+    plant = control.ss(a, b, c, np.zeros((2, 1)), T)
+    host = control.ss([], [], [], [[-k, 0.0]], T)
+    w = math.pi / (2 * T * (n + 0.5))
+    gm = 2 * math.sin(w * T / 2) / (k * T)
+    m = linear_loop(plant, host)
+    assert m.closed_loop_stable
+    assert m.gain_db == pytest.approx(20 * math.log10(gm), abs=0.05)
+    # crossover where K·T/(2 sin(ωT/2)) = 1, phase margin π/2 − ωc·T·(n + ½)
+    wc = 2 * math.asin(k * T / 2) / T
+    pm = math.pi / 2 - wc * T * (n + 0.5)
+    assert m.phase_deg == pytest.approx(math.degrees(pm), abs=0.2)
+    assert m.delay_s == pytest.approx(pm / wc, rel=0.01)
+
+
+def test_plant_linearisation_has_the_valve_flow_gain_at_low_frequency(tmp_path):
+    (tmp_path / "plant.toml").write_text(PLANT)
+    p = load_plant(str(tmp_path / "plant.toml"))
+    kv = p.Cd * p.w * p.ksv * math.sqrt(p.Ps / p.rho) / p.A  # m/s per V at PL = 0
+    plant = plant_model(p, T, 0.0003 + p.delay_s)
+    w = 2 * math.pi * 0.5
+    resp = control.frequency_response(plant[0, 0], [w])
+    assert float(np.abs(resp.complex).ravel()[0]) * w == pytest.approx(kv, rel=0.02)
+
+
+def test_stack_margins_agree_with_the_linear_loop(tmp_path):
+    """Through the stack (bisection, 4 steps: 1.9 dB and 1.25 ms brackets) against the loop
+    linearised from the same code; tolerance: the bracket plus 1 dB, and 2.5 ms."""
+    (tmp_path / "plant.toml").write_text(PLANT)
+    (tmp_path / "rig.toml").write_text(RIG)
+    rig = load_rig(tmp_path / "rig.toml")
+    doc = loop_margins(rig, "pid", "bench", {"kp": 331.0, "ki": 0.0, "kd": 0.0}, steps=4,
+                       observer_hz=300.0)
+    gain, delay, lin = doc["measured"]["gain_db"], doc["measured"]["delay_ms"], doc["linear"]
+    assert lin["closed_loop_stable"] and gain["bounded"] and delay["bounded"]
+    assert gain["lo"] - 1.0 <= lin["gain_db"] <= gain["hi"] + 1.0
+    assert abs(delay["value"] - lin["delay_ms"]) <= 2.5
+
+
+def test_cli_refuses_a_gain_set_that_does_not_exist(capsys):
+    assert main(["margins", "--gains", "no-such-set"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("rig: error: --gains:")
+
+
+def test_cli_refuses_a_rig_without_an_emulator(tmp_path, capsys):
+    (tmp_path / "can.toml").write_text('name = "can"\n[bus]\ninterface = "socketcan"\n')
+    assert main(["margins", "--rig", str(tmp_path / "can.toml")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "emulated rig" in err[0]
