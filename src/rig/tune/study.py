@@ -99,8 +99,9 @@ def _plants(spec: TuneSpec, rig) -> list[PlantParams]:
 def open_study(spec: TuneSpec, create: bool):
     """Load (or, unless a worker, create) the study and check it was made with this spec."""
     optuna = require_optuna()
-    storage = storage_for(spec.storage)
     rig = load_rig(spec.rig)
+    plants = _plants(spec, rig) if create else None  # a bad --model: before any storage
+    storage = storage_for(spec.storage)
     try:
         study = optuna.load_study(study_name=spec.study_name, storage=storage)
     except KeyError:
@@ -111,9 +112,11 @@ def open_study(spec: TuneSpec, create: bool):
                                     direction="minimize", load_if_exists=True)
     attrs = study.user_attrs
     if "spec" not in attrs:
-        plants = [dataclasses.asdict(p) for p in _plants(spec, rig)]
+        if plants is None:
+            raise ConfigError(f"--storage {spec.storage}: study {spec.study_name!r} is not "
+                              "set up yet (start it with `rig tune` without --worker first)")
         study.set_user_attr("spec", spec.identity())
-        study.set_user_attr("plants", plants)
+        study.set_user_attr("plants", [dataclasses.asdict(p) for p in plants])
         study.enqueue_trial(shipped_params(spec.controller), user_attrs={"shipped": True})
     elif attrs["spec"] != spec.identity():
         ours = spec.identity()

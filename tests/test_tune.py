@@ -1,0 +1,95 @@
+"""rig tune: short studies (--quick: two short references, one plant) through the stack.
+
+Deterministic with a seed, resumable (the study in the out folder's SQLite goes on to the new
+--trials), one line and exit 2 for bad input, and its gains.toml is a gain set `rig run` takes.
+"""
+
+from __future__ import annotations
+
+import optuna
+import pytest
+
+from rig.cli import main
+from rig.config import load_rig, parse_experiment
+from rig.run import RunRequest, run_experiment
+
+QUICK = ["tune", "--quick", "--draws", "1", "--seed", "7", "--no-margins"]
+
+
+def _trials(out):
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.load_study(study_name="rig-tune-absmc", storage=f"sqlite:///{out / 'tune.db'}")
+    return [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+
+
+@pytest.fixture(scope="module")
+def resumed(tmp_path_factory):
+    """A 3-trial ABSMC study, then the same command asking for 5."""
+    out = tmp_path_factory.mktemp("tune") / "a"
+    args = [*QUICK, "--controller", "absmc", "--out", str(out)]
+    first = main([*args, "--trials", "3"])
+    three = [(t.number, t.params, t.value) for t in _trials(out)]
+    second = main([*args, "--trials", "5"])
+    return out, first, second, three
+
+
+def test_a_study_resumes_up_to_the_new_trial_count(resumed):
+    out, first, second, three = resumed
+    assert first in (0, 1) and second in (0, 1)
+    assert len(three) == 3
+    trials = _trials(out)
+    assert len(trials) == 5
+    assert [(t.number, t.params, t.value) for t in trials[:3]] == three
+    assert trials[0].user_attrs["shipped"] is True  # the bench set is trial 0
+
+
+def test_the_same_seed_gives_the_same_trials(resumed, tmp_path):
+    *_, three = resumed
+    other = tmp_path / "b"
+    main([*QUICK, "--controller", "absmc", "--out", str(other), "--trials", "3"])
+    assert [(t.number, t.params, t.value) for t in _trials(other)] == three
+
+
+def test_gains_toml_is_a_gain_set_rig_run_accepts(resumed, tmp_path):
+    out, *_ = resumed
+    gains = out / "gains.toml"
+    assert gains.is_file() and (out / "tune.md").is_file()
+    best = min((t for t in _trials(out) if t.user_attrs.get("feasible")), key=lambda t: t.value)
+    text = (out / "tune.md").read_text()
+    assert f"Best: trial {best.number}" in text
+    exp = parse_experiment({"name": "tuned", "duration_s": 0.5,
+                            "controller": {"name": "absmc", "gain_set": str(gains)}}, "test")
+    summary = run_experiment(RunRequest(rig=load_rig(None), experiment=exp, lockstep=True,
+                                        record=False, quiet=True, out_dir=tmp_path / "run"))
+    assert summary["exit"] == "completed"
+    assert main(["run", "--lockstep", "--no-record", "--quiet", "--duration", "0.3",
+                 "--out", str(tmp_path / "run2"), str(_experiment(tmp_path, gains))]) == 0
+
+
+def _experiment(folder, gains):
+    path = folder / "exp.toml"
+    path.write_text(f'name = "tuned"\n[controller]\nname = "absmc"\ngain_set = "{gains}"\n')
+    return path
+
+
+@pytest.mark.parametrize("argv, where", [
+    (["--trials", "0"], "--trials"),
+    (["--jobs", "-1"], "--jobs"),
+    (["--spread", "1.5"], "--spread"),
+    (["--worker"], "--worker"),
+    (["--storage", "not-a-url"], "--storage"),
+    (["--model", "no-such-plant.toml"], "no-such-plant.toml"),
+])
+def test_bad_input_is_one_line_and_exit_2(argv, where, tmp_path, capsys):
+    assert _exit(["tune", "--out", str(tmp_path / "t"), *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("rig") and "error" in err[0] and where in err[0]
+    assert not (tmp_path / "t" / "tune.db").exists()
+
+
+def _exit(argv) -> int:
+    """main's status, or argparse's (it exits from inside parse_args)."""
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return int(exc.code)
