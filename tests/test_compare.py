@@ -166,3 +166,22 @@ def test_findings_follow_the_numbers() -> None:
     assert "is reproduced" in text and "ABSMC 0.1000 mm < SMC 0.5000 mm" in text
     reversed_ = {names["absmc"]: _fake(3.0), names["smc"]: _fake(0.5), names["pid"]: _fake(2)}
     assert "not reproduced (SMC < PID < ABSMC)" in ranking_findings(reversed_)[0]
+
+
+def test_quick_study_reports_margins_for_every_gain_set(quick: Path, monkeypatch) -> None:
+    import rig.compare.margins as cm
+
+    doc = _strict((quick / "compare.json").read_text())
+    margins = doc["margins"][PRIMARY.key]
+    for controller in ("pid", "smc", "absmc"):
+        measured, linear = margins[controller]["measured"], margins[controller]["linear"]
+        assert measured["gain_db"]["probes"] == 5 and measured["delay_ms"]["probes"] == 5
+        assert 0.0 < measured["gain_db"]["value"] < 30.0 and linear["closed_loop_stable"]
+    md = (quick / "compare.md").read_text()
+    assert re.search(r"\| bench plant, bench gains \| ABSMC \|.* dB / [0-9.]+ dB \|", md)
+
+    def no_probe(_args):
+        raise AssertionError("a cached margin was measured again")
+
+    monkeypatch.setattr(cm, "_one", no_probe)
+    assert cm.compare_margins((PRIMARY,), quick, jobs=1) == doc["margins"]

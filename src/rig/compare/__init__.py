@@ -19,11 +19,14 @@ from rich.console import Console
 
 from rig import __version__
 from rig.compare.findings import all_findings
+from rig.compare.margins import compare_margins
 from rig.compare.paper import load_paper_results
 from rig.compare.render import markdown, print_tables, progress_printer
 from rig.compare.runner import execute_all
 from rig.compare.study import (
     ACCEL_CAP_S,
+    CONFIGS,
+    PRIMARY,
     SEED,
     build_tasks,
     combined_profile_available,
@@ -48,17 +51,21 @@ FALLBACK_NOTE = ("the emulator has no 'combined' load profile yet: the 'sine' pr
 
 
 def build_sections(results: dict[str, dict[str, Any]], paper: dict[str, Any], wall_s: float,
-                   jobs: int, fallback_note: str | None) -> list[Section]:
+                   jobs: int, fallback_note: str | None,
+                   margins: dict[str, Any] | None = None) -> list[Section]:
     sections = [position_section(*spec, results, paper) for spec in POSITION_TABLES]
     sections += [step_section(results, paper), fig16_section(results, paper),
                  fig8_section(results, paper),
                  *disturbance_sections(results, paper, fallback_note),
-                 gains_section(results), timing_section(results, wall_s, jobs)]
+                 gains_section(results, margins), timing_section(results, wall_s, jobs)]
     return sections
 
 
 def main(out_dir: Path, quick: bool, jobs: int) -> int:
     """Run the study into out_dir (compare.md, compare.json, runs/<name>/); 0 when written."""
+    from rig.margins import require_control
+
+    require_control()  # the margins column: one line naming the extra, before any run
     out_dir = Path(out_dir)
     jobs = jobs if jobs and jobs > 0 else (os.cpu_count() or 1)
     console = Console(stderr=True)
@@ -72,9 +79,10 @@ def main(out_dir: Path, quick: bool, jobs: int) -> int:
     started = datetime.now(timezone.utc)
     t0 = time.perf_counter()
     results = execute_all(tasks, out_dir / "runs", jobs, progress_printer(console))
+    margins = compare_margins((PRIMARY,) if quick else CONFIGS, out_dir, jobs)
     wall = time.perf_counter() - t0
     findings = all_findings(results, paper)
-    sections = build_sections(results, paper, wall, jobs, fallback)
+    sections = build_sections(results, paper, wall, jobs, fallback, margins)
     preamble = [
         f"rig {__version__}, {started.isoformat(timespec='seconds')}: {len(tasks)} runs "
         f"{'(quick subset, short durations) ' if quick else ''}in {wall:.1f} s with "
@@ -95,6 +103,7 @@ def main(out_dir: Path, quick: bool, jobs: int) -> int:
         "wall_s": wall,
         "disturbance_profile": "sine" if fallback else "combined",
         "findings": findings,
+        "margins": margins,
         "paper": paper,
         "runs": {
             name: {

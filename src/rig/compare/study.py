@@ -37,8 +37,10 @@ class Config:
 
 
 # The bench plant with the gains made for it; the paper's plant with the paper's gains (do they
-# survive the stack's 0.3 ms dead time and the observer?); the paper's plant with the bench gains.
-CONFIGS = (Config("bench", "bench"), Config("paper", "paper"), Config("paper", "bench"))
+# survive the stack's 0.3 ms dead time and the observer?); the paper's plant with the bench gains;
+# the bench plant with the gains `rig tune` found on it (data/gains/tuned.toml, README).
+CONFIGS = (Config("bench", "bench"), Config("paper", "paper"), Config("paper", "bench"),
+           Config("bench", "tuned"))
 PRIMARY = CONFIGS[0]
 
 

@@ -291,10 +291,14 @@ def disturbance_sections(results: dict[str, dict[str, Any]], paper: dict[str, An
     return [track, est]
 
 
-def gains_section(results: dict[str, dict[str, Any]]) -> Section:
+def gains_section(results: dict[str, dict[str, Any]],
+                  margins: dict[str, Any] | None = None) -> Section:
+    from rig.compare.margins import MARGINS_NOTE, margin_columns
+
     sec = Section("gains", "Are the gain sets usable through the stack? (sine, recorded u)",
                   ["plant / gains", "controller", "status", "sat [%]", "u rms [V]",
-                   "u >20 Hz rms [V]", "HF peak [Hz]", "HF power near peak", "verdict"])
+                   "u >20 Hz rms [V]", "HF peak [Hz]", "HF power near peak", "verdict",
+                   "gain margin", "delay margin"])
     for config in present_configs(results, "sine"):
         for controller in CONTROLLERS:
             r = results[table_name("sine", config, controller)]
@@ -302,10 +306,12 @@ def gains_section(results: dict[str, dict[str, Any]]) -> Section:
             sec.rows.append([config.label, controller.upper(), status(r), sat_pct(r),
                              num(effort.get("u_rms_V")), num(effort.get("u_hf_rms_V")),
                              num(effort.get("u_hf_peak_hz")),
-                             num(effort.get("u_hf_peak_fraction")), verdict(r)])
+                             num(effort.get("u_hf_peak_fraction")), verdict(r),
+                             *margin_columns(margins, config, controller)])
     sec.notes.append("limit cycle: > 1 V rms of u above 20 Hz with at least half of that power "
                      "within 3 Hz of one peak; the emulator adds the stack's 0.3 ms "
                      "sample-to-actuation dead time, states come from the observer.")
+    sec.notes.append(MARGINS_NOTE)
     return sec
 
 
