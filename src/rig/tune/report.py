@@ -55,7 +55,7 @@ def convergence_png(trials: list, path: Path) -> Path | None:
     ax.set_yscale("log")
     ax.set_xlabel("trial")
     ax.set_ylabel("score: worst plant, mean of index / paper ABSMC")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="best", fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
