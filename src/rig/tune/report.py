@@ -21,8 +21,9 @@ def gains_toml(controller: str, gains: dict[str, float], header: list[str]) -> s
     for name in GAIN_SPECS:
         table = {**base[name], **gains} if name == controller else base[name]
         lines += ["", f"[{name}]"]
-        note = "tuned" if name == controller else "the bench set's"
-        lines += [f"{k} = {v!r}  # {GAIN_SPECS[name][k][0]}, {note}" for k, v in table.items()]
+        lines += [f"{k} = {v!r}  # {GAIN_SPECS[name][k][0]}, "
+                  + ("tuned" if name == controller and k in gains else "the bench set's")
+                  for k, v in table.items()]
     return "\n".join(lines) + "\n"
 
 
@@ -98,11 +99,14 @@ def tune_md(spec, best, shipped, paper: dict[str, float], margins: dict[str, dic
         for key, value in best.user_attrs["gains"].items():
             unit = GAIN_SPECS[spec.controller][key][0]
             lines.append(f"| {key} | {unit} | {_num(value)} | {_num(ship[key])} |")
-        lines += ["", "## Indices on the worst plant", "",
-                  "| index | tuned | shipped (bench) | paper ABSMC | tuned / paper |",
-                  "|---|---:|---:|---:|---:|"]
         ours = best.user_attrs.get("indices") or {}
         theirs = (shipped.user_attrs.get("indices") or {}) if shipped is not None else {}
+        draw = f"draw {best.user_attrs.get('worst_draw', '?')}"
+        ship_draw = ("draw " + str(shipped.user_attrs.get("worst_draw", "?"))
+                     if shipped is not None else "–")
+        lines += ["", "## Indices, each set on its own worst plant", "",
+                  f"| index | tuned ({draw}) | shipped (bench, {ship_draw}) | paper ABSMC | "
+                  "tuned / paper |", "|---|---:|---:|---:|---:|"]
         for label, *_ in INDICES:
             ratio = ours.get(label)
             ratio = None if ratio is None else ratio / paper[label]
