@@ -23,7 +23,7 @@ from rig.plant import load_plant
 PAPER = load_plant("paper")
 
 
-@pytest.mark.parametrize("gain_set", ["paper", "bench"])
+@pytest.mark.parametrize("gain_set", ["paper", "bench", "tuned"])
 def test_shipped_gain_sets_are_complete(gain_set):
     table = load_gain_set(gain_set)
     assert set(table) == set(CONTROLLERS)
@@ -79,8 +79,8 @@ def test_overrides_apply_and_unknown_gains_are_named():
         make_controller("smc", PAPER, {"phi": "wide"})
     with pytest.raises(ControlConfigError, match="lqr"):
         make_controller("lqr", PAPER)
-    with pytest.raises(ControlConfigError, match="tuned"):
-        make_controller("pid", PAPER, gain_set="tuned")
+    with pytest.raises(ControlConfigError, match="untuned"):
+        make_controller("pid", PAPER, gain_set="untuned")
 
 
 def test_gain_file_errors_name_file_and_key(tmp_path):
