@@ -104,10 +104,11 @@ def _cmd_margins(args: argparse.Namespace) -> int:
     lin = doc["linear"]
     table = Table(title=f"rig margins: {args.controller.upper()}, gains {args.gains}, "
                         f"plant {doc['plant']}")
-    for column in ("margin", "measured (stack)", "linear (mid-stroke)"):
+    for column in ("margin", "measured (stack) [stable, unstable]", "linear (mid-stroke)"):
         table.add_column(column)
-    table.add_row("gain", g_meas, g_lin)
-    table.add_row("delay (extra dead time)", d_meas, d_lin)
+    meas = doc["measured"]
+    table.add_row("gain", f"{g_meas} {_bracket(meas['gain_db'])}", g_lin)
+    table.add_row("delay (extra dead time)", f"{d_meas} {_bracket(meas['delay_ms'])}", d_lin)
     table.add_row("phase", "–", "∞" if lin["phase_deg"] is None
                   else f"{lin['phase_deg']:.1f}°")
     table.add_row("crossover", "–", "–" if lin["crossover_hz"] is None
@@ -116,6 +117,11 @@ def _cmd_margins(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
     return 0
+
+
+def _bracket(m: dict) -> str:
+    """[largest stable, smallest unstable] probed."""
+    return f"[{m['lo']:.2f}, {m['hi']:.2f}]" if m["bounded"] else f"[{m['lo']:.2f}, –]"
 
 
 def _steps(text: str) -> int:
