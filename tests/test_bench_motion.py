@@ -116,3 +116,30 @@ def test_cli_goto_prints_the_move_and_exits_0(channel, tmp_path, capsys):
     out = capsys.readouterr().out
     assert code == 0, out
     assert "-10.000 mm" in out and "completed" in out
+
+
+def test_cli_center_titles_its_own_table(channel, tmp_path, capsys):
+    path = rig_toml(tmp_path / "rig.toml", channel)
+    code = run_cli(["center", "--rig", str(path), "--lockstep", "--hold", "0.2",
+                    "--out", str(tmp_path / "run")])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "rig center" in out and "rig goto" not in out
+
+
+@pytest.mark.parametrize(("peak", "said"), [(0.0108, "exceeded the speed limit by 8 %"),
+                                            (0.0095, None), (None, None)])
+def test_a_move_says_by_how_much_it_exceeded_its_speed_limit(capsys, peak, said):
+    from rig.bench import _print_move
+    from rig.bench.motion import MoveResult
+
+    result = MoveResult(0.0, 0.05, 0.010, 0.2, 5.0, "completed", None, "run",
+                        final_m=0.05, peak_speed_m_s=peak)
+    _print_move(result, "rig goto")
+    out = capsys.readouterr().out
+    if said is None:
+        assert "exceeded" not in out
+        assert result.speed_excess in (None, 0.0)
+    else:
+        assert said in out and "10.8 against 10.0 mm/s" in out
+        assert result.speed_excess == pytest.approx(0.08)

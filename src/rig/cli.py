@@ -237,12 +237,13 @@ def build_parser() -> argparse.ArgumentParser:
     from rig.bench import register as register_bench
     from rig.export import register as register_export
     from rig.identify import register as register_identify
+    from rig.margins import register as register_margins
     from rig.runs import register as register_runs
+    from rig.tune import register as register_tune
 
-    register_bench(sub)
-    register_export(sub)
-    register_identify(sub)
-    register_runs(sub)
+    for add_command in (register_bench, register_export, register_identify, register_margins,
+                        register_tune, register_runs):
+        add_command(sub)
     return parser
 
 

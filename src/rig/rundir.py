@@ -34,7 +34,7 @@ RUN_FILES = (
     "control.png", "disturbance.png", "step.png", "timing.png", "traceback.txt",
 )
 # What `rig compare` writes beside its runs/ folder of run folders.
-COMPARE_FILES = ("compare.json", "compare.md", "traceback.txt")
+COMPARE_FILES = ("compare.json", "compare.md", "margins-cache.json", "traceback.txt")
 NAME_MAX = 80  # characters of the experiment/controller part of a default folder name
 _UNSAFE = re.compile(r"[^A-Za-z0-9._+-]+")
 # The run folder this process last prepared: where the CLI saves a traceback it did not expect.

@@ -82,7 +82,7 @@ def _cmd_goto(args: argparse.Namespace) -> int:
         result = center(rig, **kwargs)
     else:
         result = goto(rig, args.position_mm * 1e-3, **kwargs)
-    _print_move(result)
+    _print_move(result, f"rig {args.command}")
     return EXIT_OK if result.reached else EXIT_FAIL
 
 
@@ -90,12 +90,12 @@ def _mm(value: float | None, digits: int = 3) -> str:
     return "–" if value is None else f"{value * 1e3:.{digits}f}"
 
 
-def _print_move(result) -> None:
+def _print_move(result, title: str) -> None:
     from rich.table import Table
 
     from rig.bench.motion import TOLERANCE
 
-    table = Table(title="rig goto", show_header=False)
+    table = Table(title=title, show_header=False)
     rows = [
         ("start → target", f"{_mm(result.start_m)} → {_mm(result.target_m)} mm"),
         ("final (error)", f"{_mm(result.final_m)} mm ({_mm(result.error_m)} mm, tolerance "
@@ -112,7 +112,12 @@ def _print_move(result) -> None:
         rows.insert(-1, ("stop reason", result.stop_reason))
     for key, value in rows:
         table.add_row(key, value)
-    _console().print(table)
+    console = _console()
+    console.print(table)
+    if result.speed_excess:  # the operator's limit is a promise: say when it was not kept
+        console.print(f"[yellow]the piston exceeded the speed limit by "
+                      f"{100 * result.speed_excess:.0f} % ({_mm(result.peak_speed_m_s, 1)} "
+                      f"against {_mm(result.speed_limit_m_s, 1)} mm/s)[/]", highlight=False)
 
 
 # ---------------------------------------------------------------------- calibrate

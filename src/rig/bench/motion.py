@@ -124,6 +124,15 @@ class MoveResult:
         return None if self.final_m is None else self.final_m - self.target_m
 
     @property
+    def speed_excess(self) -> float | None:
+        """How far the measured peak speed went beyond the limit, as a fraction (0: kept it;
+        None: not measured). The reference cruises at SPEED_MARGIN of the limit, but a loop
+        that lags (stick-slip, a stalled cycle in real time) catches up faster."""
+        if self.peak_speed_m_s is None:
+            return None
+        return max(0.0, self.peak_speed_m_s / self.speed_limit_m_s - 1.0)
+
+    @property
     def reached(self) -> bool:
         return (self.exit == "completed" and self.error_m is not None
                 and abs(self.error_m) <= TOLERANCE)
@@ -196,7 +205,8 @@ def goto(rig: RigProfile, target_m: float, *, speed: float = DEFAULT_SPEED,
     if record:
         _measure(result, run.out_dir / "cycles.npy")
     _write(run.out_dir / "move.json", {**asdict(result), "error_m": result.error_m,
-                                        "reached": result.reached})
+                                        "reached": result.reached,
+                                        "speed_excess": result.speed_excess})
     return result
 
 
