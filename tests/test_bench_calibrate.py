@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -70,7 +72,7 @@ def test_pressures_are_zeroed_only_when_depressurised(channel, tmp_path):
 
 
 def test_a_profile_without_calibration_file_is_refused(channel):
-    with pytest.raises(CalibrationError, match=r"names no calibration file.*\[calibration\]"):
+    with pytest.raises(CalibrationError, match=r"names no calibration file.*--calibration FILE"):
         measure(sim_rig(channel), seconds=0.1, lockstep=True)
 
 
@@ -85,3 +87,23 @@ def test_cli_writes_with_yes_and_not_without(channel, tmp_path, capsys):
     assert "position (mm)" in out and "(kept)" in out
     assert load_calibration(tmp_path / "cal.toml").position_offset_m == pytest.approx(
         Y0, abs=1e-5)
+
+
+def test_calibration_is_rehearsed_on_the_shipped_sim_rig_in_the_users_folder(tmp_path,
+                                                                               capsys,
+                                                                               monkeypatch):
+    # The embedded sim profile lives in the installed package: --calibration puts the file
+    # in the operator's folder, and the same flag makes run use it.
+    monkeypatch.chdir(tmp_path)
+    assert run_cli(["calibrate", "--calibration", "mine.toml", "--at-mm", "2", "--yes",
+                    "--seconds", "0.2"]) == 0
+    written = load_calibration(tmp_path / "mine.toml")
+    assert written.position_offset_m == pytest.approx(-0.002, abs=2e-5)  # it is at 0, says 2
+    capsys.readouterr()
+    assert run_cli(["run", "--lockstep", "--no-dashboard", "--quiet", "--duration", "0.3",
+                    "--calibration", "mine.toml", "--out", "run"]) == 0
+    config = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert config["rig"]["calibration_file"] == "mine.toml"
+    assert run_cli(["run", "--lockstep", "--no-dashboard", "--calibration", "none.toml"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "none.toml: no such file" in err[0]

@@ -82,7 +82,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from rig.experiments import resolve_experiment
     from rig.run import RunRequest, run_experiment
 
-    rig = load_rig(args.rig)
+    rig = load_rig(args.rig, args.calibration)
     experiment = load_experiment(resolve_experiment(args.experiment))
     interactive = sys.stdout.isatty() and sys.stdin.isatty()
     request = RunRequest(
@@ -188,6 +188,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="experiment TOML, or the name of a shipped one such as sine or step "
                           "(default: sine)")
     run.add_argument("--rig", help="rig profile TOML (default: the embedded simulated rig)")
+    run.add_argument("--calibration", metavar="FILE",
+                     help="calibration file instead of the profile's [calibration] file")
     run.add_argument("--controller", choices=("absmc", "smc", "pid"))
     run.add_argument("--duration", type=argument(CLI["duration"]),
                      help="seconds (overrides the experiment)")

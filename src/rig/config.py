@@ -9,7 +9,7 @@ validated completely before anything is sent to the bus.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -371,10 +371,17 @@ def embedded_rig_path() -> Path:
     return Path(str(resources.files("rig") / "data" / "rigs" / "sim.toml"))
 
 
-def load_rig(path: str | Path | None) -> RigProfile:
-    """Load a rig profile; None is the embedded simulated rig (virtual bus, emulator in-process)."""
+def load_rig(path: str | Path | None, calibration: str | Path | None = None) -> RigProfile:
+    """Load a rig profile; None is the embedded simulated rig (virtual bus, emulator in-process).
+
+    `calibration` (the commands' --calibration) names the calibration file instead of the
+    profile's [calibration] file: how `rig calibrate` is rehearsed on the simulated rig, whose
+    profile lives inside the installed package, with the file in the operator's own folder.
+    """
     p = Path(path) if path is not None else embedded_rig_path()
     rig = parse_rig(read_toml(p), str(p), p)
+    if calibration is not None:
+        rig = replace(rig, calibration_file=Path(calibration).expanduser())
     check_rig(rig)
     return rig
 

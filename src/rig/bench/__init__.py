@@ -51,7 +51,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
     from rig.bench.check import FAIL, PASS, run_check
     from rig.config import load_rig
 
-    rig = load_rig(args.rig)
+    rig = load_rig(args.rig, args.calibration)
     report = run_check(rig, seconds=args.seconds)
     table = Table(title=f"rig check: {report.rig} on {report.bus}")
     for column in ("item", "measured", "limit", "result"):
@@ -73,7 +73,7 @@ def _cmd_goto(args: argparse.Namespace) -> int:
     from rig.bench.motion import center, goto
     from rig.config import load_rig
 
-    rig = load_rig(args.rig)
+    rig = load_rig(args.rig, args.calibration)
     kwargs = dict(speed=args.speed * 1e-3, accel=args.accel * 1e-3, hold_s=args.hold,
                   release=args.release, controller=args.controller,
                   lockstep=True if args.lockstep else None,
@@ -127,7 +127,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     from rig.bench.calibrate import measure, write
     from rig.config import load_rig
 
-    rig = load_rig(args.rig)
+    rig = load_rig(args.rig, args.calibration)
     result = measure(rig, seconds=args.seconds, at_m=args.at_mm * 1e-3,
                      pressures=args.pressures)
     old, new = result.old, result.new
@@ -220,12 +220,17 @@ def _check_int32(values: dict[str, int]) -> None:
 
 
 # ---------------------------------------------------------------------- registration
+CALIBRATION_HELP = ("calibration file instead of the profile's [calibration] file (e.g. one "
+                    "rig calibrate --calibration wrote)")
+
+
 def register(subparsers) -> None:
     """Add check, goto, center, calibrate and config to the `rig` command's subparsers."""
     rig_help = "rig profile TOML (default: the embedded simulated rig)"
 
     check = subparsers.add_parser("check", help="bring-up checklist of the conditioner and bus")
     check.add_argument("--rig", help=rig_help)
+    check.add_argument("--calibration", metavar="FILE", help=CALIBRATION_HELP)
     check.add_argument("--seconds", type=_arg("seconds"), default=1.0,
                        help="length of the disabled measurement window (default 1 s)")
     check.set_defaults(func=_cmd_check)
@@ -236,6 +241,7 @@ def register(subparsers) -> None:
         if name == "goto":
             move.add_argument("position_mm", type=_arg("position_mm"), help="target position [mm]")
         move.add_argument("--rig", help=rig_help)
+        move.add_argument("--calibration", metavar="FILE", help=CALIBRATION_HELP)
         move.add_argument("--speed", type=_arg("speed"), default=20.0, metavar="MM_S",
                           help="speed limit [mm/s] (default 20)")
         move.add_argument("--accel", type=_arg("accel"), default=200.0, metavar="MM_S2",
@@ -254,6 +260,10 @@ def register(subparsers) -> None:
 
     cal = subparsers.add_parser("calibrate", help="measure sensor zero offsets at rest")
     cal.add_argument("--rig", help=rig_help)
+    cal.add_argument("--calibration", metavar="FILE",
+                     help="file to write instead of the profile's [calibration] file (on the "
+                          "simulated rig: one in your own folder, then --calibration FILE on "
+                          "run, goto, center and check)")
     cal.add_argument("--seconds", type=_arg("seconds"), default=2.0,
                      help="capture length (default 2)")
     cal.add_argument("--at-mm", type=_arg("at_mm"), default=0.0,

@@ -49,8 +49,9 @@ def measure(rig: RigProfile, *, seconds: float = 2.0, at_m: float = 0.0,
     path = rig.calibration_file
     if path is None:
         raise CalibrationError(
-            f"rig {rig.name!r}: the profile names no calibration file (add [calibration] "
-            f'file = "{rig.name}-calibration.toml" to {rig.source or "the profile"})')
+            f"rig {rig.name!r}: the profile names no calibration file: give one with "
+            f"--calibration FILE (e.g. {rig.name}-calibration.toml in this folder), or add "
+            f'[calibration] file = "..." to {rig.source or "the profile"}')
     if not seconds > 0:
         raise CalibrationError(f"--seconds: must be > 0, got {seconds}")
     old = load_calibration(path, missing_ok=True)
