@@ -16,7 +16,7 @@ import rig
 
 SRC = pathlib.Path(rig.__file__).parent
 COMMANDS = ("rig.cli", "rig.compare", "rig.bench", "rig.monitor", "rig.replay_cli",
-            "rig.report")
+            "rig.report", "rig.export", "rig.runs", "rig.identify", "rig.margins", "rig.tune")
 # The foundation every room may use: the error base and the configuration schema. It imports
 # nothing of ours but itself and the protocol's error base (which the errors re-export).
 FOUNDATION = ("rig.errors", "rig.schema", "rig.tomlschema")

@@ -36,7 +36,7 @@ max_consecutive_misses = 100000
 max_misses_per_s = 100000
 [limits]
 feedback_missing_max = 100000
-tracking_error_max_m = 1.0
+tracking_error_max_m = 0.25
 [emulator]
 plant = "bench"
 watchdog_s = 5.0
