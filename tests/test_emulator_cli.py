@@ -83,3 +83,74 @@ def test_rig_emulate_takes_its_options_first_and_after_a_double_dash(capsys):
     assert rig_main(["emulate", "--no-such-option"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--no-such-option" in err[0]
+
+
+def _lock_calls(handler, *args) -> list[str]:
+    """The C functions of lock objects `handler(*args)` calls (acquire, __enter__, ...)."""
+    import sys
+    import threading
+
+    lock_types = (type(threading.Lock()), type(threading.RLock()))
+    calls: list[str] = []
+
+    def profile(frame, event, arg):
+        if event == "c_call" and isinstance(getattr(arg, "__self__", None), lock_types):
+            calls.append(arg.__qualname__)
+
+    sys.setprofile(profile)
+    try:
+        handler(*args)
+    finally:
+        sys.setprofile(None)
+    return calls
+
+
+def test_the_stop_signal_handlers_take_no_lock():
+    """A handler runs in the main thread between two bytecodes: one that takes a lock the main
+    thread may hold at that moment (threading.Event.set in the console's Event.wait did)
+    deadlocks, and the emulator hangs without its tally (the flaky vcan test)."""
+    import signal
+    import threading
+
+    from rig.emulator.cli import _StopRequest
+
+    event = threading.Event()
+    assert _lock_calls(lambda *_: event.set(), signal.SIGTERM, None)  # the check can fail
+    request = _StopRequest()
+    previous = request.install()
+    try:
+        handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    finally:
+        request.restore(previous)
+    for signum, handler in handlers.items():
+        assert _lock_calls(handler, signum, None) == [], signal.Signals(signum).name
+    assert request.requested
+
+
+def test_sigterm_and_sigint_end_with_the_tally_and_status_0(tmp_path):
+    """`rig emulate` as its own process, stopped as the vcan tests and an operator stop it."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        out = tmp_path / f"{signum}.out"
+        with open(out, "w") as f:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "rig.cli", "emulate", "--interface", "virtual",
+                 "--channel", f"cli-sig-{signum}"], stdout=f, stderr=subprocess.PIPE,
+                stdin=subprocess.DEVNULL, text=True)
+        try:
+            deadline = time.monotonic() + 60
+            while "rig emulate: bus" not in out.read_text() and time.monotonic() < deadline:
+                assert proc.poll() is None, proc.stderr.read()
+                time.sleep(0.05)
+            proc.send_signal(signum)
+            _, err = proc.communicate(timeout=60)
+        finally:
+            proc.kill()
+        assert proc.returncode == 0, err
+        assert err == ""
+        lines = out.read_text().splitlines()
+        assert lines[-1].startswith("rig emulate: stopped after"), lines[-3:]

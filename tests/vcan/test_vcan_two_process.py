@@ -60,6 +60,7 @@ class Node:
         self.name = name
         self.out = work / f"{name}.out"
         self.err = work / f"{name}.err"
+        self.unresponsive = ""  # set by stop() when the process ignored the signal
         with open(self.out, "w") as out, open(self.err, "w") as err:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "rig.cli", *args],
@@ -76,6 +77,7 @@ class Node:
     def describe(self) -> str:
         """The process's state and the tail of its output, for a failure message."""
         status = "running" if self.alive else f"exit {self.proc.returncode}"
+        status += self.unresponsive
         out = self.output()[-1500:]
         err = self.err.read_text(errors="replace")[-1500:]
         return f"{self.name} ({status})\n--- stdout:\n{out}\n--- stderr:\n{err}"
@@ -104,6 +106,7 @@ class Node:
         try:
             return self.proc.wait(timeout)
         except subprocess.TimeoutExpired:
+            self.unresponsive = f", killed: still running {timeout:g} s after {sig!r}"
             self.kill()
             return self.proc.returncode
 
@@ -131,10 +134,10 @@ TALLY = re.compile(
     r"late commands (?P<late_commands>\d+).*; faults: (?P<faults>.*)$", re.MULTILINE)
 
 
-def emulator_tally(output: str) -> dict[str, Any]:
+def emulator_tally(outcome: Outcome) -> dict[str, Any]:
     """The counters of the emulator's final line ("rig emulate: stopped after ...")."""
-    match = TALLY.search(output)
-    assert match, f"no tally in the emulator's output:\n{output[-1500:]}"
+    match = TALLY.search(outcome.emulator_output)
+    assert match, f"no tally in the emulator's output: {outcome.extra['emulator']}"
     tally: dict[str, Any] = {k: int(v) for k, v in match.groupdict().items() if k != "faults"}
     tally["faults"] = match["faults"].strip()
     return tally
@@ -289,6 +292,7 @@ def lockstep_experiment(work: Path, rig_body: str, emulator_args: list[str], run
     finally:
         outcome.emulator_rc = emulator.stop()
         outcome.emulator_output = emulator.output()
+        outcome.extra["emulator"] = emulator.describe()
     return outcome
 
 
@@ -443,6 +447,7 @@ def realtime_kill(work: Path) -> Outcome:
                 host.kill()
             outcome.emulator_rc = emulator.stop()
             outcome.emulator_output = emulator.output()
+            outcome.extra["emulator"] = emulator.describe()
     return outcome
 
 
@@ -478,7 +483,7 @@ def test_complete_lockstep_experiment(clean_run: Outcome) -> None:
     assert s["recording"]["cycles_recorded"] == s["cycles"]
     # The other process's own account agrees with the host's: every SYNC the host logged
     # arrived, every COMMAND in its cycle, nothing corrupted, no fault.
-    tally = emulator_tally(clean_run.emulator_output)
+    tally = emulator_tally(clean_run)
     assert clean_run.emulator_rc == 0
     sync_id = protocol().sync.frame_id
     with can.LogReader(clean_run.run_dir / "frames.log") as reader:
@@ -502,8 +507,9 @@ def test_dropped_feedback_stops_the_run(dropped_feedback_run: Outcome) -> None:
     assert s["cycles"] < round(1.5 / 1e-3)  # stopped before the end
     assert s["bus_counters"]["crc_errors"] == 0  # dropped, not corrupted
     # The host stopped in order (0 V, disabled): the conditioner never needed its watchdog.
-    tally = emulator_tally(dropped_feedback_run.emulator_output)
+    tally = emulator_tally(dropped_feedback_run)
     assert (tally["watchdog_trips"], tally["faults"]) == (0, "none")
+    assert dropped_feedback_run.emulator_rc == 0
     assert emulator_states(dropped_feedback_run.emulator_output)[-1] == ("DISABLED", "NONE", 0.0)
 
 
@@ -518,7 +524,8 @@ def test_corrupted_crc_counted_and_indicated(corrupted_crc_run: Outcome) -> None
     trips = s["safety"]["trips"]
     assert [(t["name"], t["value"], t["limit"], t["action"]) for t in trips] == [
         ("feedback missing (periods)", 3, 2, "indicate")]
-    tally = emulator_tally(corrupted_crc_run.emulator_output)
+    tally = emulator_tally(corrupted_crc_run)
+    assert corrupted_crc_run.emulator_rc == 0
     assert (tally["crc_errors"], tally["watchdog_trips"], tally["faults"]) == (0, 0, "none")
 
 
@@ -545,7 +552,7 @@ def test_watchdog_after_host_killed(killed_host: Outcome) -> None:
     tripped_lines = [u for st, f, u in states if (st, f) == ("FAULT", "WATCHDOG")]
     assert tripped_lines and all(u == 0.0 for u in tripped_lines), out[-1500:]
     assert states[-1][:2] == ("FAULT", "WATCHDOG")  # latched until someone clears it
-    tally = emulator_tally(out)
+    tally = emulator_tally(killed_host)
     assert killed_host.emulator_rc == 0
     assert tally["watchdog_trips"] == 1
     assert re.fullmatch(r"WATCHDOG@\d+\.\d+s", tally["faults"]), tally["faults"]
@@ -571,7 +578,7 @@ def test_replay_puts_the_recorded_commands_back(clean_run: Outcome, tmp_path: Pa
     with can.LogReader(clean_run.run_dir / "frames.log") as reader:
         logged = list(reader)
     recorded = [bytes(m.data) for m in logged if m.arbitration_id == command_id and not m.is_rx]
-    assert len(recorded) == emulator_tally(clean_run.emulator_output)["commands"]
+    assert len(recorded) == emulator_tally(clean_run)["commands"]
     with Listener([command_id]) as listener:
         replay = Node("replay", ["replay", str(clean_run.run_dir), "--rig", str(clean_run.rig),
                                  "--speed", "4"], tmp_path)

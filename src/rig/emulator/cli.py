@@ -1,9 +1,12 @@
 """`rig emulate`: the emulator as its own process on a CAN bus (vcan0 by default).
 
-The emulator thread blocks in bus.recv; the main thread only waits on an event (waking every
-0.1 s) to print a line per second or on a change of state, and turns Ctrl-C / SIGTERM into a
-clean stop with a final tally. Every error it can foresee (arguments, the rig profile, the
-plant, a bus that cannot be opened) is one line on stderr and exit status 2.
+The emulator thread blocks in bus.recv; the main thread only sleeps (waking every 0.1 s) to
+print a line per second or on a change of state, and turns Ctrl-C / SIGTERM into a clean stop
+with a final tally. The signal handler only sets a plain attribute: it runs in the main thread
+between two bytecodes, and one that took a lock (threading.Event.set does) deadlocks whenever
+the signal lands while the main thread holds that lock, e.g. inside Event.wait; the process
+then hangs without its tally until it is killed. Every error it can foresee (arguments, the
+rig profile, the plant, a bus that cannot be opened) is one line on stderr and exit status 2.
 """
 
 from __future__ import annotations
@@ -12,7 +15,6 @@ import argparse
 import dataclasses
 import signal
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -148,8 +150,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         bus.shutdown()
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-    previous = _on_sigterm(stop)
+    stop = _StopRequest()
+    previous = stop.install()
     rate = f" @ {bus_args['bitrate']} bit/s" if "bitrate" in bus_args else ""
     print(f"{PROG}: bus {where}{rate}, plant {params.name}, mode {config.mode}, "
           f"seed {config.seed}, watchdog {config.watchdog_s * 1e3:g} ms, "
@@ -158,7 +160,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     emu.start_thread()
     try:
         last_print, last_state = start, None
-        while not stop.wait(0.1):
+        while not stop.requested:
             now = time.monotonic()
             state = (emu.state, emu.fault_code)
             if state != last_state or now - last_print >= 1.0:
@@ -166,20 +168,44 @@ def main(argv: Sequence[str] | None = None) -> int:
                 last_print, last_state = now, state
             if args.duration is not None and now - start >= args.duration:
                 break
-    except KeyboardInterrupt:
+            time.sleep(_CONSOLE_POLL_S)
+    except KeyboardInterrupt:  # SIGINT before the handler, or where it could not be installed
         pass
     finally:
         emu.stop()
         bus.shutdown()
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
     print(_tally(emu, time.monotonic() - start), flush=True)
+    stop.restore(previous)
     return 0
 
 
-def _on_sigterm(stop: threading.Event) -> Any:
-    """SIGTERM sets `stop` (main thread only; elsewhere the caller handles termination)."""
-    try:
-        return signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    except ValueError:  # not the main thread
-        return None
+_CONSOLE_POLL_S = 0.1  # how often the console looks at the emulator's state (and at a stop)
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class _StopRequest:
+    """SIGINT/SIGTERM -> `requested`, set by a handler that takes no lock (see the module doc).
+
+    The handlers stay until the tally is printed, so a second signal cannot cut it off.
+    """
+
+    def __init__(self) -> None:
+        self.requested = False
+
+    def _handle(self, signum: int, frame: object) -> None:
+        self.requested = True
+
+    def install(self) -> dict[int, Any]:
+        """Install the handlers (main thread only; elsewhere the caller handles signals)."""
+        previous: dict[int, Any] = {}
+        for signum in _STOP_SIGNALS:
+            try:
+                previous[signum] = signal.signal(signum, self._handle)
+            except ValueError:  # not the main thread
+                break
+        return previous
+
+    @staticmethod
+    def restore(previous: dict[int, Any]) -> None:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
