@@ -346,7 +346,11 @@ def corrupted_crc_run(tmp_path_factory: pytest.TempPathFactory) -> Outcome:
 # watchdog is 1 s so that a host starved of CPU for a moment (another Python starting beside
 # it) cannot trip it, and its error limit and plausibility limits are open so that no other
 # fault can latch first (a real-time emulator that falls behind on a loaded VM loses frames:
-# counter errors).
+# counter errors). The emulator integrates its plant in steps of 1 ms, not 0.1 ms: RK4 at 0.1 ms
+# costs ~0.07 s of CPU per second of plant time on the host, ~1 s under TCG, so a real-time
+# emulator in a VM that shares its CPUs falls behind the clock and never catches up (its
+# console shows the same plant time for seconds, the host never gets a FEEDBACK in time); at
+# 1 ms it needs a tenth of that, and the piston follows the 5 mm sine the same to 0.02 mm.
 REALTIME_RIG = """\
 [cycle]
 period_s = 0.01
@@ -375,13 +379,17 @@ error_limit = 100000
 position_min_m = -1.0
 position_max_m = 1.0
 pressure_max_Pa = 1e9
+plant_dt = 1e-3
 """
 # A gentle loop for that period: proportional only (crossover ~1.5 rad/s, so the VM's delays of
 # up to a few hundred ms cannot make it oscillate; kp = 100 did, end stop to end stop), an
-# observer slow enough for 10 ms, a 5 mm sine: the piston stays near mid-stroke.
+# observer slow enough for 10 ms, a 5 mm sine: the piston stays near mid-stroke. 1200 s outlasts
+# the scenario by far (the host is killed), yet costs the host little to set up: its start-up
+# checks of the reference grow with the duration (3600 s took ~3.4 s on the host, ~50 s in
+# the VM, on top of the imports).
 REALTIME_EXPERIMENT = """\
 name = "hold"
-duration_s = 3600.0
+duration_s = 1200.0
 [controller]
 name = "pid"
 gains = { kp = 10.0, ki = 0.0, kd = 0.0 }
@@ -409,9 +417,11 @@ def realtime_kill(work: Path) -> Outcome:
         try:
             host = Node("host", ["run", str(experiment), "--rig", str(rig), "--no-dashboard",
                                  "--no-record", "--out", str(outcome.run_dir)], work)
+            # Start-up, then a pre-roll of up to 15 s of real time: bounded by the host itself
+            # (it exits when the pre-roll gives up), so the bound here can be generous.
             enabled = listener.wait_for(
                 lambda m: m.arbitration_id == p.feedback.frame_id and decoded(m)["Enabled"] == 1,
-                while_=lambda: host.alive)
+                timeout=3 * WAIT_S, while_=lambda: host.alive)
             if enabled is None:
                 pytest.fail(f"the conditioner was never enabled: {host.describe()}\n"
                             f"{emulator.describe()}", pytrace=False)
