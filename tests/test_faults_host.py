@@ -15,6 +15,7 @@ import signal
 import subprocess
 import time
 
+import can
 import pytest
 
 from test_faults_support import execute
@@ -183,6 +184,14 @@ def _assert_disk_full_reported(summary: dict, run_dir) -> None:
     assert recording["complete"] is False
     assert recording["cycles_recorded"] < summary["cycles"]
     assert any("recording incomplete: recorder disk_full" in w for w in summary["warnings"])
+    # Whichever file the disk refused first, frames.log ends in a whole line and every line of
+    # it reads back (a write cut short is truncated to its last whole line).
+    log = run_dir / "frames.log"
+    if log.is_file():
+        data = log.read_bytes()
+        assert data == b"" or data.endswith(b"\n"), data[-80:]
+        with can.LogReader(log) as reader:
+            assert len(list(reader)) == len([ln for ln in data.splitlines() if ln.strip()])
     # Both reports reached the full disk, in the space held for them.
     assert json.loads((run_dir / "recording.json").read_text())["status"] == "disk_full"
     on_disk = json.loads((run_dir / "summary.json").read_text())

@@ -20,7 +20,10 @@ from rig.record.npyfile import NpyAppender
 from rig.record.recorder import (
     CYCLES_FILE,
     FRAMES_LOG,
+    PAGE_BYTES,
     RECORDING_JSON,
+    REORDER_WINDOW_S,
+    FrameLog,
     frames_to_messages,
     start_recorder,
 )
@@ -322,3 +325,118 @@ def test_replay_sends_the_recorded_frames(host, tmp_path):
     assert [(m.arbitration_id, bytes(m.data)) for m in got] == [
         (m.arbitration_id, bytes(m.data)) for m in want
     ]
+
+
+# --- frames.log: whole lines, time order -----------------------------------------------------
+def packed_frames(values: list[tuple]) -> np.ndarray:
+    return np.frombuffer(b"".join(FRAME_STRUCT.pack(*v) for v in values), FRAME_DTYPE)
+
+
+def assert_whole_lines(path: Path) -> list[can.Message]:
+    """The file ends in a whole line and can.LogReader reads every line of it."""
+    data = path.read_bytes()
+    assert data == b"" or data.endswith(b"\n"), data[-80:]
+    lines = [line for line in data.splitlines() if line.strip()]
+    messages = list(can.LogReader(path))
+    assert len(messages) == len(lines)
+    return messages
+
+
+def spaced(i: int) -> tuple:
+    """frame_values(i) stamped 10 ms apart: a few hundred frames span the reorder window."""
+    return (T0 + i * 1e-2, *frame_values(i)[1:])
+
+
+def test_a_write_cut_at_any_page_boundary_leaves_whole_lines(tmp_path):
+    """What a kill (SIGKILL while the kernel copies a write) or a full disk can leave: the
+    kernel stops a write at a page boundary of the file, so every such prefix must end in a
+    whole line that can.LogReader reads, holding the first frames in order."""
+    log = FrameLog(tmp_path / FRAMES_LOG, "vcan0")
+    n = 4000
+    for start in range(0, n, 700):  # chunks of different sizes, lines of different lengths
+        log.add(packed_frames([frame_values(i) for i in range(start, min(start + 700, n))]))
+        log.flush(final=True)
+    log.close()
+    data = (tmp_path / FRAMES_LOG).read_bytes()
+    assert len(data) > 40 * PAGE_BYTES
+    cut = tmp_path / "cut.log"
+    seen = 0
+    for end in range(PAGE_BYTES, len(data), PAGE_BYTES):
+        cut.write_bytes(data[:end])
+        messages = assert_whole_lines(cut)
+        assert len(messages) >= seen
+        seen = len(messages)
+        assert_log_matches(cut, seen, "vcan0")
+    assert_log_matches(tmp_path / FRAMES_LOG, n, "vcan0")
+
+
+def test_frames_published_out_of_time_order_are_written_in_order(tmp_path):
+    """A received frame keeps its arrival stamp but is published when the host reads it,
+    after frames it sent later: the log sorts within REORDER_WINDOW_S."""
+    values = [frame_values(i) for i in range(3000)]
+    rng = np.random.default_rng(5)
+    lag = int(0.5 * REORDER_WINDOW_S / 1e-4)  # frames are 0.1 ms apart
+    order = np.argsort(np.arange(3000) + rng.integers(0, lag, 3000), kind="stable")
+    log = FrameLog(tmp_path / FRAMES_LOG, "vcan0")
+    for start in range(0, 3000, 250):
+        log.add(packed_frames([values[k] for k in order[start:start + 250]]))
+        log.flush()
+    log.flush(final=True)
+    log.close()
+    assert (log.written, log.late) == (3000, 0)
+    assert_log_matches(tmp_path / FRAMES_LOG, 3000, "vcan0")
+    # One stamped before a line already written (beyond the window) is kept and counted.
+    log = FrameLog(tmp_path / "late.log", "vcan0")
+    log.add(packed_frames([spaced(i) for i in range(3000) if i != 500]))
+    log.flush()
+    log.add(packed_frames([spaced(500)]))
+    log.flush(final=True)
+    log.close()
+    assert (log.written, log.late) == (3000, 1)
+    stamps = [m.timestamp for m in can.LogReader(tmp_path / "late.log")]
+    late = [k for k, ts in enumerate(stamps) if ts == pytest.approx(spaced(500)[0], abs=1e-6)]
+    assert len(late) == 1 and late[0] > 500  # after lines stamped later, its stamp kept
+    del stamps[late[0]]
+    assert stamps == sorted(stamps)
+
+
+def _recorder_with_file_size_limit(limit: int, host: Host, run_dir: Path):
+    """The recorder as its own program with RLIMIT_FSIZE: a write past `limit` bytes comes
+    back short, the next one fails with EFBIG (Python ignores SIGXFSZ)."""
+    import resource
+    import subprocess
+    import sys
+
+    def limit_files() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    return subprocess.Popen(
+        [sys.executable, "-m", "rig.record.recorder", str(run_dir), "--cycles", host.cycles.name,
+         "--frames", host.frames.name, "--control", host.control.name, "--flush-interval",
+         "0.05"], preexec_fn=limit_files, stderr=subprocess.PIPE)
+
+
+def test_a_file_size_limit_mid_line_leaves_whole_lines(host, tmp_path):
+    limit = 50_000 + 17  # 20 frames (~1 kB of log) per cycle of 203 bytes: the log fills first
+    proc = _recorder_with_file_size_limit(limit, host, tmp_path)
+    try:
+        while host.control.recorder_heartbeat == 0:
+            assert proc.poll() is None, proc.stderr.read()
+            time.sleep(0.01)
+        host.control.state = RunState.RUNNING
+        for i in range(200):
+            host.cycles.publish(*cycle_values(i))
+            for f in range(20):
+                host.frames.publish(*spaced(20 * i + f))
+            time.sleep(0.002)
+        host.control.state = RunState.DONE
+        proc.wait(60)
+    finally:
+        proc.kill()
+    info = json.loads((tmp_path / RECORDING_JSON).read_text())
+    assert info["status"] == "failed" and "File too large" in info["error"], info
+    assert (tmp_path / FRAMES_LOG).stat().st_size <= limit
+    messages = assert_whole_lines(tmp_path / FRAMES_LOG)
+    assert len(messages) > 0 and len(messages) >= info["frames_recorded"]
+    want = [spaced(i)[0] for i in range(len(messages))]
+    assert [m.timestamp for m in messages] == pytest.approx(want, abs=1e-6)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
@@ -13,6 +14,7 @@ from pathlib import Path
 import can
 import cantools
 import numpy as np
+import pytest
 
 from rig.config import parse_experiment, parse_rig
 from rig.protocol import default_dbc_path
@@ -69,9 +71,10 @@ def test_sigkill_of_the_host_leaves_readable_files(tmp_path, channel):
     try:
         info = out / "recording.json"
         deadline = time.monotonic() + 60
-        # Wait until the recorder has flushed a few chunks.
+        # Wait until the recorder has flushed a few chunks: more than the 1000 cycles asserted
+        # below (203 bytes each; at 200 kB a kill could land just before the 1000th).
         while time.monotonic() < deadline:
-            if (out / "cycles.npy").exists() and (out / "cycles.npy").stat().st_size > 200_000:
+            if (out / "cycles.npy").exists() and (out / "cycles.npy").stat().st_size > 300_000:
                 break
             time.sleep(0.05)
         os.kill(proc.pid, signal.SIGKILL)
@@ -102,3 +105,23 @@ def test_sigkill_of_the_host_leaves_readable_files(tmp_path, channel):
     # beyond what the host had published when it died.
     assert len(enabled) >= len(cycles)
     assert doc["lost_records"] == 0
+
+
+@pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "realtime"])
+def test_the_raw_log_is_in_time_order(tmp_path, channel, lockstep):
+    """Received frames keep their arrival stamps, and a frame that waited in the receive queue
+    while the host sent (the conditioner's AUX and STATUS) is published after lines stamped
+    later than itself; the log is written in time order all the same."""
+    exp = parse_experiment({"name": "sine", "duration_s": 2.0}, "<2 s>")
+    run = Run(RunRequest(rig=sim(channel), experiment=exp, lockstep=lockstep,
+                         out_dir=tmp_path / "run", record=True, quiet=True))
+    summary = run.execute()
+    rec = summary["recording"]
+    with can.LogReader(tmp_path / "run" / "frames.log") as reader:
+        logged = list(reader)
+    stamps = [m.timestamp for m in logged]
+    assert len(logged) == rec["frames_recorded"] == summary["bus_counters"]["tx_frames"] + (
+        summary["bus_counters"]["rx_frames"])
+    assert rec["frames_late"] == 0
+    assert all(b >= a for a, b in itertools.pairwise(stamps))
+    assert any(m.is_rx for m in logged) and any(not m.is_rx for m in logged)

@@ -10,8 +10,8 @@ the control block, polls them every ``poll_interval`` and writes, in the run dir
 ``frames.log``
     every CAN frame the host sent or received, in candump ``-L`` format written by python-can's
     ``can.CanutilsLogWriter`` (``(timestamp) channel ID#DATA R|T``); readable with
-    ``can.LogReader`` and canutils. Whole lines are written per flush with one ``write`` call,
-    so a kill never leaves a half line.
+    ``can.LogReader`` and canutils. In timestamp order, and always ending in a whole line:
+    see ``FrameLog``.
 ``frames.blf``
     optional (``blf=True``): the same frames with ``can.BLFWriter``; complete only after a clean
     end (BLF writes its object count at close).
@@ -19,8 +19,10 @@ the control block, polls them every ``poll_interval`` and writes, in the run dir
     written at the end: ``status`` (done / disk_full / failed), ``end`` (run_done / host_lost /
     terminated), ``cycles_recorded``, ``first_seq``, ``last_seq``, ``lost_records`` (cycle
     records the writer lapped before they were read), ``frames_recorded``, ``frames_lost``,
-    ``channel``, ``files``, ``error``. The same document is mirrored in the control block
-    (``RunControl.recorder_info``) at every flush, so the host has it even when the disk is full.
+    ``frames_late`` (frames stamped more than ``REORDER_WINDOW_S`` before a line already
+    written, so written out of order), ``channel``, ``files``, ``error``. The same document is
+    mirrored in the control block (``RunControl.recorder_info``) at every flush, so the host
+    has it even when the disk is full.
 
 It finishes when the control block says DONE (after draining the rings), when the host process
 is gone (a SIGKILLed host loses nothing the ring still holds), or on SIGTERM. It ignores SIGINT:
@@ -36,6 +38,7 @@ import contextlib
 import errno
 import io
 import json
+import math
 import multiprocessing
 import os
 import signal
@@ -60,6 +63,15 @@ RECORDING_JSON = "recording.json"
 RESERVE_FILE = ".recording.reserve"
 RESERVE_BYTES = 16 * 1024
 DEFAULT_CHANNEL = "vcan0"
+# How far back in time a frame may be stamped behind the newest one and still be written in
+# order. The host publishes frames as it handles them: a received frame keeps the time it
+# arrived (python-can's, or the kernel's, stamp), a sent one the time it was sent, and a frame
+# that waited in the receive queue while the host sent (an AUX read in the next cycle) comes
+# after lines stamped later than itself. The log holds frames back this long and sorts them.
+REORDER_WINDOW_S = 1.0
+# A write the kernel cuts short (SIGKILL while it copies, a full disk, a file size limit) stops
+# at a page boundary of the file (4 KiB, or a multiple of it for large folios).
+PAGE_BYTES = 4096
 
 
 def _channel_from_meta(meta: dict[str, Any]) -> str:
@@ -102,6 +114,101 @@ def frames_to_messages(frames: np.ndarray, channel: str | None = None) -> list[c
     return messages
 
 
+def page_aligned(lines: list[bytes], offset: int) -> bytes:
+    """``lines`` laid out from file ``offset`` so that none crosses a PAGE_BYTES boundary.
+
+    A line that would is preceded by a filler line of spaces ending at the boundary, so a write
+    cut short at any page boundary still ends with a whole line. can.LogReader skips blank
+    lines and candump readers skip lines that do not start with ``(``. A line longer than a
+    page (it cannot happen with candump lines) is left as it is.
+    """
+    out = []
+    pos = offset
+    for line in lines:
+        room = PAGE_BYTES - pos % PAGE_BYTES
+        if room < len(line) <= PAGE_BYTES:
+            out.append(b" " * (room - 1) + b"\n")
+            pos += room
+        out.append(line)
+        pos += len(line)
+    return b"".join(out)
+
+
+class FrameLog:
+    """frames.log: candump lines in timestamp order; the file always ends in a whole line.
+
+    Order: frames are held for REORDER_WINDOW_S behind the newest stamp seen and written
+    sorted (a stable sort: frames stamped alike keep the host's order); the rest at close.
+    A frame stamped before a line already written is written anyway, counted in ``late``.
+    Whole lines: each chunk is laid out by ``page_aligned`` and written with ``os.write``;
+    a short write or an error (ENOSPC, EFBIG) truncates the file back to its last whole line
+    before the error is raised, and a kill can only cut a write at a page boundary.
+    """
+
+    def __init__(self, path: Path, channel: str, fsync: bool = False,
+                 blf: can.BLFWriter | None = None) -> None:
+        self.path = path
+        self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self.channel = channel
+        self.offset = 0
+        self.written = 0
+        self.late = 0
+        self._fsync = fsync
+        self._blf = blf
+        self._held = np.zeros(0, FRAME_DTYPE)
+        self._last_ts = -math.inf
+        self._text = io.StringIO()
+        self._writer = can.CanutilsLogWriter(self._text, channel=channel)
+
+    def add(self, frames: np.ndarray) -> None:
+        """Frames read from the ring (in the host's order); written by the next flush()."""
+        self._held = np.concatenate((self._held, frames))
+
+    def flush(self, final: bool = False) -> int:
+        """Write the held frames older than the window (all of them if final); returns how
+        many were written."""
+        held = self._held
+        if not len(held):
+            return 0
+        held = held[np.argsort(held["timestamp"], kind="stable")]
+        stamps = held["timestamp"]
+        cut = len(held) if final else int(
+            np.searchsorted(stamps, stamps[-1] - REORDER_WINDOW_S, side="right"))
+        out, self._held = held[:cut], held[cut:]
+        if not cut:
+            return 0
+        self.late += int(np.count_nonzero(out["timestamp"] < self._last_ts))
+        self._last_ts = max(self._last_ts, float(out["timestamp"][-1]))
+        for msg in frames_to_messages(out):
+            self._writer.on_message_received(msg)
+            if self._blf is not None:
+                self._blf.on_message_received(msg)
+        text = self._text.getvalue()
+        self._text.seek(0)
+        self._text.truncate()
+        self._write(page_aligned(text.encode().splitlines(keepends=True), self.offset))
+        self.written += cut
+        return cut
+
+    def _write(self, data: bytes) -> None:
+        view = memoryview(data)
+        done = 0
+        try:
+            while done < len(data):
+                done += os.write(self.fd, view[done:])
+        except OSError:
+            whole = data.rfind(b"\n", 0, done) + 1  # 0 when no line got through
+            with contextlib.suppress(OSError):
+                os.ftruncate(self.fd, self.offset + whole)
+            raise
+        self.offset += done
+        if self._fsync:
+            os.fsync(self.fd)
+
+    def close(self) -> None:
+        os.close(self.fd)
+
+
 class _StopWriting(Exception):
     """Internal: the disk refused a write; stop writing files, keep draining."""
 
@@ -134,12 +241,9 @@ class Recorder:
         self._cycle_reader = self.cycles.reader("first")
         self._frame_reader = self.frames.reader("first") if self.frames else None
         self._npy: NpyAppender | None = None
-        self._log_buffer = io.StringIO()
-        self._log_fd: int | None = None
-        self._log_writer: can.CanutilsLogWriter | None = None
+        self._log: FrameLog | None = None
         self._blf_writer: can.BLFWriter | None = None
         self._pending: list[np.ndarray] = []
-        self._frames_buffered = 0
         self._writing = True
         self._terminate = False
         self.status = RecorderStatus.RECORDING
@@ -152,6 +256,7 @@ class Recorder:
             "lost_records": 0,
             "frames_recorded": 0,
             "frames_lost": 0,
+            "frames_late": 0,
             "channel": None,
             "files": {"cycles": CYCLES_FILE, "frames_log": FRAMES_LOG},
             "error": None,
@@ -170,12 +275,9 @@ class Recorder:
             return
         channel = _channel_from_meta(self.control.meta)
         self.info["channel"] = channel
-        self._log_fd = os.open(
-            self.run_dir / FRAMES_LOG, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644
-        )
-        self._log_writer = can.CanutilsLogWriter(self._log_buffer, channel=channel)
         if self._blf:
             self._blf_writer = can.BLFWriter(self.run_dir / FRAMES_BLF, channel=1)
+        self._log = FrameLog(self.run_dir / FRAMES_LOG, channel, self._fsync, self._blf_writer)
 
     def _guard(self, action, *args) -> None:
         """Run a file operation; on OSError stop writing for good and say why."""
@@ -192,15 +294,9 @@ class Recorder:
             self._publish_info()
             raise _StopWriting from exc
 
-    def _write_frames(self, frames: np.ndarray) -> None:
-        messages = frames_to_messages(frames)
-        for msg in messages:
-            self._log_writer.on_message_received(msg)
-            if self._blf_writer is not None:
-                self._blf_writer.on_message_received(msg)
-
-    def _flush(self) -> None:
-        """Append pending cycles and complete log lines; update the counters."""
+    def _flush(self, final: bool = False) -> None:
+        """Append pending cycles and the frames out of the reorder window (all of them when
+        `final`); update the counters."""
         if self._pending:
             chunk = np.concatenate(self._pending) if len(self._pending) > 1 else self._pending[0]
             self._pending = []
@@ -209,23 +305,15 @@ class Recorder:
                 self.info["first_seq"] = int(chunk["seq"][0])
             self.info["last_seq"] = int(chunk["seq"][-1])
             self.info["cycles_recorded"] = self._npy.count
-        text = self._log_buffer.getvalue()
-        if text:
-            data = text.encode()
-            view = memoryview(data)
-            while view:
-                view = view[os.write(self._log_fd, view) :]
-            self._log_buffer.seek(0)
-            self._log_buffer.truncate()
-            if self._fsync:
-                os.fsync(self._log_fd)
-        self.info["frames_recorded"] += self._frames_buffered
-        self._frames_buffered = 0
+        if self._log is not None:
+            self._log.flush(final)
+            self.info["frames_recorded"] = self._log.written
+            self.info["frames_late"] = self._log.late
 
     def _close_files(self) -> None:
         for close in (
             self._npy.close if self._npy else None,
-            (lambda: os.close(self._log_fd)) if self._log_fd is not None else None,
+            self._log.close if self._log is not None else None,
             self._blf_writer.stop if self._blf_writer else None,
         ):
             if close is None:
@@ -233,7 +321,7 @@ class Recorder:
             with contextlib.suppress(OSError):
                 close()
         self._npy = None
-        self._log_fd = None
+        self._log = None
         self._blf_writer = None
 
     # --- loop ------------------------------------------------------------------------------
@@ -248,9 +336,8 @@ class Recorder:
             frames, flost = self._frame_reader.read_new()
             self.info["frames_lost"] += flost
             arrived += len(frames)
-            if self._writing and len(frames):
-                self._guard(self._write_frames, frames)
-                self._frames_buffered += len(frames)
+            if self._writing and len(frames) and self._log is not None:
+                self._log.add(frames)
         return arrived
 
     def _publish_info(self) -> None:
@@ -279,7 +366,7 @@ class Recorder:
                     arrived = self._poll()
                 now = time.monotonic()
                 if self._writing and (end is not None or now - last_flush >= self.flush_interval):
-                    self._guard(self._flush)
+                    self._guard(self._flush, end is not None)
                     last_flush = now
                     self._publish_info()
             except _StopWriting:
