@@ -44,10 +44,13 @@ def test_a_60_s_lockstep_run_is_recorded_cycle_for_cycle(tmp_path, channel):
     cycles = np.load(tmp_path / "run" / "cycles.npy")
     assert len(cycles) == 60_000
     assert (np.diff(cycles["seq"]) == 1).all()
-    n = run.trace.n
+    # The host's own trace (its last block; the blocks before were folded into the metrics)
+    # holds the same values as the recorded cycles.
+    n, first = run.trace.n, run.trace.folded
+    assert 0 < n and first + n == 60_000
     for field, column in (("t", "t"), ("xd", "xd"), ("y", "y"), ("u", "u")):
         trace = np.frombuffer(getattr(run.trace, field), count=n)
-        assert np.array_equal(cycles[column], trace), field
+        assert np.array_equal(cycles[column][first:], trace), field
 
     # The raw log re-decodes with cantools to the same command voltages, in order, to within
     # the DBC's D/A resolution (the record holds the controller's float, the frame its code).

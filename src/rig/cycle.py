@@ -13,6 +13,8 @@ from array import array
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+
 from rig.driver import Conditioner
 from rig.record.layout import CycleFlag
 from rig.safety import Interlocks
@@ -56,10 +58,16 @@ class CycleResult:
 
 
 class Trace:
-    """Preallocated per-cycle arrays the host keeps for its own metrics at the end of the run."""
+    """Preallocated per-cycle arrays the host keeps for its own metrics, a block at a time.
 
-    def __init__(self, capacity: int) -> None:
+    A run of any length uses the same memory: when the block is full, the cycle hands it to
+    `sink` (`rig run` folds it into rig.metrics.RunMetrics) and starts it again from index 0.
+    `n` counts the cycles in the current block, `count` those of the whole run.
+    """
+
+    def __init__(self, capacity: int, sink: Callable[[Trace], None] | None = None) -> None:
         self.capacity = capacity
+        self.sink = sink
         zeros = bytes(8 * capacity)
         self.t = array("d", zeros)
         self.xd = array("d", zeros)
@@ -69,6 +77,28 @@ class Trace:
         self.u = array("d", zeros)
         self.sat = array("d", zeros)
         self.n = 0
+        self.folded = 0
+
+    @property
+    def count(self) -> int:
+        return self.folded + self.n
+
+    def block(self) -> tuple[np.ndarray, ...]:
+        """(t, xd, y, xd2, x3, sat) of the current block: numpy views, no copy."""
+        n = self.n
+        return tuple(np.frombuffer(a, count=n)
+                     for a in (self.t, self.xd, self.y, self.xd2, self.x3, self.sat))
+
+    def fold(self) -> int:
+        """Hand the full block to the sink and empty it; returns the next index (0).
+
+        Called by the cycle once per `capacity` cycles, after the cycle's command is sent.
+        """
+        if self.sink is not None:
+            self.sink(self)
+        self.folded += self.n
+        self.n = 0
+        return 0
 
 
 class Cycle:
@@ -180,15 +210,16 @@ class Cycle:
             if drv.counter_errors != cnt0:
                 flags |= COUNTER_ERROR
             i = trace.n
-            if i < trace.capacity:
-                trace.t[i] = t
-                trace.xd[i] = xd
-                trace.xd2[i] = xd2
-                trace.y[i] = y
-                trace.x3[i] = x3
-                trace.u[i] = u
-                trace.sat[i] = 1.0 if sat else 0.0
-                trace.n = i + 1
+            if i == trace.capacity:
+                i = trace.fold()
+            trace.t[i] = t
+            trace.xd[i] = xd
+            trace.xd2[i] = xd2
+            trace.y[i] = y
+            trace.x3[i] = x3
+            trace.u[i] = u
+            trace.sat[i] = 1.0 if sat else 0.0
+            trace.n = i + 1
             if lockstep_timeout is None and clock() > tick + period:
                 flags |= DEADLINE_MISS
             mon = sch.monitor

@@ -41,7 +41,7 @@ from rig.control.gains import ControlConfigError
 from rig.cycle import Cycle, RampedReference, Trace
 from rig.driver import Conditioner
 from rig.errors import ConfigError, RigError
-from rig.metrics import MetricsError, acceleration_indices, step_metrics, tracking_indices
+from rig.metrics import MetricsError, RunMetrics
 from rig.plant import PlantConfigError, load_plant
 from rig.protocol import load_protocol
 from rig.record import CYCLE_DTYPE, FRAME_DTYPE, Ring, RunControl, RunState
@@ -51,6 +51,10 @@ from rig.sim import EmbeddedRig
 from rig.trajectory import TrajectoryConfigError, check_feasibility, make_reference
 
 RING_SECONDS = 8.0
+# Cycles per block of the host's own trace (rig.cycle.Trace): the fixed memory its metrics use
+# whatever the duration (7 arrays of 8-byte floats: 0.46 MB). Each full block is folded into
+# the running metrics after its last cycle's command, in well under a period.
+TRACE_BLOCK = 8192
 FRAME_RING_FACTOR = 8
 RAMP_S = 0.5
 # Lockstep: how long (conditioner time, i.e. cycles) to keep cycling disabled after the safe
@@ -263,7 +267,7 @@ class Run:
                           cycles_ring.publish, stop_requested, rig.cycle.feedback_deadline_s,
                           lockstep_timeout, rig.limits.u_max_v, self.calibration.apply,
                           idle=self.embedded.idle if pump is not None else None)
-            self.trace = trace = Trace(self.n_cycles + 1)
+            self.trace = trace = self._new_trace()
             rt_report = None
             try:
                 # Lockstep never sleeps: under SCHED_FIFO it would be a busy loop the kernel
@@ -467,16 +471,14 @@ class Run:
     def _summary(self, state: dict, started: datetime, scheduler: Scheduler, cycle: Cycle,
                  interlocks: Interlocks, driver: Conditioner, trace: Trace,
                  recording: dict) -> dict[str, Any]:
-        n = trace.n
-        t = np.frombuffer(trace.t, count=n)
-        xd = np.frombuffer(trace.xd, count=n)
-        y = np.frombuffer(trace.y, count=n)
-        sat = np.frombuffer(trace.sat, count=n)
+        n = trace.count
+        scored = self._run_metrics
+        scored.add(*trace.block())  # the last block, not full: the sink has not seen it
         exp = self.request.experiment
         metrics: dict[str, Any] = {}
         if n:
             try:
-                metrics = self._metrics(trace, t, xd, y)
+                metrics = scored.result()
             except MetricsError as exc:  # the summary must be written whatever the run was
                 metrics = {"error": str(exc)}
         mon = scheduler.monitor
@@ -498,8 +500,7 @@ class Run:
             "requested_duration_s": self.duration_s,
             "cycles": n,
             "metrics": metrics,
-            "saturation": {"cycles": int(sat.sum()) if n else 0,
-                           "fraction": float(sat.mean()) if n else 0.0},
+            "saturation": {"cycles": scored.saturated, "fraction": scored.saturated_fraction},
             "timing": timing,
             "bus_counters": {
                 "tx_frames": driver.link.tx_frames, "rx_frames": driver.link.rx_frames,
@@ -577,31 +578,15 @@ class Run:
         with contextlib.suppress(OSError):  # already full: the summary is still returned
             (self.out_dir / RESERVE_FILE).write_bytes(bytes(RESERVE_BYTES))
 
-    def _metrics(self, trace: Trace, t: np.ndarray, xd: np.ndarray,
-                 y: np.ndarray) -> dict[str, Any]:
-        """The paper's indices over the scoring window; step indices once the step was run."""
+    def _new_trace(self) -> Trace:
+        """The run's trace (TRACE_BLOCK cycles), whose full blocks feed its running metrics
+        over the scoring window; step indices once the step was run."""
         exp = self.request.experiment
-        n = trace.n
-        start = min(exp.metrics_start_s, float(t[-1]))
-        window = (start, float(t[-1]))
-        metrics = tracking_indices(t, xd, y, window=window)
-        metrics["window_s"] = list(metrics["window_s"])
-        if getattr(self.reference, "quantity", "position") == "acceleration":
-            acc = acceleration_indices(t, np.frombuffer(trace.xd2, count=n),
-                                       np.frombuffer(trace.x3, count=n), window=window)
-            acc["window_s"] = list(acc["window_s"])
-            metrics["acceleration"] = acc
-        if exp.trajectory.get("kind") == "step":
-            t_step = float(exp.trajectory.get("t_step_s", 0.0))
-            if float(t[-1]) <= t_step:  # stopped (or --duration) before the step
-                metrics["step"] = None
-                return metrics
-            i_step = min(int(np.searchsorted(t, t_step)), n - 1)
-            step = step_metrics(t, y, y_initial=float(xd[i_step]), y_final=float(xd[-1]),
-                                t_step=t_step)
-            step["window_s"] = list(step["window_s"])
-            metrics["step"] = step
-        return metrics
+        step = (float(exp.trajectory.get("t_step_s", 0.0))
+                if exp.trajectory.get("kind") == "step" else None)
+        acceleration = getattr(self.reference, "quantity", "position") == "acceleration"
+        self._run_metrics = scored = RunMetrics(exp.metrics_start_s, acceleration, step)
+        return Trace(TRACE_BLOCK, sink=lambda trace: scored.add(*trace.block()))
 
     def _resolved_config(self) -> dict[str, Any]:
         from dataclasses import asdict
