@@ -427,7 +427,7 @@ def realtime_kill(work: Path) -> Outcome:
                             f"{emulator.describe()}", pytrace=False)
             monitor = Node("monitor", ["monitor", "--rig", str(rig), "--duration", "3", "--once"],
                            work)
-            outcome.extra["monitor_rc"] = monitor.finish(WAIT_S)
+            outcome.extra["monitor_rc"] = monitor.finish(2 * WAIT_S)  # start-up + 3 s
             outcome.extra["monitor_output"] = monitor.output()
             outcome.extra["host_alive_at_kill"] = host.alive
             outcome.extra["host"] = host.describe()
@@ -451,7 +451,7 @@ def realtime_kill(work: Path) -> Outcome:
             outcome.extra["feedback_after"] = (
                 decoded(listener.frames[answer]) if answer is not None else None)
             # Its console polls the state every 0.1 s: let it print the change before the stop.
-            emulator.wait_output("fault WATCHDOG", timeout=30.0)
+            emulator.wait_output("fault WATCHDOG")
         finally:
             if host is not None:
                 host.kill()
@@ -593,7 +593,7 @@ def test_replay_puts_the_recorded_commands_back(clean_run: Outcome, tmp_path: Pa
         replay = Node("replay", ["replay", str(clean_run.run_dir), "--rig", str(clean_run.rig),
                                  "--speed", "4"], tmp_path)
         assert replay.finish(RUN_TIMEOUT_S) == 0, replay.describe()
-        listener.wait_for(lambda m: True, len(recorded) - 1, timeout=30.0)  # still in flight
+        listener.wait_for(lambda m: True, len(recorded) - 1)  # still in flight
         got = [bytes(m.data) for m in listener.frames]
     assert len(got) == len(recorded)
     assert got == recorded
