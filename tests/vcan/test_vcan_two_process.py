@@ -343,8 +343,10 @@ def corrupted_crc_run(tmp_path_factory: pytest.TempPathFactory) -> Outcome:
 # most of the time once warm (a pre-roll of 5 s, up to 15 s, for the first answers in time:
 # the first cycles of fresh processes are the slowest), and host limits that never stop the
 # run (feedback is often late there; that is not what this scenario is about). The emulator's
-# watchdog is 1 s so that a host starved of CPU for a moment (another Python starting beside
-# it) cannot trip it, and its error limit and plausibility limits are open so that no other
+# watchdog is 20 s so that a host starved of CPU (`rig monitor` starting beside it in the VM
+# while the machine under the VM is loaded: a 10.9 s stall was measured with a 1 s watchdog,
+# which tripped before the kill) cannot trip it; the trip after the kill still comes well
+# inside the listener's bound. Its error limit and plausibility limits are open so that no other
 # fault can latch first (a real-time emulator that falls behind on a loaded VM loses frames:
 # counter errors). The emulator integrates its plant in steps of 1 ms, not 0.1 ms: RK4 at 0.1 ms
 # costs ~0.07 s of CPU per second of plant time on the host, ~1 s under TCG, so a real-time
@@ -374,7 +376,7 @@ heartbeat_timeout_s = 600.0
 mode = "realtime"
 plant = "paper"
 seed = 2
-watchdog_s = 1.0
+watchdog_s = 20.0
 error_limit = 100000
 position_min_m = -1.0
 position_max_m = 1.0
