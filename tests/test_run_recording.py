@@ -47,7 +47,7 @@ def test_a_60_s_lockstep_run_is_recorded_cycle_for_cycle(tmp_path, channel):
     # The host's own trace (its last block; the blocks before were folded into the metrics)
     # holds the same values as the recorded cycles.
     n, first = run.trace.n, run.trace.folded
-    assert 0 < n and first + n == 60_000
+    assert n > 0 and first + n == 60_000
     for field, column in (("t", "t"), ("xd", "xd"), ("y", "y"), ("u", "u")):
         trace = np.frombuffer(getattr(run.trace, field), count=n)
         assert np.array_equal(cycles[column][first:], trace), field
