@@ -60,6 +60,7 @@ class Node:
         self.name = name
         self.out = work / f"{name}.out"
         self.err = work / f"{name}.err"
+        self.unresponsive = ""  # set by stop() when the process ignored the signal
         with open(self.out, "w") as out, open(self.err, "w") as err:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "rig.cli", *args],
@@ -76,6 +77,7 @@ class Node:
     def describe(self) -> str:
         """The process's state and the tail of its output, for a failure message."""
         status = "running" if self.alive else f"exit {self.proc.returncode}"
+        status += self.unresponsive
         out = self.output()[-1500:]
         err = self.err.read_text(errors="replace")[-1500:]
         return f"{self.name} ({status})\n--- stdout:\n{out}\n--- stderr:\n{err}"
@@ -104,6 +106,7 @@ class Node:
         try:
             return self.proc.wait(timeout)
         except subprocess.TimeoutExpired:
+            self.unresponsive = f", killed: still running {timeout:g} s after {sig!r}"
             self.kill()
             return self.proc.returncode
 
@@ -131,10 +134,10 @@ TALLY = re.compile(
     r"late commands (?P<late_commands>\d+).*; faults: (?P<faults>.*)$", re.MULTILINE)
 
 
-def emulator_tally(output: str) -> dict[str, Any]:
+def emulator_tally(outcome: Outcome) -> dict[str, Any]:
     """The counters of the emulator's final line ("rig emulate: stopped after ...")."""
-    match = TALLY.search(output)
-    assert match, f"no tally in the emulator's output:\n{output[-1500:]}"
+    match = TALLY.search(outcome.emulator_output)
+    assert match, f"no tally in the emulator's output: {outcome.extra['emulator']}"
     tally: dict[str, Any] = {k: int(v) for k, v in match.groupdict().items() if k != "faults"}
     tally["faults"] = match["faults"].strip()
     return tally
@@ -289,6 +292,7 @@ def lockstep_experiment(work: Path, rig_body: str, emulator_args: list[str], run
     finally:
         outcome.emulator_rc = emulator.stop()
         outcome.emulator_output = emulator.output()
+        outcome.extra["emulator"] = emulator.describe()
     return outcome
 
 
@@ -339,10 +343,16 @@ def corrupted_crc_run(tmp_path_factory: pytest.TempPathFactory) -> Outcome:
 # most of the time once warm (a pre-roll of 5 s, up to 15 s, for the first answers in time:
 # the first cycles of fresh processes are the slowest), and host limits that never stop the
 # run (feedback is often late there; that is not what this scenario is about). The emulator's
-# watchdog is 1 s so that a host starved of CPU for a moment (another Python starting beside
-# it) cannot trip it, and its error limit and plausibility limits are open so that no other
+# watchdog is 20 s so that a host starved of CPU (`rig monitor` starting beside it in the VM
+# while the machine under the VM is loaded: a 10.9 s stall was measured with a 1 s watchdog,
+# which tripped before the kill) cannot trip it; the trip after the kill still comes well
+# inside the listener's bound. Its error limit and plausibility limits are open so that no other
 # fault can latch first (a real-time emulator that falls behind on a loaded VM loses frames:
-# counter errors).
+# counter errors). The emulator integrates its plant in steps of 1 ms, not 0.1 ms: RK4 at 0.1 ms
+# costs ~0.07 s of CPU per second of plant time on the host, ~1 s under TCG, so a real-time
+# emulator in a VM that shares its CPUs falls behind the clock and never catches up (its
+# console shows the same plant time for seconds, the host never gets a FEEDBACK in time); at
+# 1 ms it needs a tenth of that, and the piston follows the 5 mm sine the same to 0.02 mm.
 REALTIME_RIG = """\
 [cycle]
 period_s = 0.01
@@ -366,18 +376,22 @@ heartbeat_timeout_s = 10.0
 mode = "realtime"
 plant = "paper"
 seed = 2
-watchdog_s = 1.0
+watchdog_s = 20.0
 error_limit = 100000
 position_min_m = -1.0
 position_max_m = 1.0
 pressure_max_Pa = 1e8
+plant_dt = 1e-3
 """
 # A gentle loop for that period: proportional only (crossover ~1.5 rad/s, so the VM's delays of
 # up to a few hundred ms cannot make it oscillate; kp = 100 did, end stop to end stop), an
-# observer slow enough for 10 ms, a 5 mm sine: the piston stays near mid-stroke.
+# observer slow enough for 10 ms, a 5 mm sine: the piston stays near mid-stroke. 1200 s outlasts
+# the scenario by far (the host is killed), yet costs the host little to set up: its start-up
+# checks of the reference grow with the duration (3600 s took ~3.4 s on the host, ~50 s in
+# the VM, on top of the imports).
 REALTIME_EXPERIMENT = """\
 name = "hold"
-duration_s = 3600.0
+duration_s = 1200.0
 [controller]
 name = "pid"
 gains = { kp = 10.0, ki = 0.0, kd = 0.0 }
@@ -405,15 +419,17 @@ def realtime_kill(work: Path) -> Outcome:
         try:
             host = Node("host", ["run", str(experiment), "--rig", str(rig), "--no-dashboard",
                                  "--no-record", "--out", str(outcome.run_dir)], work)
+            # Start-up, then a pre-roll of up to 15 s of real time: bounded by the host itself
+            # (it exits when the pre-roll gives up), so the bound here can be generous.
             enabled = listener.wait_for(
                 lambda m: m.arbitration_id == p.feedback.frame_id and decoded(m)["Enabled"] == 1,
-                while_=lambda: host.alive)
+                timeout=3 * WAIT_S, while_=lambda: host.alive)
             if enabled is None:
                 pytest.fail(f"the conditioner was never enabled: {host.describe()}\n"
                             f"{emulator.describe()}", pytrace=False)
             monitor = Node("monitor", ["monitor", "--rig", str(rig), "--duration", "3", "--once"],
                            work)
-            outcome.extra["monitor_rc"] = monitor.finish(WAIT_S)
+            outcome.extra["monitor_rc"] = monitor.finish(2 * WAIT_S)  # start-up + 3 s
             outcome.extra["monitor_output"] = monitor.output()
             outcome.extra["host_alive_at_kill"] = host.alive
             outcome.extra["host"] = host.describe()
@@ -437,12 +453,13 @@ def realtime_kill(work: Path) -> Outcome:
             outcome.extra["feedback_after"] = (
                 decoded(listener.frames[answer]) if answer is not None else None)
             # Its console polls the state every 0.1 s: let it print the change before the stop.
-            emulator.wait_output("fault WATCHDOG", timeout=30.0)
+            emulator.wait_output("fault WATCHDOG")
         finally:
             if host is not None:
                 host.kill()
             outcome.emulator_rc = emulator.stop()
             outcome.emulator_output = emulator.output()
+            outcome.extra["emulator"] = emulator.describe()
     return outcome
 
 
@@ -478,7 +495,7 @@ def test_complete_lockstep_experiment(clean_run: Outcome) -> None:
     assert s["recording"]["cycles_recorded"] == s["cycles"]
     # The other process's own account agrees with the host's: every SYNC the host logged
     # arrived, every COMMAND in its cycle, nothing corrupted, no fault.
-    tally = emulator_tally(clean_run.emulator_output)
+    tally = emulator_tally(clean_run)
     assert clean_run.emulator_rc == 0
     sync_id = protocol().sync.frame_id
     with can.LogReader(clean_run.run_dir / "frames.log") as reader:
@@ -502,8 +519,9 @@ def test_dropped_feedback_stops_the_run(dropped_feedback_run: Outcome) -> None:
     assert s["cycles"] < round(1.5 / 1e-3)  # stopped before the end
     assert s["bus_counters"]["crc_errors"] == 0  # dropped, not corrupted
     # The host stopped in order (0 V, disabled): the conditioner never needed its watchdog.
-    tally = emulator_tally(dropped_feedback_run.emulator_output)
+    tally = emulator_tally(dropped_feedback_run)
     assert (tally["watchdog_trips"], tally["faults"]) == (0, "none")
+    assert dropped_feedback_run.emulator_rc == 0
     assert emulator_states(dropped_feedback_run.emulator_output)[-1] == ("DISABLED", "NONE", 0.0)
 
 
@@ -518,7 +536,8 @@ def test_corrupted_crc_counted_and_indicated(corrupted_crc_run: Outcome) -> None
     trips = s["safety"]["trips"]
     assert [(t["name"], t["value"], t["limit"], t["action"]) for t in trips] == [
         ("feedback missing (periods)", 3, 2, "indicate")]
-    tally = emulator_tally(corrupted_crc_run.emulator_output)
+    tally = emulator_tally(corrupted_crc_run)
+    assert corrupted_crc_run.emulator_rc == 0
     assert (tally["crc_errors"], tally["watchdog_trips"], tally["faults"]) == (0, 0, "none")
 
 
@@ -545,7 +564,7 @@ def test_watchdog_after_host_killed(killed_host: Outcome) -> None:
     tripped_lines = [u for st, f, u in states if (st, f) == ("FAULT", "WATCHDOG")]
     assert tripped_lines and all(u == 0.0 for u in tripped_lines), out[-1500:]
     assert states[-1][:2] == ("FAULT", "WATCHDOG")  # latched until someone clears it
-    tally = emulator_tally(out)
+    tally = emulator_tally(killed_host)
     assert killed_host.emulator_rc == 0
     assert tally["watchdog_trips"] == 1
     assert re.fullmatch(r"WATCHDOG@\d+\.\d+s", tally["faults"]), tally["faults"]
@@ -571,12 +590,12 @@ def test_replay_puts_the_recorded_commands_back(clean_run: Outcome, tmp_path: Pa
     with can.LogReader(clean_run.run_dir / "frames.log") as reader:
         logged = list(reader)
     recorded = [bytes(m.data) for m in logged if m.arbitration_id == command_id and not m.is_rx]
-    assert len(recorded) == emulator_tally(clean_run.emulator_output)["commands"]
+    assert len(recorded) == emulator_tally(clean_run)["commands"]
     with Listener([command_id]) as listener:
         replay = Node("replay", ["replay", str(clean_run.run_dir), "--rig", str(clean_run.rig),
                                  "--speed", "4"], tmp_path)
         assert replay.finish(RUN_TIMEOUT_S) == 0, replay.describe()
-        listener.wait_for(lambda m: True, len(recorded) - 1, timeout=30.0)  # still in flight
+        listener.wait_for(lambda m: True, len(recorded) - 1)  # still in flight
         got = [bytes(m.data) for m in listener.frames]
     assert len(got) == len(recorded)
     assert got == recorded
