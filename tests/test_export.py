@@ -116,3 +116,29 @@ def test_runs_lists_newest_first_and_shows_a_run_without_summary(tmp_path, capsy
 def test_runs_on_a_missing_folder_is_one_line(tmp_path, capsys):
     assert main(["runs", str(tmp_path / "nope")]) == 2
     assert "no such folder" in capsys.readouterr().err
+
+
+def test_record_blf_writes_the_raw_frames_as_blf_during_the_run(tmp_path):
+    from rig.config import embedded_rig_path
+
+    rig = tmp_path / "rig.toml"
+    rig.write_text(embedded_rig_path().read_text(encoding="utf-8")
+                   + "\n[record]\nblf = true\n")
+    out = tmp_path / "run"
+    assert main(["run", "--rig", str(rig), "--lockstep", "--no-dashboard", "--quiet",
+                 "--duration", "0.3", "--out", str(out)]) == 0
+    recording = json.loads((out / "recording.json").read_text())
+    assert recording["files"]["frames_blf"] == "frames.blf"
+    blf = [(m.arbitration_id, bytes(m.data), m.is_rx) for m in can.BLFReader(out / "frames.blf")]
+    assert len(blf) > 500
+    assert blf == [f[1:] for f in _frames(out / "frames.log")]
+
+
+def test_record_blf_must_be_true_or_false(tmp_path, capsys):
+    from rig.config import embedded_rig_path
+
+    rig = tmp_path / "rig.toml"
+    rig.write_text(embedded_rig_path().read_text(encoding="utf-8") + "\n[record]\nblf = 1\n")
+    assert main(["run", "--rig", str(rig), "--lockstep", "--no-dashboard"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "record.blf" in err[0]

@@ -132,6 +132,8 @@ class RigProfile:
     emulator: dict[str, Any] | None = None
     # [protocol] dbc: the host's frame contract (None: the DBC shipped with rig).
     dbc_file: Path | None = None
+    # [record] blf: the recorder also writes the raw frames as Vector BLF (compressed).
+    record_blf: bool = False
 
     @property
     def emulated(self) -> bool:
@@ -208,6 +210,10 @@ _MODEL = register("rig.model", section(
 ))
 _PROTOCOL = register("rig.protocol", section(
     path("dbc", "the host's frame contract, a DBC (default: the one shipped with rig)"),
+))
+_RECORD = register("rig.record", section(
+    flag("blf", "also record the raw frames as Vector BLF (compressed), beside frames.log",
+         default=False),
 ))
 _CALIBRATION = register("rig.calibration", section(
     path("file", "sensor zero offsets written by `rig calibrate`"),
@@ -345,6 +351,10 @@ def parse_rig(data: dict[str, Any], source: str, path: Path | None = None) -> Ri
         if model_plant not in ("paper", "bench"):
             model_plant = str(_relative(path, model_plant))
         m.done()
+    record_blf = False
+    if (rec := top.table("record")) is not None:
+        record_blf = rec.field(_RECORD["blf"])
+        rec.done()
     calibration = None
     if (cal := top.table("calibration")) is not None:
         calibration = _relative(path, cal.field(_CALIBRATION["file"]))
@@ -362,7 +372,7 @@ def parse_rig(data: dict[str, Any], source: str, path: Path | None = None) -> Ri
     return RigProfile(
         name=rig_name, source=path, bus=bus, cycle=cycle, realtime=realtime, limits=limits,
         conditioner=conditioner, model_plant=model_plant, calibration_file=calibration,
-        emulator=emulator, dbc_file=dbc_file,
+        emulator=emulator, dbc_file=dbc_file, record_blf=record_blf,
     )
 
 

@@ -630,7 +630,8 @@ class Run:
 
             with sigint_ignored_by_children():
                 helpers["recorder"] = start_recorder(self.out_dir, cycles.name, frames.name,
-                                                     control.name)
+                                                     control.name,
+                                                     blf=self.request.rig.record_blf)
             deadline = time.monotonic() + 10.0
             while (control.recorder_heartbeat == 0 and time.monotonic() < deadline
                    and self._signal is None):
