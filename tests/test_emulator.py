@@ -83,7 +83,7 @@ def test_watchdog_trips_within_one_period_of_its_timeout_and_latches(make_host):
     host = make_host(watchdog_s=0.020)
     for _ in range(10):
         host.cycle(1.0, enable=1)
-    last_command = host.emu._last_cmd_time
+    last_command = host.emu.machine.last_cmd_time
     assert host.emu.state_name == "ENABLED"
     trip_time = None
     for _ in range(40):
@@ -317,7 +317,7 @@ def test_config_round_trip_changes_the_watchdog(make_host):
     assert reply["status"] == "OK" and reply["Value"] == 50000
     assert host.config("READ", "WATCHDOG_TIMEOUT_US")["Value"] == 50000
     host.cycle(1.0, enable=1)
-    t_cmd = host.emu._last_cmd_time
+    t_cmd = host.emu.machine.last_cmd_time
     refused = host.config("WRITE", "WATCHDOG_TIMEOUT_US", 30000)
     assert refused["status"] == "NOT_WHILE_ENABLED" and refused["Value"] == 50000
     while not host.emu.watchdog_trips:

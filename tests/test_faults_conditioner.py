@@ -148,7 +148,7 @@ def test_a_host_that_stops_is_caught_by_the_watchdog_within_its_timeout():
         assert silent_cycles == WATCHDOG_CYCLES  # tripped within the 20 ms timeout, not before
         trip_time, name = emulator.fault_history[-1]
         assert name == "WATCHDOG"
-        assert trip_time == pytest.approx(killed_at - emulator._t0 + 0.020, abs=1e-9)
+        assert trip_time == pytest.approx(killed_at - emulator.stepper.t0 + 0.020, abs=1e-9)
         assert emulator.valve_voltage == 0.0 and emulator.state_name == "FAULT"
     finally:
         host_bus.shutdown()
