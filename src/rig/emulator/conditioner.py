@@ -93,6 +93,11 @@ class Emulator:
         self.ignored_frames = 0  # remote, error, extended frames; our own ids from elsewhere
         self._sync_counter: int | None = None  # the last SYNC's (late-command check)
         self._ids = (p.sync.frame_id, p.command.frame_id, p.config_req.frame_id)
+        # The calls of the per-frame path, bound once.
+        self._decode, self._send_feedback, self._periodic = (
+            io.decode, io.send_feedback, io.periodic)
+        self._advance, self._apply, self._flush = (
+            stepper.advance_to, machine.apply, injector.flush_deferred)
         self._thread: threading.Thread | None = None
         self._stop_event: threading.Event | None = None
 
@@ -240,11 +245,11 @@ class Emulator:
             self.ignored_frames += 1
         else:
             self.unknown_ids += 1
-        self.io.periodic()
+        self._periodic()
 
     def _on_sync(self, data: Any) -> None:
         """SYNC: the plant to the cycle's start, then FEEDBACK with the sync's counter."""
-        values = self.io.decode(self.protocol.sync, data)
+        values = self._decode(self.protocol.sync, data)
         if values is None:
             return
         counter = values[0]
@@ -254,14 +259,14 @@ class Emulator:
             self.machine.latch("COUNTER_ERRORS")
         self.stepper.at_sync()
         if self.lockstep:
-            injector.flush_deferred(everything=True)
+            self._flush(everything=True)
         self._sync_counter = counter
         if injector.active:
             injector.release_held()
             slow = injector.active.get("slow_feedback")
             if slow is not None:
                 self._sample_late(slow)
-        self.io.send_feedback(counter)
+        self._send_feedback(counter)
 
     def _sample_late(self, slow: Any) -> None:
         """slow_feedback: the A/D samples latency_s after the SYNC (real time: the node sleeps)."""
@@ -276,7 +281,7 @@ class Emulator:
 
     def _on_command(self, data: Any) -> None:
         """COMMAND: lockstep, old D/A value to the dead time, the new one to the cycle's end."""
-        values = self.io.decode(self.protocol.command, data)
+        values = self._decode(self.protocol.command, data)
         if values is None:
             return
         voltage, enable, fault_clear, counter = values
@@ -287,13 +292,13 @@ class Emulator:
         if self._sync_counter is not None and counter != self._sync_counter:
             limits.late_commands += 1  # applied all the same
         if self.lockstep and not stepper.cmd_in_cycle:
-            stepper.advance_to(stepper.sync_time + stepper.dead_time)
-            self.machine.apply(voltage, enable, fault_clear)
+            self._advance(stepper.sync_time + stepper.dead_time)  # the old D/A value until now
+            self._apply(voltage, enable, fault_clear)
             stepper.cmd_in_cycle = True
-            self.injector.flush_deferred(everything=True)
-            stepper.advance_to(stepper.cycle_end)
+            self._flush(everything=True)
+            self._advance(stepper.cycle_end)
         else:
-            self.machine.apply(voltage, enable, fault_clear)
+            self._apply(voltage, enable, fault_clear)
             stepper.cmd_in_cycle = True  # real time: the slow frames may go out now
 
     # ---- real time ---------------------------------------------------------------------

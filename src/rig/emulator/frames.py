@@ -22,7 +22,7 @@ import can
 
 from rig.emulator.config import EmulatorConfig
 from rig.emulator.injection import Injector
-from rig.emulator.machine import StateMachine, codes
+from rig.emulator.machine import StateMachine
 from rig.emulator.params import FIRMWARE, ParamTable
 from rig.emulator.stepping import PlantStepper, Sensors
 from rig.protocol import COUNTER_MODULO, CrcError, DlcError, Protocol
@@ -68,11 +68,33 @@ def _next_due(due: float, period: float, now: float) -> float:
 class FrameIO:
     """Encodes, sends and counts the conditioner's frames; decodes the host's."""
 
-    __slots__ = ("active", "aux_counter", "bus", "cfg_status", "config_requests", "diag_counter",
-                 "dlc_errors", "feedbacks_dropped", "feedbacks_sent", "force_lim", "id_fb",
-                 "injector", "machine", "msgs", "oil_temperature", "params", "plant", "protocol",
-                 "schedule", "sensors", "status_counter", "stepper", "suppressed_frames",
-                 "tx_errors", "tx_frames")
+    __slots__ = (
+        "_sample",
+        "active",
+        "aux_counter",
+        "bus",
+        "config_requests",
+        "diag_counter",
+        "dlc_errors",
+        "feedbacks_dropped",
+        "feedbacks_sent",
+        "force_lim",
+        "id_fb",
+        "injector",
+        "machine",
+        "msgs",
+        "oil_temperature",
+        "params",
+        "plant",
+        "protocol",
+        "schedule",
+        "sensors",
+        "status_counter",
+        "stepper",
+        "suppressed_frames",
+        "tx_errors",
+        "tx_frames",
+    )
 
     def __init__(self, bus: can.BusABC, protocol: Protocol, config: EmulatorConfig,
                  machine: StateMachine, stepper: PlantStepper, sensors: Sensors,
@@ -83,7 +105,6 @@ class FrameIO:
         self.plant = stepper.plant
         self.active = injector.active
         self.params = ParamTable(protocol, machine, sensors)
-        self.cfg_status = codes(protocol.config_reply, "Status")
         aux = protocol.aux.signals
         self.force_lim = (aux["LoadForce"].minimum, aux["LoadForce"].maximum)
         self.oil_temperature = min(aux["OilTemperature"].maximum,
@@ -95,6 +116,7 @@ class FrameIO:
                       protocol.config_reply)
         }
         self.id_fb = protocol.feedback.frame_id
+        self._sample = sensors.sample
         self.schedule = SlowSchedule()
         self.aux_counter = self.status_counter = self.diag_counter = 0
         self.tx_frames = 0
@@ -129,7 +151,7 @@ class FrameIO:
         if limits.config_check.check(counter) and limits.counter_error(self.plant.time):
             self.machine.latch("COUNTER_ERRORS")
         status, param, value = self.params.request(op, param, value)
-        reply = self.protocol.config_reply.encode(self.cfg_status[status], param, value, counter)
+        reply = self.protocol.config_reply.encode(self.params.status[status], param, value, counter)
         self.send(self.protocol.config_reply.frame_id,
                   self.injector.corrupt("CONFIG_REPLY", reply))
 
@@ -155,7 +177,7 @@ class FrameIO:
 
     def send_feedback(self, counter: int) -> None:
         """Sample the A/D, check the limits and send FEEDBACK with the SYNC's counter."""
-        sample = self.sensors.sample()
+        sample = self._sample()
         active = self.active
         if active:
             sample = self.injector.sample(sample)

@@ -167,7 +167,8 @@ class StateMachine:
     def check_sample(self, sample: tuple[float, float, float]) -> None:
         """A new A/D sample (any state: a broken sensor should be seen before enabling)."""
         self.last_sample = sample
-        if self.limits.out_of_range(*sample):
+        y, pa, pb = sample
+        if self.limits.out_of_range(y, pa, pb):
             self.latch("SENSOR_RANGE")
 
     def check_supply(self) -> None:

@@ -8,7 +8,7 @@ emulator's own DBC (rig.protocol.fingerprint), as an int32, as firmware bakes in
 
 from __future__ import annotations
 
-from rig.emulator.machine import Limits, StateMachine
+from rig.emulator.machine import Limits, StateMachine, codes
 from rig.emulator.stepping import Sensors
 from rig.protocol import Protocol
 from rig.protocol.fingerprint import as_config_value
@@ -20,7 +20,7 @@ READ_ONLY_PARAMS = ("PROTOCOL_VERSION", "FIRMWARE_VERSION", "CONTRACT_FINGERPRIN
 class ParamTable:
     """Answers a CONFIG_REQ: (status name, param, value after the request)."""
 
-    __slots__ = ("limits", "machine", "names", "none", "protocol", "sensors")
+    __slots__ = ("limits", "machine", "names", "none", "protocol", "sensors", "status")
 
     def __init__(self, protocol: Protocol, machine: StateMachine, sensors: Sensors) -> None:
         self.protocol = protocol
@@ -29,6 +29,7 @@ class ParamTable:
         self.sensors = sensors
         self.names = protocol.config_req.signals["Param"].choices
         self.none = next(c for c, n in self.names.items() if n == "NONE")
+        self.status = codes(protocol.config_reply, "Status")  # CONFIG_REPLY.Status codes
 
     def request(self, op: int, param: int, value: int) -> tuple[str, int, int]:
         """Op 0 reads, any other writes; writes are refused while ENABLED."""
