@@ -16,8 +16,8 @@ The DBC comments are the specification; each role is a unit of its own:
 FEEDBACK with the sync's counter; COMMAND -> (lockstep) the plant to the dead time, the new D/A
 value and the state machine's transition, the plant to the cycle's end; CONFIG_REQ -> its
 reply. Unknown ids, remote/error/extended frames and the conditioner's own ids sent by someone
-else are ignored and counted. Its counters and settings read as plain attributes
-(`emu.crc_errors`, `emu.state`, ...) from the unit that owns them.
+else are ignored and counted. Its counters and settings read as attributes (`emu.crc_errors`,
+`emu.state`, ...) of the unit that owns them.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
+from operator import attrgetter
 from typing import Any
 
 import can
@@ -42,24 +43,17 @@ _RECV_MAX_S = 0.005  # real time: longest receive timeout, so the watchdog and A
 _RECV_MIN_S = 0.0005  # real time: shortest one (a blocking wait, never a poll)
 _LOCKSTEP_RECV_S = 0.05  # lockstep run(): only to notice the stop event
 
-# Public attributes read from the unit that owns them (Emulator.__getattr__).
-_OWNERS = {
-    **dict.fromkeys(("state", "fault_code", "valve_voltage", "watchdog_s", "watchdog_trips",
-                     "clear_refused", "fault_history", "last_sample"), "machine"),
-    **dict.fromkeys(("crc_errors", "counter_errors", "late_commands", "position_min_m",
-                     "position_max_m", "pressure_max_Pa", "supply_min_Pa", "error_limit"),
-                    "limits"),
-    **dict.fromkeys(("tx_frames", "tx_errors", "config_requests", "dlc_errors",
-                     "feedbacks_sent", "feedbacks_dropped", "suppressed_frames"), "io"),
-    "load_force": "injector",
-}
+
+def _read(owner: str, name: str) -> Any:
+    """A read-only attribute of the emulator that is `name` of its unit `owner`."""
+    return property(attrgetter(f"{owner}.{name}"), doc=f"{owner}.{name} (read only)")
 
 
 class Emulator:
     """The conditioner + plant node on a python-can bus (see the module docstring).
 
     Drive it either with `serve_pending()` (single thread, lockstep: call it after each send)
-    or `run(stop_event)` / `start_thread()` (blocking loop). Counters are plain int attributes.
+    or `run(stop_event)` / `start_thread()` (blocking loop). Counters read as int attributes.
     """
 
     def __init__(
@@ -98,15 +92,36 @@ class Emulator:
             io.decode, io.send_feedback, io.periodic)
         self._advance, self._apply, self._flush = (
             stepper.advance_to, machine.apply, injector.flush_deferred)
+        self._deferred = injector.deferred  # delayed FEEDBACK (the same deque, never rebound)
         self._thread: threading.Thread | None = None
         self._stop_event: threading.Event | None = None
 
-    def __getattr__(self, name: str) -> Any:
-        """The counters and settings of the units, read as the emulator's own (see _OWNERS)."""
-        owner = _OWNERS.get(name)
-        if owner is None or owner not in self.__dict__:
-            raise AttributeError(f"'Emulator' object has no attribute {name!r}")
-        return getattr(self.__dict__[owner], name)
+    # The units' counters and settings, read as the emulator's own (no __getattr__: it would
+    # slow every attribute access of the per-frame path).
+    state = _read("machine", "state")
+    fault_code = _read("machine", "fault_code")
+    valve_voltage = _read("machine", "valve_voltage")
+    watchdog_s = _read("machine", "watchdog_s")
+    watchdog_trips = _read("machine", "watchdog_trips")
+    clear_refused = _read("machine", "clear_refused")
+    fault_history = _read("machine", "fault_history")
+    last_sample = _read("machine", "last_sample")
+    crc_errors = _read("limits", "crc_errors")
+    counter_errors = _read("limits", "counter_errors")
+    late_commands = _read("limits", "late_commands")
+    position_min_m = _read("limits", "position_min_m")
+    position_max_m = _read("limits", "position_max_m")
+    pressure_max_Pa = _read("limits", "pressure_max_Pa")
+    supply_min_Pa = _read("limits", "supply_min_Pa")
+    error_limit = _read("limits", "error_limit")
+    tx_frames = _read("io", "tx_frames")
+    tx_errors = _read("io", "tx_errors")
+    config_requests = _read("io", "config_requests")
+    dlc_errors = _read("io", "dlc_errors")
+    feedbacks_sent = _read("io", "feedbacks_sent")
+    feedbacks_dropped = _read("io", "feedbacks_dropped")
+    suppressed_frames = _read("io", "suppressed_frames")
+    load_force = _read("injector", "load_force")
 
     # ---- public API --------------------------------------------------------------------
 
@@ -258,7 +273,7 @@ class Emulator:
         if limits.sync_check.check(counter) and limits.counter_error(self.plant.time):
             self.machine.latch("COUNTER_ERRORS")
         self.stepper.at_sync()
-        if self.lockstep:
+        if self.lockstep and self._deferred:
             self._flush(everything=True)
         self._sync_counter = counter
         if injector.active:
@@ -295,7 +310,8 @@ class Emulator:
             self._advance(stepper.sync_time + stepper.dead_time)  # the old D/A value until now
             self._apply(voltage, enable, fault_clear)
             stepper.cmd_in_cycle = True
-            self._flush(everything=True)
+            if self._deferred:
+                self._flush(everything=True)
             self._advance(stepper.cycle_end)
         else:
             self._apply(voltage, enable, fault_clear)
