@@ -74,7 +74,7 @@ class Emulator:
         active: dict[str, Any] = {}
         self.limits = limits = Limits(config)
         self.machine = machine = StateMachine(p, config, limits, plant, active)
-        self.sensors = sensors = Sensors(p, config, plant)
+        sensors = Sensors(p, config, plant)
         self.injector = injector = Injector(config.faults, active, machine, sensors, params)
         self.stepper = stepper = PlantStepper(config, plant, machine, injector, clock)
         self.io = io = FrameIO(bus, p, config, machine, stepper, sensors, injector)
@@ -85,7 +85,6 @@ class Emulator:
         self.commands = 0
         self.unknown_ids = 0
         self.ignored_frames = 0  # remote, error, extended frames; our own ids from elsewhere
-        self._sync_counter: int | None = None  # the last SYNC's (late-command check)
         self._ids = (p.sync.frame_id, p.command.frame_id, p.config_req.frame_id)
         # The calls of the per-frame path, bound once.
         self._decode, self._send_feedback, self._periodic = (
@@ -275,7 +274,7 @@ class Emulator:
         self.stepper.at_sync()
         if self.lockstep and self._deferred:
             self._flush(everything=True)
-        self._sync_counter = counter
+        limits.sync_counter = counter
         if injector.active:
             injector.release_held()
             slow = injector.active.get("slow_feedback")
@@ -304,7 +303,7 @@ class Emulator:
         limits, stepper = self.limits, self.stepper
         if limits.command_check.check(counter) and limits.counter_error(self.plant.time):
             self.machine.latch("COUNTER_ERRORS")
-        if self._sync_counter is not None and counter != self._sync_counter:
+        if limits.sync_counter is not None and counter != limits.sync_counter:
             limits.late_commands += 1  # applied all the same
         if self.lockstep and not stepper.cmd_in_cycle:
             self._advance(stepper.sync_time + stepper.dead_time)  # the old D/A value until now

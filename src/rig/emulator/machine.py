@@ -38,7 +38,8 @@ class Limits:
 
     __slots__ = ("command_check", "config_check", "counter_errors", "counter_window",
                  "crc_errors", "crc_window", "error_limit", "late_commands", "position_max_m",
-                 "position_min_m", "pressure_max_Pa", "supply_min_Pa", "sync_check")
+                 "position_min_m", "pressure_max_Pa", "supply_min_Pa", "sync_check",
+                 "sync_counter")
 
     def __init__(self, config: EmulatorConfig) -> None:
         self.position_min_m = config.position_min_m
@@ -54,6 +55,7 @@ class Limits:
         self.sync_check = CounterCheck("SYNC")
         self.command_check = CounterCheck("COMMAND")
         self.config_check = CounterCheck("CONFIG_REQ")
+        self.sync_counter: int | None = None  # the last SYNC's: a COMMAND with another is late
 
     def out_of_range(self, y: float, pa: float, pb: float) -> bool:
         return (not self.position_min_m <= y <= self.position_max_m
