@@ -69,7 +69,7 @@ def main(out_dir: Path, quick: bool, jobs: int, overwrite: bool = False) -> int:
     """
     from rig.margins import require_control
 
-    require_control()  # the margins column: one line naming the extra, before any run
+    require_control("rig compare")  # its margins column: one line, before any run
     out_dir = rundir.prepare(Path(out_dir), overwrite, rundir.COMPARE_FILES)
     jobs = jobs if jobs and jobs > 0 else (os.cpu_count() or 1)
     console = Console(stderr=True)

@@ -19,15 +19,15 @@ from typing import Any
 
 from rig.errors import RigError
 
-MARGINS_EXTRA = "rig margins needs python-control: pip install -e '.[margins]'"
+MARGINS_EXTRA = "needs python-control for the margins: pip install -e '.[margins]'"
 
 
-def require_control() -> None:
-    """One line naming the extra when python-control is missing."""
+def require_control(command: str = "rig margins") -> None:
+    """One line naming the command and the extra when python-control is missing."""
     try:
         import control  # noqa: F401
     except ImportError:
-        raise RigError(MARGINS_EXTRA) from None
+        raise RigError(f"{command} {MARGINS_EXTRA}") from None
 
 
 def dead_time_s(rig) -> float:

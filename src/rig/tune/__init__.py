@@ -94,7 +94,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     if not args.no_margins:
         from rig.margins import require_control
 
-        require_control()
+        require_control("rig tune")
     spec = _spec(args)
     study, _ = open_study(spec, create=not args.worker)  # bad settings: one line, before work
     started = time.perf_counter()
