@@ -342,7 +342,9 @@ def corrupted_crc_run(tmp_path_factory: pytest.TempPathFactory) -> Outcome:
 # Real time on a VM that runs Python ~15x slower: a 10 ms period with deadlines the VM can meet
 # most of the time once warm (a pre-roll of 5 s, up to 15 s, for the first answers in time:
 # the first cycles of fresh processes are the slowest), and host limits that never stop the
-# run (feedback is often late there; that is not what this scenario is about). The emulator's
+# run (feedback is often late there; that is not what this scenario is about): the schema keeps
+# the soft limits inside the stroke, so they only indicate (a piston that lags to its end stop
+# on a starved VM read 0.125004 m and stopped the host before the kill). The emulator's
 # watchdog is 20 s so that a host starved of CPU (`rig monitor` starting beside it in the VM
 # while the machine under the VM is loaded: a 10.9 s stall was measured with a 1 s watchdog,
 # which tripped before the kill) cannot trip it; the trip after the kill still comes well
@@ -364,12 +366,13 @@ max_consecutive_misses = 100000
 max_misses_per_s = 100000
 preroll_s = 5.0
 [limits]
-position_min_m = -0.125
-position_max_m = 0.125
-pressure_max_pa = 2.6e7
-tracking_error_max_m = 0.25
+position_min_m = { value = -0.125, action = "indicate" }
+position_max_m = { value = 0.125, action = "indicate" }
+pressure_max_pa = { value = 2.6e7, action = "indicate" }
+tracking_error_max_m = { value = 0.25, action = "indicate" }
 feedback_missing_max = 100000
-saturation_max_s = 100.0
+saturation_max_s = { value = 100.0, action = "indicate" }
+oscillation = { value = 0.0035, action = "indicate" }
 [conditioner]
 heartbeat_timeout_s = 10.0
 [emulator]
