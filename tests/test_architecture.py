@@ -15,8 +15,8 @@ import pytest
 import rig
 
 SRC = pathlib.Path(rig.__file__).parent
-COMMANDS = ("rig.cli", "rig.compare", "rig.bench", "rig.monitor", "rig.replay_cli",
-            "rig.report", "rig.export", "rig.runs", "rig.identify", "rig.margins", "rig.tune")
+COMMANDS = ("rig.cli", "rig.commands", "rig.compare", "rig.bench", "rig.identify", "rig.margins",
+            "rig.tune")
 # The foundation every room may use: the error base and the configuration schema. It imports
 # nothing of ours but itself and the protocol's error base (which the errors re-export).
 FOUNDATION = ("rig.errors", "rig.schema", "rig.tomlschema")
@@ -76,5 +76,5 @@ def test_nothing_below_the_commands_imports_a_command():
 def test_the_rule_checker_sees_a_forbidden_import(tmp_path):
     """The checker itself: a deferred import of the driver inside a function is found."""
     f = tmp_path / "x.py"
-    f.write_text("def f():\n    from rig.driver import Conditioner\n    import numpy\n")
-    assert _imports(f) == {"rig.driver"}
+    f.write_text("def f():\n    from rig.host.client import ConditionerClient\n    import numpy\n")
+    assert _imports(f) == {"rig.host.client"}

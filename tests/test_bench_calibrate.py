@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from rig.bench.calibrate import CalibrationError, measure, write
-from rig.calibration import Calibration, load_calibration, save_calibration
 from rig.config import parse_experiment
-from rig.run import Run, RunRequest
+from rig.host.calibration import Calibration, load_calibration, save_calibration
+from rig.host.run import Run, RunRequest
 from test_bench_support import rig_toml, run_cli, sim_rig
 
 Y0 = 0.005  # where the emulated piston rests: 5 mm off the transducer's zero

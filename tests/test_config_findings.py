@@ -253,8 +253,8 @@ def test_every_shipped_experiment_passes_every_check_on_every_shipped_rig(rig_pa
     import dataclasses
 
     from rig.config import load_experiment, load_rig
+    from rig.host.run import Run, RunRequest
     from rig.identify.settings import load_identify_experiment
-    from rig.run import Run, RunRequest
 
     rig = dataclasses.replace(load_rig(rig_path), calibration_file=None)
     for path in EXPERIMENTS:

@@ -16,9 +16,9 @@ from rich.console import Console
 from rig.dashboard import DashboardState, render, run_dashboard, sparkline, voltage_bar
 from rig.dashboard.plot import Series, braille_plot, value_range
 from rig.dashboard.render import bus_condition
-from rig.record.control import RunControl, RunState, StopSource
 from rig.record.layout import CYCLE_DTYPE, CondState, make_cycle_records
 from rig.record.ring import Ring
+from rig.record.runcontrol import RunControl, RunState, StopSource
 
 META = {
     "experiment": "step-60mm",

@@ -13,7 +13,7 @@ import rig.emulator
 # values go through (types, units, ranges); they import nothing else of rig.
 ALLOWED = ("rig.protocol", "rig.plant", "rig.emulator", "rig.schema", "rig.tomlschema",
            "rig.errors")
-FORBIDDEN = ("rig.driver", "rig.scheduler", "rig.control", "rig.bus", "rig.cli")
+FORBIDDEN = ("rig.host.client", "rig.host.scheduler", "rig.control", "rig.host.bus", "rig.cli")
 
 
 def _rig_imports(path: pathlib.Path) -> set[str]:

@@ -12,9 +12,9 @@ import time
 import can
 import pytest
 
-from rig.bus import Link
-from rig.driver import Conditioner
 from rig.emulator import Emulator, EmulatorConfig
+from rig.host.bus import Link
+from rig.host.client import ConditionerClient
 from rig.protocol import default_dbc_path, load_protocol
 from test_emulator_support import ManualClock
 from test_faults_support import (
@@ -129,7 +129,7 @@ def test_a_host_that_stops_is_caught_by_the_watchdog_within_its_timeout():
     emu_bus = can.Bus(interface="virtual", channel=channel)
     try:
         emulator = Emulator(emu_bus, EmulatorConfig(mode="realtime", plant="bench"), clock=clock)
-        host = Conditioner(Link(host_bus), load_protocol(), pump=emulator.serve_pending,
+        host = ConditionerClient(Link(host_bus), load_protocol(), pump=emulator.serve_pending,
                            clock=clock)
         for k in range(200):  # enabled, commanding a small voltage
             clock.t += T

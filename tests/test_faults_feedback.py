@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import pytest
 
-from rig.driver import SAFE_STOP_FRAMES
+from rig.host.client import SAFE_STOP_FRAMES
 from rig.record.layout import CycleFlag
 from test_faults_support import (
     COMMAND_ID,

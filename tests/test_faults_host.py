@@ -18,7 +18,7 @@ import time
 import can
 import pytest
 
-from rig import rundir
+from rig.host import rundir
 from test_faults_support import execute
 from test_run import sine
 
@@ -155,7 +155,7 @@ def test_the_run_goes_on_when_the_recorder_dies_and_says_so(tmp_path, channel):
 
 
 def test_the_run_goes_on_when_the_dashboard_dies_and_says_so(tmp_path, channel):
-    from rig.run import Run, RunRequest
+    from rig.host.run import Run, RunRequest
     from test_faults_support import faulty_rig
 
     run = Run(RunRequest(rig=faulty_rig(channel), experiment=sine(3.0), lockstep=True,

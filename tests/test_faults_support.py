@@ -1,6 +1,6 @@
 """Shared pieces of the fault-matrix tests (hil/faults.md): a faulty bus, runs, recorded flags.
 
-Every fault test runs the whole host stack (`rig.run.Run`) against the in-process emulator on
+Every fault test runs the whole host stack (`rig.host.run.Run`) against the in-process emulator on
 python-can's virtual bus, in lockstep where it can, so "cycle k" is exact on both sides: the
 host's cycle counter k (pre-roll included) is the index of the SYNC it sends, and the lockstep
 emulator's clock at SYNC k is k·T. A fault scheduled at `at_s = k·T` therefore first affects
@@ -22,9 +22,9 @@ from typing import Any
 import can
 import numpy as np
 
+from rig.host.run import Run, RunRequest
 from rig.protocol import load_protocol
 from rig.record.layout import CycleFlag
-from rig.run import Run, RunRequest
 from test_run import sim_rig, sine
 
 PROTOCOL = load_protocol()

@@ -1,8 +1,8 @@
 """Fuzzing the decoders: random and mutated frames for every ID (and random IDs and DLCs).
 
 Into the host: the frames go out on the virtual bus from a second node while the host waits for
-its FEEDBACK (`Conditioner.wait_feedback`, then `drain`), so they pass through python-can, the
-Link and `Conditioner._dispatch` exactly as on a bench. Into the emulator: the same, served by
+its FEEDBACK (`ConditionerClient.wait_feedback`, then `drain`), so they pass through python-can, the
+Link and `ConditionerClient._dispatch` exactly as on a bench. Into the emulator: the same, served by
 `serve_pending`. Nothing may raise, and every frame must land in exactly one counter: the
 expected counter comes from an oracle independent of the compiled codec (the DBC's DLC and
 `rig.protocol.frame_crc`, the reference CRC).
@@ -18,9 +18,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from rig.bus import Link
-from rig.driver import Conditioner
 from rig.emulator import Emulator, EmulatorConfig
+from rig.host.bus import Link
+from rig.host.client import ConditionerClient
 from rig.protocol import frame_crc, load_protocol
 
 P = load_protocol()
@@ -99,7 +99,7 @@ def test_host_decoder_counts_every_bad_frame_and_never_raises(pair, batch):
     # The host's own IDs (SYNC, COMMAND, CONFIG_REQ) from another node: counted apart, below.
     batch = [f for f in batch if f[2] or f[0] not in HOST_OWN]
     host_bus, node = pair
-    host = Conditioner(Link(host_bus), P)
+    host = ConditionerClient(Link(host_bus), P)
     host.send_sync()  # the host now waits for FEEDBACK with this SYNC's counter
     want = host.sequence
     _send(node, batch)
@@ -131,7 +131,7 @@ def test_host_decoder_counts_every_bad_frame_and_never_raises(pair, batch):
 
 def test_frames_with_the_hosts_own_ids_from_another_node_are_counted(pair):
     host_bus, node = pair
-    host = Conditioner(Link(host_bus), P)
+    host = ConditionerClient(Link(host_bus), P)
     _send(node, [(P.sync.frame_id, valid(P.sync.frame_id, bytes(7)), False, False),
                  (P.command.frame_id, valid(P.command.frame_id, bytes(7)), False, False)])
     host.drain(0.05)

@@ -169,7 +169,7 @@ SEND_RAISES = textwrap.dedent("""
     import json, sys
     from pathlib import Path
     from rig.config import load_rig, parse_experiment
-    from rig.run import RunRequest, run_experiment
+    from rig.host.run import RunRequest, run_experiment
 
     class Raising:
         '''A bus whose send raises what no driver expects once the run is under way (what
@@ -214,7 +214,7 @@ def _one_line_naming_a_file(err: str) -> Path:
 
 
 def test_an_unexpected_exception_is_one_line_naming_the_saved_traceback(tmp_path):
-    script = ("import sys, rig.report as r\n"
+    script = ("import sys, rig.commands.report as r\n"
               "def boom(run_dir):\n    raise RuntimeError('injected\\nover two lines')\n"
               "r.write_report = boom\n"
               "from rig.cli import main\nsys.exit(main(sys.argv[1:]))\n")
@@ -231,7 +231,7 @@ def test_an_unexpected_exception_is_one_line_naming_the_saved_traceback(tmp_path
 
 def test_an_exception_in_the_cycle_stops_safely_and_names_its_traceback(tmp_path, capsys,
                                                                         rig_file, monkeypatch):
-    from rig import cycle
+    from rig.host import cycle
 
     def broken(self, *args, **kwargs):
         raise ZeroDivisionError("injected into the cycle")

@@ -10,13 +10,13 @@ import can
 import pytest
 from rich.console import Console
 
+from rig.commands.monitor import monitor
+from rig.commands.replay import replay_run
 from rig.config import parse_experiment, parse_rig
 from rig.emulator.conditioner import Emulator
 from rig.emulator.config import EmulatorConfig
 from rig.errors import ConfigError
-from rig.monitor import monitor
-from rig.replay_cli import replay_run
-from rig.run import Run, RunRequest
+from rig.host.run import Run, RunRequest
 
 
 def test_monitor_sees_a_run_started_elsewhere(tmp_path, channel):

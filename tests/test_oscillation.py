@@ -1,4 +1,4 @@
-"""The oscillation detector alone (rig.oscillation): its bound, its silence, its array functions.
+"""The oscillation detector alone (rig.host.oscillation): its bound, its silence, its arrays.
 
 Synthetic signals in metres at T = 1 ms: a reference xd, the piston y, the error e = xd − y. A
 limit cycle is a sinusoid the piston makes on top of what it tracks, switched on at ONSET.
@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from rig.oscillation import (
+from rig.host.oscillation import (
     RANGES,
     OscillationDetector,
     OscillationParams,

@@ -21,9 +21,9 @@ from rig.cli import main
 from rig.compare.study import build_tasks
 from rig.config import LimitSettings, parse_experiment, parse_rig
 from rig.errors import ConfigError
-from rig.oscillation import RANGES, first_trip, peak_statistic
-from rig.run import Run, RunRequest
-from rig.safety import OSCILLATION
+from rig.host.oscillation import RANGES, first_trip, peak_statistic
+from rig.host.run import Run, RunRequest
+from rig.host.safety import OSCILLATION
 
 T = 1e-3
 THRESHOLD = LimitSettings().oscillation.value

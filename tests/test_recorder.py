@@ -14,7 +14,6 @@ import can
 import numpy as np
 import pytest
 
-from rig.record.control import RecorderStatus, RunControl, RunState
 from rig.record.layout import CYCLE_DTYPE, FRAME_DTYPE, FRAME_STRUCT
 from rig.record.npyfile import NpyAppender
 from rig.record.recorder import (
@@ -29,6 +28,7 @@ from rig.record.recorder import (
 )
 from rig.record.replay import ReplayError, replay
 from rig.record.ring import Ring
+from rig.record.runcontrol import RecorderStatus, RunControl, RunState
 
 SPAWN = multiprocessing.get_context("spawn")
 NAMES = CYCLE_DTYPE.names

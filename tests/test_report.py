@@ -9,9 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from rig.record.layout import CYCLE_DTYPE, make_cycle_records
-from rig.record.npyfile import NpyAppender
-from rig.report import (
+from rig.commands.report import (
     ReportDependencyError,
     ReportError,
     _deadlines,
@@ -20,6 +18,8 @@ from rig.report import (
     step_responses,
     write_report,
 )
+from rig.record.layout import CYCLE_DTYPE, make_cycle_records
+from rig.record.npyfile import NpyAppender
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

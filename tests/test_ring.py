@@ -12,14 +12,6 @@ import time
 import numpy as np
 import pytest
 
-from rig.record.control import (
-    ControlError,
-    RecorderStatus,
-    RunControl,
-    RunState,
-    StopSource,
-    pid_alive,
-)
 from rig.record.layout import (
     CYCLE_DTYPE,
     CYCLE_FIELDS,
@@ -32,6 +24,14 @@ from rig.record.layout import (
     struct_for,
 )
 from rig.record.ring import Ring, RingError
+from rig.record.runcontrol import (
+    ControlError,
+    RecorderStatus,
+    RunControl,
+    RunState,
+    StopSource,
+    pid_alive,
+)
 
 SPAWN = multiprocessing.get_context("spawn")
 KINDS = [CYCLE_DTYPE.fields[name][0] for name in CYCLE_DTYPE.names]

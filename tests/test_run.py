@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from rig.config import parse_experiment, parse_rig
-from rig.run import Run, RunRequest
+from rig.host.run import Run, RunRequest
 
 
 def sim_rig(channel: str, **tables):
@@ -135,17 +135,17 @@ def test_embedded_real_time_rig_takes_the_command_in_the_idle_time(channel):
     # FEEDBACK needs no integration inside the cycle.
     from contextlib import ExitStack
 
-    from rig.bus import Link, open_bus
-    from rig.driver import Conditioner
+    from rig.host.bus import Link, open_bus
+    from rig.host.client import ConditionerClient
+    from rig.host.embedded import EmbeddedRig
     from rig.protocol import load_protocol
-    from rig.sim import EmbeddedRig
 
     rig = realtime_rig(channel)
     embedded = EmbeddedRig.from_profile(rig, sine(), lockstep=False)
     with ExitStack() as stack:
         bus = open_bus(rig.bus)
         stack.callback(bus.shutdown)
-        driver = Conditioner(Link(bus), load_protocol(), pump=embedded.start(stack))
+        driver = ConditionerClient(Link(bus), load_protocol(), pump=embedded.start(stack))
         emulator = embedded.emulator
         driver.send_sync()
         assert driver.wait_feedback(time.monotonic() + 0.5)

@@ -14,8 +14,8 @@ from pathlib import Path
 import can
 import pytest
 
-from rig import rundir
 from rig.cli import main
+from rig.host import rundir
 
 RIG = """
 name = "folders"

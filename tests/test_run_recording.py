@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from rig.config import parse_experiment, parse_rig
+from rig.host.run import Run, RunRequest
 from rig.protocol import default_dbc_path
-from rig.run import Run, RunRequest
 
 
 def sim(channel: str):

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from rig.scheduler import DeadlineMonitor, Histogram, Scheduler
+from rig.host.scheduler import DeadlineMonitor, Histogram, Scheduler
 
 
 class ScriptedClock:

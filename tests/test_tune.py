@@ -11,7 +11,7 @@ import pytest
 
 from rig.cli import main
 from rig.config import load_rig, parse_experiment
-from rig.run import RunRequest, run_experiment
+from rig.host.run import RunRequest, run_experiment
 
 QUICK = ["tune", "--quick", "--draws", "1", "--seed", "7", "--no-margins"]
 

@@ -80,7 +80,7 @@ CLI = register("cli", section(
 def _cmd_run(args: argparse.Namespace) -> int:
     from rig.config import load_experiment, load_rig
     from rig.experiments import resolve_experiment
-    from rig.run import RunRequest, run_experiment
+    from rig.host.run import RunRequest, run_experiment
 
     rig = load_rig(args.rig, args.calibration)
     experiment = load_experiment(resolve_experiment(args.experiment))
@@ -142,8 +142,8 @@ def _fmt(value: object) -> str:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
+    from rig.commands.replay import replay_run
     from rig.config import load_rig
-    from rig.replay_cli import replay_run
 
     rig = load_rig(args.rig) if args.rig else None
     return replay_run(Path(args.run_dir), rig, speed=args.speed, channel=args.channel,
@@ -151,7 +151,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from rig.report import ReportDependencyError, ReportError, write_report
+    from rig.commands.report import ReportDependencyError, ReportError, write_report
 
     try:
         written = write_report(Path(args.run_dir))
@@ -163,8 +163,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_monitor(args: argparse.Namespace) -> int:
+    from rig.commands.monitor import monitor
     from rig.config import load_rig
-    from rig.monitor import monitor
 
     return monitor(load_rig(args.rig), duration_s=args.duration, once=args.once)
 
@@ -237,10 +237,10 @@ def build_parser() -> argparse.ArgumentParser:
     compare.set_defaults(func=_cmd_compare)
 
     from rig.bench import register as register_bench
-    from rig.export import register as register_export
+    from rig.commands.export import register as register_export
+    from rig.commands.runs import register as register_runs
     from rig.identify import register as register_identify
     from rig.margins import register as register_margins
-    from rig.runs import register as register_runs
     from rig.tune import register as register_tune
 
     for add_command in (register_bench, register_export, register_identify, register_margins,
@@ -312,7 +312,7 @@ def _saved(exc: BaseException) -> str:
     import traceback
     from datetime import datetime
 
-    from rig import rundir
+    from rig.host import rundir
 
     text = "".join(traceback.format_exception(exc))
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")

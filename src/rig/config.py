@@ -16,8 +16,8 @@ from typing import Any
 
 from rig.checks import check_bus_options, check_rig
 from rig.errors import ConfigError
-from rig.oscillation import RANGES as OSCILLATION_RANGES
-from rig.oscillation import OscillationParams
+from rig.host.oscillation import RANGES as OSCILLATION_RANGES
+from rig.host.oscillation import OscillationParams
 from rig.schema import (
     NAME_MAX,
     count,
@@ -80,7 +80,7 @@ class Limit:
 
 @dataclass(frozen=True)
 class OscillationLimit(Limit):
-    """[limits] oscillation: `value` is the detector's threshold [m rms] (rig.oscillation)."""
+    """[limits] oscillation: `value` is the detector's threshold [m rms] (rig.host.oscillation)."""
 
     highpass_hz: float = OscillationParams.highpass_hz
     window_s: float = OscillationParams.window_s

@@ -234,7 +234,7 @@ def register(name_: str, fields: dict[str, Field]) -> dict[str, Field]:
 
 
 # The modules that declare sections (each registers its own when imported).
-SCHEMA_MODULES = ("rig.config", "rig.cli", "rig.bench", "rig.calibration", "rig.control.gains",
+SCHEMA_MODULES = ("rig.config", "rig.cli", "rig.bench", "rig.host.calibration", "rig.control.gains",
                   "rig.emulator", "rig.plant", "rig.trajectory", "rig.identify",
                   "rig.identify.settings")
 

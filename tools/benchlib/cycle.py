@@ -26,7 +26,7 @@ import numpy as np
 
 from benchlib.stack import Stack, build
 from benchlib.stats import budget, median, percentiles_us
-from rig.scheduler import Scheduler
+from rig.host.scheduler import Scheduler
 
 STAGES = (
     "bus recv",  # drain RX: python-can virtual bus recv

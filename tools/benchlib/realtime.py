@@ -38,7 +38,7 @@ def bare_loop(seconds: float) -> dict[str, Any]:
     """The Scheduler of the embedded rig's profile, pacing a cycle that does nothing, with the
     profile's real-time set-up (as `rig run` applies it) so the two differ only in the work."""
     from rig.config import load_rig
-    from rig.scheduler import Scheduler, apply_realtime, restore_realtime
+    from rig.host.scheduler import Scheduler, apply_realtime, restore_realtime
 
     rig = load_rig(None)
     c, rt = rig.cycle, rig.realtime

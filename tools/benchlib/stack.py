@@ -1,6 +1,6 @@
 """The full host stack of `rig run --lockstep` on the embedded simulated rig, built in-process.
 
-`rig.run.Run` validates the request and builds the controller, estimator, reference and
+`rig.host.run.Run` validates the request and builds the controller, estimator, reference and
 emulator; this module then wires the bus, the shared-memory rings, the frame tap, the driver,
 the scheduler, the interlocks and the Cycle exactly as `Run.execute` does, runs the pre-roll and
 enables, and leaves `Cycle.run` to the caller to time. Only the run's bookkeeping around the
@@ -16,21 +16,21 @@ from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 
-from rig.bus import Link, open_bus
 from rig.config import load_experiment, load_rig
-from rig.cycle import Cycle, CycleResult, RampedReference, Trace
-from rig.driver import Conditioner
+from rig.host.bus import Link, open_bus
+from rig.host.client import ConditionerClient
+from rig.host.cycle import Cycle, CycleResult, RampedReference, Trace
+from rig.host.run import RAMP_S, Run, RunRequest, create_rings, frame_tap
+from rig.host.safety import Interlocks
+from rig.host.scheduler import Scheduler
 from rig.protocol import load_protocol
 from rig.record import Ring
-from rig.run import RAMP_S, Run, RunRequest, create_rings, frame_tap
-from rig.safety import Interlocks
-from rig.scheduler import Scheduler
 
 
 @dataclass
 class Stack:
     run: Run
-    driver: Conditioner
+    driver: ConditionerClient
     scheduler: Scheduler
     cycle: Cycle
     trace: Trace
@@ -72,7 +72,7 @@ def build(duration_s: float, scheduler_class: type[Scheduler] = Scheduler,
         cycles_ring, frames_ring = create_rings(stack, rig.cycle.period_s)
         link = Link(bus, tap=frame_tap(frames_ring.publish))
         pump = run.embedded.start(stack)
-        driver = Conditioner(link, load_protocol(), pump=pump)
+        driver = ConditionerClient(link, load_protocol(), pump=pump)
         scheduler = scheduler_class(
             rig.cycle.period_s, rig.cycle.spin_s, rig.cycle.policy,
             rig.cycle.max_consecutive_misses, rig.cycle.max_misses_per_s, True,

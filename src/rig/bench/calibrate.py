@@ -7,8 +7,8 @@ which only the operator can know, so they are measured only with `--pressures` (
 must then read 0 Pa); otherwise the previous pressure offsets are kept.
 
 Nothing is enabled: the capture is disabled cycles at 0 V. The cycle subtracts the offsets from
-every sample before anything else sees them (rig.calibration, applied in rig.run), so a new file
-changes what the next run, check or move sees.
+every sample before anything else sees them (rig.host.calibration, applied in rig.host.run), so
+a new file changes what the next run, check or move sees.
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rig.bench.session import BenchSession
-from rig.calibration import Calibration, load_calibration, offset_problem, save_calibration
 from rig.config import RigProfile
 from rig.errors import RigError
+from rig.host.calibration import Calibration, load_calibration, offset_problem, save_calibration
 
 SETTLE_S = 0.1  # disabled cycles before the capture
 REST_SPREAD_M = 0.5e-3  # the piston moved during the capture if its readings spread wider

@@ -26,9 +26,9 @@ from typing import Any
 
 from rig.bench.configure import ConfigRequestError, request
 from rig.bench.session import READ, BenchSession
-from rig.calibration import load_calibration
 from rig.config import BusSettings, RigProfile
 from rig.errors import BusError
+from rig.host.calibration import load_calibration
 from rig.protocol.fingerprint import describe, from_config_value
 
 PASS, FAIL, SKIP = "PASS", "FAIL", "SKIP"

@@ -1,6 +1,6 @@
 """`rig goto` / `rig center`: move the piston to a position, gently, with every interlock on.
 
-The move is an ordinary run (rig.run.Run: pre-roll, interlocks, safe stop, summary, record)
+The move is an ordinary run (rig.host.run.Run: pre-roll, interlocks, safe stop, summary, record)
 with a programmatic experiment whose reference is a smooth point-to-point profile instead of a
 test signal, and a conservative controller (PID with the bench gains by default). Nothing here
 drives the cycle: a move that hits a soft limit, loses feedback or sees the conditioner's e-stop
@@ -23,12 +23,12 @@ from typing import Any
 
 import numpy as np
 
-from rig import rundir
 from rig.bench.session import BenchSession
-from rig.calibration import load_calibration
 from rig.config import RigProfile, parse_experiment
 from rig.errors import RigError
-from rig.run import Run, RunRequest
+from rig.host import rundir
+from rig.host.calibration import load_calibration
+from rig.host.run import Run, RunRequest
 from rig.trajectory.base import Sample, smoothstep7
 from rig.trajectory.feasibility import check_feasibility
 

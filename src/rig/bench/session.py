@@ -17,12 +17,12 @@ from typing import Any
 
 import can
 
-from rig.bus import Link, open_bus
 from rig.config import RigProfile, parse_experiment
-from rig.driver import Conditioner
+from rig.host.bus import Link, open_bus
+from rig.host.client import ConditionerClient
+from rig.host.embedded import EmbeddedRig
+from rig.host.scheduler import Scheduler
 from rig.protocol import CounterCheck, CrcError, DlcError, load_protocol
-from rig.scheduler import Scheduler
-from rig.sim import EmbeddedRig
 
 # A bench session never stops on missed deadlines: it measures them (the check reports latency).
 _NO_LIMIT = 10**9
@@ -66,7 +66,7 @@ class BenchSession:
         self.cycles_run = 0
         self.last_latency = -1.0
         self._stack: ExitStack | None = None
-        self.driver: Conditioner
+        self.driver: ConditionerClient
         self.scheduler: Scheduler
 
     # ------------------------------------------------------------------ context
@@ -76,7 +76,7 @@ class BenchSession:
             bus = open_bus(self.rig.bus, source=self.rig.source)
             stack.callback(bus.shutdown)
             pump = self.embedded.start(stack) if self.embedded is not None else None
-            self.driver = Conditioner(Link(bus, tap=self._tap), self.protocol, pump=pump)
+            self.driver = ConditionerClient(Link(bus, tap=self._tap), self.protocol, pump=pump)
             c = self.rig.cycle
             self.scheduler = Scheduler(c.period_s, c.spin_s, "skip", _NO_LIMIT, _NO_LIMIT,
                                        self.lockstep)

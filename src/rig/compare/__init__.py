@@ -17,7 +17,7 @@ from typing import Any
 
 from rich.console import Console
 
-from rig import __version__, rundir
+from rig import __version__
 from rig.compare.findings import all_findings
 from rig.compare.margins import compare_margins
 from rig.compare.paper import load_paper_results
@@ -43,6 +43,7 @@ from rig.compare.tables import (
     timing_section,
 )
 from rig.errors import RigError
+from rig.host import rundir
 
 __all__ = ["main"]
 

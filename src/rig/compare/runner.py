@@ -1,6 +1,6 @@
 """Executes the study's runs through the full stack, in a pool of spawned workers.
 
-Every run is `rig.run.run_experiment` on the embedded rig: the host cycle and the emulator on
+Every run is `rig.host.run.run_experiment` on the embedded rig: the host cycle and the emulator on
 the in-process virtual bus, lockstep, seeded — the same code `rig run --lockstep` executes, so
 there is no second simulation loop to disagree with the stack. Unrecorded runs go to a 'spawn'
 Pool (longest first, so the two cores finish together). Recorded runs need the recorder, a child
@@ -24,8 +24,8 @@ from rig.compare.study import Task
 from rig.config import parse_experiment, parse_rig
 from rig.control.gains import resolve_gains
 from rig.errors import Interrupted
+from rig.host.run import RunRequest, run_experiment, sigint_ignored_by_children
 from rig.plant import load_plant
-from rig.run import RunRequest, run_experiment, sigint_ignored_by_children
 
 # What compare.json keeps of each run's summary.json (the rest stays in OUT/runs/<name>/).
 SUMMARY_KEYS = ("metrics", "saturation", "timing", "exit", "safety", "warnings", "cycles",

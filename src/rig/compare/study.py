@@ -1,7 +1,7 @@
 """What the comparative study runs: the paper's references × controllers × plant/gain pairs.
 
-Each run is a `Task`: everything needed to build one `rig.run.Run` on the embedded simulated rig
-(lockstep, seeded) in any process. The references are the paper's section-4 signals, with the same
+Each run is a `Task`: everything needed to build one `rig.host.run.Run` on the embedded simulated
+rig (lockstep, seeded) in any process. The references are the paper's section-4 signals, with the same
 [trajectory] tables as hil/experiments/*.toml (a test keeps them in step); only the durations are
 budgeted for the study: the full stack runs a few times faster than real time per core and the
 whole study has to fit in about a minute on two cores.

@@ -25,9 +25,9 @@ from rich.live import Live
 
 from rig.dashboard.render import render
 from rig.dashboard.state import DashboardState
-from rig.record.control import RunControl, RunState, StopSource
 from rig.record.layout import CYCLE_DTYPE
 from rig.record.ring import Ring
+from rig.record.runcontrol import RunControl, RunState, StopSource
 
 STOP_KEYS = frozenset("sSqQ")
 

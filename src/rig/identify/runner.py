@@ -1,6 +1,6 @@
 """The excitation run (an ordinary `rig run` with a perturbed loop) and its recording.
 
-The run is rig.run.Run, unchanged: pre-roll, interlocks, recorder, dashboard, safe stop and
+The run is rig.host.run.Run, unchanged: pre-roll, interlocks, recorder, dashboard, safe stop and
 summary are those of every run. Two things are set on it before it executes, as rig goto sets
 its reference: the controller becomes an ExcitedController around the experiment's own, and
 the position interlocks are narrowed to the operator's window (never widened).
@@ -17,12 +17,12 @@ import numpy as np
 
 from rig.config import Experiment, Limit, RigProfile
 from rig.errors import ConfigError, RigError
+from rig.host.embedded import EmbeddedRig
+from rig.host.run import Run, RunRequest
 from rig.identify.excitation import ExcitedController, excitation_buffer
 from rig.identify.fit import Recording
 from rig.identify.settings import IdentifySettings
 from rig.plant import PlantConfigError, PlantParams, load_plant
-from rig.run import Run, RunRequest
-from rig.sim import EmbeddedRig
 
 SMOOTH_WINDOW = 11  # samples of the Savitzky-Golay derivative that starts each segment
 

@@ -3,7 +3,7 @@
 A probe is unstable when the limit-cycle detector trips on its recorded tracking error e and
 reference xd (after the reference's ramp-in), or when an interlock stops it. The detector is a
 parameter, `(e, xd, period_s) -> first trip index or None`, so the same bisection runs with the
-oscillation interlock's detector (`rig.oscillation.first_trip`) on the stack and with any other
+oscillation interlock's detector (`rig.host.oscillation.first_trip`) on the stack and with any other
 on a test's loop.
 
 The gain margin is searched in dB on [0, GAIN_HI_DB], the delay margin on [0, DELAY_HI_S] of
@@ -136,7 +136,7 @@ def limit_cycle_detector(rig) -> Detector:
     margin is where one starts. On the probe's held reference the statistic's noise floor is
     ~4.5 µm rms (sensor noise and quantisation); MARGIN_THRESHOLD_M is twice that.
     """
-    from rig.oscillation import first_trip
+    from rig.host.oscillation import first_trip
 
     params = replace(rig.limits.oscillation.params(), threshold_m=MARGIN_THRESHOLD_M)
 

@@ -29,8 +29,8 @@ import numpy as np
 
 from rig.config import RealtimeSettings, RigProfile, parse_experiment
 from rig.errors import ConfigError
+from rig.host.run import Run, RunRequest
 from rig.plant import PlantConfigError, PlantParams, load_plant
-from rig.run import Run, RunRequest
 
 PROBE_S = 1.5  # a limit cycle grows from sensor noise to ±u_max within a few hundred ms
 PROBE_START_S = 0.5  # the detector ignores the reference's ramp-in

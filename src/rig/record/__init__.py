@@ -7,9 +7,9 @@
 ``replay``   play a recorded frames.log back onto a python-can bus
 """
 
-from rig.record.control import RecorderStatus, RunControl, RunState, StopSource
 from rig.record.layout import CYCLE_DTYPE, FRAME_DTYPE, CondState, CycleFlag
 from rig.record.ring import Ring, RingReader
+from rig.record.runcontrol import RecorderStatus, RunControl, RunState, StopSource
 
 __all__ = [
     "CYCLE_DTYPE",

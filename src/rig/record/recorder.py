@@ -49,10 +49,10 @@ from typing import Any
 import can
 import numpy as np
 
-from rig.record.control import RecorderStatus, RunControl, RunState
 from rig.record.layout import CYCLE_DTYPE, FRAME_DTYPE
 from rig.record.npyfile import NpyAppender
 from rig.record.ring import Ring
+from rig.record.runcontrol import RecorderStatus, RunControl, RunState
 
 CYCLES_FILE = "cycles.npy"
 FRAMES_LOG = "frames.log"

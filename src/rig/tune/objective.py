@@ -1,7 +1,7 @@
 """The tuner's objective: the paper's indices on the paper's references, through the stack.
 
 A candidate gain set runs every reference (`REFERENCES`, the study's signals at lengths the
-tuning budget allows) with `rig.run.run_experiment` in lockstep on the embedded rig, on each
+tuning budget allows) with `rig.host.run.run_experiment` in lockstep on the embedded rig, on each
 plant of a spread around the given one (`rig.tune.draws`). On one plant its score is the mean,
 over the paper's indices (Tables 2–5, Fig. 16 σ_e), of ours / the paper's published ABSMC figure,
 each capped at CAP; the candidate's score is the worst over the plants. Lower is better and
@@ -19,8 +19,8 @@ from typing import Any
 from rig.compare.paper import load_paper_results, paper_value
 from rig.compare.study import REFERENCES as STUDY
 from rig.config import RigProfile
+from rig.host.run import RunRequest, run_experiment
 from rig.margins.probe import lockstep_experiment, lockstep_rig
-from rig.run import RunRequest, run_experiment
 
 CAP = 20.0  # a normalised index above this counts as this (a diverged run is no worse)
 

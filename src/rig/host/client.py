@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 import can
 
-from rig.bus import Link
+from rig.host.bus import Link
 from rig.protocol import (
     COUNTER_MODULO,
     CounterCheck,
@@ -39,7 +39,7 @@ _FINGERPRINT = CONFIG_PARAMS.index("CONTRACT_FINGERPRINT")
 _OK = CONFIG_STATUS.index("OK")
 
 
-class Conditioner:
+class ConditionerClient:
     """Host-side view of the signal conditioner on one bus."""
 
     def __init__(

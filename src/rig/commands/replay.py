@@ -10,9 +10,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from rig.bus import open_bus
 from rig.config import BusSettings, RigProfile
 from rig.errors import ConfigError, RigError
+from rig.host.bus import open_bus
 from rig.record.replay import ReplayError, replay
 
 

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from rig.config import LimitSettings
-from rig.oscillation import OscillationDetector
+from rig.host.oscillation import OscillationDetector
 
 OSCILLATION = "oscillation (m rms)"
 
@@ -63,7 +63,7 @@ class Interlocks:
         # Consecutive cycles each channel (position, pA, pB) repeated its previous value.
         self._run_y = self._run_a = self._run_b = 0
         self._last_y = self._last_a = self._last_b = math.nan
-        # The limit-cycle detector (rig.oscillation), fed every cycle with valid feedback; one
+        # The limit-cycle detector (rig.host.oscillation), fed every cycle with valid feedback; one
         # per run, never reset, so its update can be held here.
         self.oscillation = OscillationDetector(limits.oscillation.params(), period)
         self._oscillating = self.oscillation.update

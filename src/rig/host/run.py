@@ -35,24 +35,25 @@ from typing import Any
 import can
 import numpy as np
 
-from rig import __version__, rundir
-from rig.bus import Link, open_bus
-from rig.calibration import Calibration, load_calibration
+from rig import __version__
 from rig.config import Experiment, RigProfile
 from rig.control import IdealState, Observer, make_controller
 from rig.control.gains import ControlConfigError
-from rig.cycle import Cycle, RampedReference, Trace
-from rig.driver import Conditioner
 from rig.errors import ConfigError, RigError
+from rig.host import rundir
+from rig.host.bus import Link, open_bus
+from rig.host.calibration import Calibration, load_calibration
+from rig.host.client import ConditionerClient
+from rig.host.cycle import Cycle, RampedReference, Trace
+from rig.host.embedded import EmbeddedRig
+from rig.host.safety import Interlocks
+from rig.host.scheduler import Scheduler, apply_realtime, restore_realtime
+from rig.host.stopstate import last_frames
 from rig.metrics import MetricsError, RunMetrics
 from rig.plant import PlantConfigError, load_plant
 from rig.protocol import Protocol, default_dbc_path, load_protocol
 from rig.protocol.fingerprint import describe
 from rig.record import CYCLE_DTYPE, FRAME_DTYPE, Ring, RunControl, RunState
-from rig.safety import Interlocks
-from rig.scheduler import Scheduler, apply_realtime, restore_realtime
-from rig.sim import EmbeddedRig
-from rig.stopstate import last_frames
 from rig.trajectory import (
     Envelope,
     TrajectoryConfigError,
@@ -62,7 +63,7 @@ from rig.trajectory import (
 )
 
 RING_SECONDS = 8.0
-# Cycles per block of the host's own trace (rig.cycle.Trace): the fixed memory its metrics use
+# Cycles per block of the host's own trace (rig.host.cycle.Trace): the fixed memory its metrics use
 # whatever the duration (7 arrays of 8-byte floats: 0.46 MB). Each full block is folded into
 # the running metrics after its last cycle's command, in well under a period.
 TRACE_BLOCK = 8192
@@ -95,7 +96,7 @@ class RunRequest:
     clear_fault: bool = False
     quiet: bool = False
     # An existing non-empty out_dir is refused unless this is set; then the run files the
-    # folder holds are removed first (rig.rundir).
+    # folder holds are removed first (rig.host.rundir).
     overwrite: bool = False
     # The default folder's name after its time stamp (default: <experiment>-<controller>).
     out_label: str | None = None
@@ -374,7 +375,7 @@ class Run:
             pump = None
             if self.embedded is not None:
                 pump = self.embedded.start(stack)
-            driver = Conditioner(link, protocol, pump=pump)
+            driver = ConditionerClient(link, protocol, pump=pump)
             if self.request.experiment.observer == "ideal" and self.embedded is not None:
                 self.estimator = IdealState(self.embedded.emulator.plant)
             helpers = self._start_helpers(stack, cycles_ring, frames_ring, control)
@@ -444,7 +445,7 @@ class Run:
         return self.summary
 
     def _stop(self, state: dict, started: datetime, scheduler: Scheduler, cycle: Cycle,
-              interlocks: Interlocks, driver: Conditioner, helpers: dict[str, Any],
+              interlocks: Interlocks, driver: ConditionerClient, helpers: dict[str, Any],
               control: RunControl, frames: Ring, protocol, rt_report) -> None:
         """The end of every run: safe stop, helpers ended, summary written.
 
@@ -514,7 +515,7 @@ class Run:
             self._say(f"rig: {problems[-1]}")
             return None
 
-    def _safe_stop(self, driver: Conditioner, interlocks: Interlocks, state: dict) -> None:
+    def _safe_stop(self, driver: ConditionerClient, interlocks: Interlocks, state: dict) -> None:
         """0 V, disabled, as the last frames; then the STATUS that names a latched fault."""
         driver.safe_stop()
         # Real time: listen a little longer, for the STATUS that names a fault's cause.
@@ -530,7 +531,7 @@ class Run:
                         state["stop_reason"] = trip.describe()
                         state["exit"] = f"stopped: {trip.describe()}"
 
-    def _preroll(self, driver: Conditioner, scheduler: Scheduler, cycle: Cycle,
+    def _preroll(self, driver: ConditionerClient, scheduler: Scheduler, cycle: Cycle,
                  stop_requested) -> str | None:
         """Disabled cycles until the conditioner is seen, checked and fault-free."""
         rig = self.request.rig
@@ -570,7 +571,7 @@ class Run:
                 break
         return self._conditioner_problem(driver)
 
-    def _await_status(self, driver: Conditioner) -> None:
+    def _await_status(self, driver: ConditionerClient) -> None:
         """Lockstep: cycle on, disabled at 0 V, until a STATUS names the latched fault.
 
         In real time the host listens 150 ms after the safe stop for it; in lockstep the
@@ -587,7 +588,7 @@ class Run:
                 break
         driver.drain(0.0)
 
-    def _conditioner_problem(self, driver: Conditioner) -> str | None:
+    def _conditioner_problem(self, driver: ConditionerClient) -> str | None:
         rig = self.request.rig
         bus = rig.bus.describe()
         if driver.heartbeats == 0:
@@ -666,7 +667,7 @@ class Run:
         return recording
 
     def _summary(self, state: dict, started: datetime, scheduler: Scheduler, cycle: Cycle,
-                 interlocks: Interlocks, driver: Conditioner, trace: Trace,
+                 interlocks: Interlocks, driver: ConditionerClient, trace: Trace,
                  recording: dict, last: dict[str, Any]) -> dict[str, Any]:
         n = trace.count
         scored = self._run_metrics

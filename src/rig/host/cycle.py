@@ -15,10 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rig.driver import Conditioner
+from rig.host.client import ConditionerClient
+from rig.host.safety import Interlocks
+from rig.host.scheduler import Scheduler
 from rig.record.layout import CycleFlag
-from rig.safety import Interlocks
-from rig.scheduler import Scheduler
 from rig.trajectory.base import Reference, product, smoothstep7
 
 FEEDBACK_MISSING = int(CycleFlag.FEEDBACK_MISSING)
@@ -104,7 +104,7 @@ class Trace:
 class Cycle:
     """Runs enabled cycles until the duration is reached or something asks to stop."""
 
-    def __init__(self, driver: Conditioner, scheduler: Scheduler, controller, estimator,
+    def __init__(self, driver: ConditionerClient, scheduler: Scheduler, controller, estimator,
                  interlocks: Interlocks, publish: Callable[..., None] | None,
                  stop_requested: Callable[[], bool], feedback_deadline: float,
                  lockstep_timeout: float | None, u_max: float,

@@ -24,11 +24,11 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
-from rig.bus import open_bus
 from rig.config import Experiment, RigProfile
 from rig.emulator import Emulator, EmulatorConfig, EmulatorConfigError, emulator_config_from_table
 from rig.emulator.faults import fault_event
 from rig.errors import ConfigError
+from rig.host.bus import open_bus
 from rig.plant import PlantConfigError, load_plant
 from rig.protocol import Protocol, load_protocol
 

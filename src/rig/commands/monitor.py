@@ -20,12 +20,12 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from rig.bus import Link, open_bus
 from rig.config import RigProfile
 from rig.dashboard import DashboardState, render
+from rig.host.bus import Link, open_bus
+from rig.host.embedded import EmbeddedRig
 from rig.protocol import DecodeError, UnknownIdError, load_protocol
 from rig.record.layout import make_cycle_records
-from rig.sim import EmbeddedRig
 
 BATCH = 200
 
