@@ -142,7 +142,7 @@ class World:
             return self.tmp / "gains.toml"
         if head == "plant":
             plant = read_toml(DATA / "plants" / "paper.toml")
-            plant[key] = value
+            (plant.setdefault(rest, {}) if rest else plant)[key] = value
             self.files["plant.toml"] = plant
             self.rig["model"] = {"plant": "plant.toml"}
             return self.tmp / "plant.toml"

@@ -9,6 +9,7 @@ as the controllers' model and as the emulator's plant.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import math
@@ -24,7 +25,7 @@ from rig.control.pid import PID
 from rig.identify.excitation import ExcitedController, excitation_buffer, multisine, prbs
 from rig.identify.fit import PARAMS, simulate_segment
 from rig.identify.runner import load_recording, read_summary
-from rig.plant import load_plant
+from rig.plant import load_plant, load_plant_file
 
 TOLERANCE = 0.10  # relative error to the truth of every fitted parameter (the goal; 1 s fitted)
 PERIOD = 1e-3
@@ -237,3 +238,37 @@ def test_shipped_experiment_is_the_hil_one_and_matches_the_defaults():
     assert settings == settings_hil == IdentifySettings()
     assert shipped.controller == from_hil.controller == "pid"
     assert shipped.duration_s >= settings.needed_s
+
+
+def test_written_standard_errors_are_the_fits_and_drive_the_tuners_draws(bench_fit, tmp_path):
+    plant, errors = load_plant_file(str(bench_fit / "plant.toml"))
+    doc = json.loads((bench_fit / "identify.json").read_text())
+    assert set(errors) == set(doc["parameters"])
+    for name, est in doc["parameters"].items():
+        assert math.isclose(errors[name], est["se"], rel_tol=1e-5)
+    out = tmp_path / "tune"
+    code = main(["tune", "--model", str(bench_fit / "plant.toml"), "--quick", "--draws", "2",
+                 "--trials", "1", "--seed", "3", "--no-margins", "--out", str(out)])
+    assert code in (0, 1)  # 1: the one trial was not feasible; the model was accepted
+    draw = load_plant(str(out / "draws" / "draw-1.toml"))
+    moved = {f.name for f in dataclasses.fields(plant)
+             if f.name != "name" and getattr(draw, f.name) != getattr(plant, f.name)}
+    assert moved == set(errors)  # the mass was given (--mass): known, so not spread
+    for name in moved:
+        assert abs(getattr(draw, name) - getattr(plant, name)) <= 2 * errors[name] + 1e-300
+
+
+@pytest.mark.parametrize("command", ["tune", "run"])
+def test_a_bad_standard_error_is_one_line_and_exit_2(bench_fit, tmp_path, capsys, command):
+    bad = tmp_path / "bad.toml"
+    bad.write_text((bench_fit / "plant.toml").read_text() + "A = -1.0\n")
+    if command == "tune":
+        argv = ["tune", "--model", str(bad), "--out", str(tmp_path / "t")]
+    else:
+        rig = _rig(tmp_path, model=str(bad))
+        argv = ["run", "--rig", str(rig), "--lockstep", "--no-dashboard", "--no-record",
+                "--quiet", "--out", str(tmp_path / "r")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "error" in err[0], err
+    assert str(bad) in err[0] and "standard_error.A" in err[0] and "outside" in err[0]

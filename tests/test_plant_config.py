@@ -8,7 +8,14 @@ from pathlib import Path
 
 import pytest
 
-from rig.plant import Plant, PlantConfigError, PlantParams, load_plant, shipped_plants
+from rig.plant import (
+    Plant,
+    PlantConfigError,
+    PlantParams,
+    load_plant,
+    load_plant_file,
+    shipped_plants,
+)
 
 PAPER_VALUES = dict(m=200.0, A=3.14e-4, B=1.2e3, K=6e3, ksv=1.2e-5, beta_e=5e8, rho=900.0,
                     Cd=0.6, Ps=1.3e7, w=0.0820, Ct=1e-12, Vt=1.388e-4, stroke=0.25,
@@ -108,3 +115,33 @@ def test_params_built_in_code_are_checked_too():
         dataclasses.replace(load_plant("paper"), name="x", Vt=0.0)
     with pytest.raises(PlantConfigError, match="delay_s: must be a finite number"):
         dataclasses.replace(load_plant("paper"), delay_s=math.inf)
+
+
+SE = "\n[standard_error]\nbeta_e = 2.5e6\nB = 12\ndelay_s = 3e-6\n"
+
+
+def test_a_standard_error_table_is_read_beside_the_values(tmp_path):
+    path = write_toml(tmp_path / "se.toml", load_plant("bench"), extra=SE)
+    params, errors = load_plant_file(str(path))
+    assert params == load_plant(str(path)) == load_plant("bench")
+    assert errors == {"beta_e": 2.5e6, "B": 12.0, "delay_s": 3e-6}
+    assert load_plant_file("bench")[1] == {}
+
+
+@pytest.mark.parametrize(("extra", "key", "reason"), [
+    ("\n[standard_error]\nstiffnes = 1.0\n", "standard_error.stiffnes", "unknown key"),
+    ("\n[standard_error]\nname = 1.0\n", "standard_error.name", "unknown key"),
+    ("\n[standard_error]\nbeta_e = -1.0\n", "standard_error.beta_e", "is outside [0, 1e+10]"),
+    ("\n[standard_error]\nm = nan\n", "standard_error.m", "must be a finite number"),
+    ("\n[standard_error]\nB = inf\n", "standard_error.B", "must be a finite number"),
+    ('\n[standard_error]\nK = "3"\n', "standard_error.K", "expected a number"),
+    ("\nstandard_error = 3.0\n", "standard_error", "expected a table"),
+])
+def test_a_bad_standard_error_names_file_and_key(tmp_path, extra, key, reason):
+    path = write_toml(tmp_path / "bad-se.toml", load_plant("bench"), extra=extra)
+    with pytest.raises(PlantConfigError) as info:
+        load_plant(str(path))
+    message = str(info.value)
+    assert "\n" not in message
+    assert message.startswith(f"{path}: {key}: ")
+    assert reason in message

@@ -2,8 +2,9 @@
 
 plant.toml has exactly the keys of the shipped plant files (rig.plant.loader reads it, so it
 goes wherever a plant set does: a rig's [model] plant, the emulator's plant, `rig tune
---model`), each fitted value with its standard error as a comment. identify.json holds the
-same figures for programs (a robust tune draws plants from the standard errors).
+--model`), and a [standard_error] table with the standard error of each fitted value (`rig
+tune` draws its robust spread of plants from it). identify.json holds the same figures and the
+fit's diagnostics for programs.
 """
 
 from __future__ import annotations
@@ -66,6 +67,10 @@ def write_plant(path: Path, result: FitResult, ctx: Context) -> None:
         elif f.name == "Ps":
             note = f"{note}, measured"
         lines.append(f"{text:<28s} # {note}")
+    lines += ["", "# One standard error of each fitted value, same unit (`rig tune --model` draws",
+              "# its spread of plants within ±2 of them; the other keys are taken as known).",
+              "[standard_error]"]
+    lines += [f"{e.name} = {_num(e.se)}" for e in result.estimates if math.isfinite(e.se)]
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 

@@ -1,9 +1,13 @@
 """Read a plant parameter set from TOML: a shipped name ('paper', 'bench') or a user's file.
 
 The file is a flat table whose keys are exactly the PlantParams field names, values in SI
-units. The loader is strict (unknown key, missing key, wrong type, non-physical value are all
-errors naming the file and the key) because a typo in a bench description would otherwise
-silently fall back to a default and the emulated plant would differ from the bench.
+units, and optionally a `[standard_error]` table: the uncertainty of some of those values, each
+key a parameter of the plant and each value its standard error (finite, >= 0, in the
+parameter's unit). `rig identify` writes it; `rig tune` draws its spread of plants from it; the
+emulator and the controllers' model use the values and ignore it. The loader is strict (unknown
+key, missing key, wrong type, non-physical value are all errors naming the file and the key)
+because a typo in a bench description would otherwise silently fall back to a default and the
+emulated plant would differ from the bench.
 """
 
 from __future__ import annotations
@@ -14,10 +18,16 @@ from pathlib import Path
 
 from rig.errors import ConfigError
 from rig.plant.params import FIELDS, PlantConfigError, PlantParams, check_values
+from rig.schema import number, register, section
 from rig.tomlschema import parse_toml, read_toml
 
 _FIELDS = {f.name: f for f in fields(PlantParams)}
 _REQUIRED = tuple(name for name, f in _FIELDS.items() if f.default is MISSING)
+SE_TABLE = "standard_error"
+# A standard error per numeric parameter: >= 0, at most the parameter's own upper bound.
+SE_FIELDS = register(f"plant.{SE_TABLE}", section(*(
+    number(f.key, f.unit, 0.0, f.hi, f"standard error of {f.doc}")
+    for f in FIELDS.values() if f.kind == "number")))
 
 
 def shipped_plants() -> list[str]:
@@ -31,6 +41,11 @@ def load_plant(name_or_path: str) -> PlantParams:
 
     A bare word without a '.toml' suffix or a path separator is taken as a shipped name.
     """
+    return load_plant_file(name_or_path)[0]
+
+
+def load_plant_file(name_or_path: str) -> tuple[PlantParams, dict[str, float]]:
+    """The parameter set and its standard errors by key (empty when the file has none)."""
     text = str(name_or_path)
     if "/" not in text and "\\" not in text and not text.endswith(".toml"):
         names = shipped_plants()
@@ -48,7 +63,7 @@ def load_plant(name_or_path: str) -> PlantParams:
     return _from_table(table, str(path))
 
 
-def _parse(source: str, where: str) -> PlantParams:
+def _parse(source: str, where: str) -> tuple[PlantParams, dict[str, float]]:
     try:
         table = parse_toml(source, where)
     except ConfigError as exc:
@@ -56,7 +71,9 @@ def _parse(source: str, where: str) -> PlantParams:
     return _from_table(table, where)
 
 
-def _from_table(table: dict, where: str) -> PlantParams:
+def _from_table(table: dict, where: str) -> tuple[PlantParams, dict[str, float]]:
+    table = dict(table)
+    errors = _standard_errors(table.pop(SE_TABLE, {}), where)
     for key in table:
         if key not in _FIELDS:
             raise PlantConfigError(
@@ -67,4 +84,19 @@ def _from_table(table: dict, where: str) -> PlantParams:
     values = {key: table.get(key, f.default) for key, f in _FIELDS.items()}
     check_values(values, where)
     values = {key: FIELDS[key].check(v, key) for key, v in values.items()}
-    return PlantParams(**values)
+    return PlantParams(**values), errors
+
+
+def _standard_errors(table: object, where: str) -> dict[str, float]:
+    if not isinstance(table, dict):
+        raise PlantConfigError(f"{where}: {SE_TABLE}: expected a table of standard errors")
+    errors = {}
+    for key, value in table.items():
+        if key not in SE_FIELDS:
+            raise PlantConfigError(f"{where}: {SE_TABLE}.{key}: unknown key (expected a "
+                                   f"parameter of the plant: {', '.join(SE_FIELDS)})")
+        try:
+            errors[key] = SE_FIELDS[key].check(value, f"{where}: {SE_TABLE}.{key}")
+        except ConfigError as exc:
+            raise PlantConfigError(str(exc)) from None
+    return errors
