@@ -12,6 +12,7 @@ import pytest
 from rig.cli import main
 from rig.config import load_rig, parse_experiment
 from rig.run import RunRequest, run_experiment
+from rig.tune.objective import RunScore, Scoring
 
 QUICK = ["tune", "--quick", "--draws", "1", "--seed", "7", "--no-margins"]
 
@@ -19,7 +20,8 @@ QUICK = ["tune", "--quick", "--draws", "1", "--seed", "7", "--no-margins"]
 def _trials(out):
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.load_study(study_name="rig-tune-absmc", storage=f"sqlite:///{out / 'tune.db'}")
-    return [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    finished = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
+    return [t for t in study.trials if t.state in finished]
 
 
 @pytest.fixture(scope="module")
@@ -48,6 +50,34 @@ def test_the_same_seed_gives_the_same_trials(resumed, tmp_path):
     other = tmp_path / "b"
     main([*QUICK, "--controller", "absmc", "--out", str(other), "--trials", "3"])
     assert [(t.number, t.params, t.value) for t in _trials(other)] == three
+
+
+def test_a_stopped_trial_could_not_have_been_the_best(resumed):
+    out, *_ = resumed
+    trials = _trials(out)
+    for t in trials:
+        if t.state == optuna.trial.TrialState.PRUNED:
+            # its lower bound had reached the best feasible score of the trials before it
+            before = [p.value for p in trials
+                      if p.number < t.number and p.user_attrs.get("feasible")]
+            assert before and t.intermediate_values[t.last_step] >= min(before)
+        elif t.user_attrs.get("feasible"):
+            assert t.value == pytest.approx(max(t.intermediate_values.values()))
+
+
+def test_the_lower_bound_rises_to_the_score_and_saturation_stops_early():
+    scoring = Scoring(n=4, plants=2, planned_cycles=1000)
+    bounds = []
+    for plant, values, saturated in ((0, (1.0, 2.0), 0), (1, (0.5, 0.5), 30),
+                                     (0, (3.0, 1.0), 0), (1, (0.5, 4.0), 10)):
+        run = RunScore({f"i{k}": v for k, v in enumerate(values)},
+                       {f"i{k}": v for k, v in enumerate(values)}, saturated, 500)
+        scoring.add(plant, run)
+        bounds.append(scoring.bound())
+        assert not scoring.saturation_exceeds(0.05)  # 40 of 1000 allowed 50
+    assert bounds == sorted(bounds) and bounds[-1] == pytest.approx(max(7.0, 5.5) / 4)
+    assert scoring.worst() == 0 and scoring.saturation() == pytest.approx(0.04)
+    assert scoring.saturation_exceeds(0.035)
 
 
 def test_gains_toml_is_a_gain_set_rig_run_accepts(resumed, tmp_path):

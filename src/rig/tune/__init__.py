@@ -78,10 +78,9 @@ def _progress(spec):
 
 
 def _update(progress, task, study) -> None:
-    from rig.tune.study import feasible_best, require_optuna
+    from rig.tune.study import feasible_best, finished
 
-    optuna = require_optuna()
-    done = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+    done = study.get_trials(deepcopy=False, states=finished())
     best = feasible_best(done)
     progress.update(task, completed=min(len(done), progress.tasks[0].total),
                     best="–" if best is None else f"{best.value:.4f} (trial {best.number})")

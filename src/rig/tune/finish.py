@@ -10,14 +10,13 @@ from rich.console import Console
 from rig import __version__
 from rig.tune.objective import paper_figures
 from rig.tune.report import convergence_png, gains_toml, tune_md
-from rig.tune.study import feasible_best, open_study, require_optuna
+from rig.tune.study import feasible_best, finished, open_study
 
 
 def finish(spec, wall_s: float, margins: bool = True) -> int:
     """Write the out folder; 0 when a feasible gain set was found, 1 when none was."""
-    optuna = require_optuna()
     study, rig = open_study(spec, create=False)
-    trials = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+    trials = study.get_trials(deepcopy=False, states=finished())
     best = feasible_best(trials)
     shipped = next((t for t in trials if t.user_attrs.get("shipped")), None)
     out = Path(spec.out)
@@ -35,7 +34,8 @@ def finish(spec, wall_s: float, margins: bool = True) -> int:
             docs = _margins(rig, spec, path, shipped)
     png = convergence_png(trials, out / "tune.png")
     (out / "tune.md").write_text(tune_md(spec, best, shipped, paper_figures(), docs, png,
-                                         len(trials), wall_s))
+                                         len(trials), wall_s,
+                                         sum(t.value is None for t in trials)))
     console.print(f"wrote {out / 'tune.md'}" + (f" and {png}" if png else ""), highlight=False)
     if best is None:
         console.print("rig tune: no candidate met the constraints", highlight=False)

@@ -5,7 +5,8 @@ tuning budget allows) with `rig.run.run_experiment` in lockstep on the embedded 
 plant of a spread around the given one (`rig.tune.draws`). On one plant its score is the mean,
 over the paper's indices (Tables 2–5, Fig. 16 σ_e), of ours / the paper's published ABSMC figure,
 each capped at CAP; the candidate's score is the worst over the plants. Lower is better and
-1.0 means "as good as the paper's hardware ABSMC on average".
+1.0 means "as good as the paper's hardware ABSMC on average". `Scoring` keeps the running sums
+whose lower bound lets the study stop a candidate that can no longer become the best.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from typing import Any
 from rig.compare.paper import load_paper_results, paper_value
 from rig.compare.study import REFERENCES as STUDY
 from rig.config import RigProfile
-from rig.margins.probe import lockstep_experiment, lockstep_rig
+from rig.margins.probe import lockstep_experiment
 from rig.run import RunRequest, run_experiment
 
 CAP = 20.0  # a normalised index above this counts as this (a diverged run is no worse)
@@ -64,13 +65,25 @@ INDICES = (
 )
 
 
-@dataclass
-class Evaluation:
-    """One candidate on one plant: the score, each index (ours, normalised), what went wrong."""
+# The order a candidate meets the references in (each on every plant before the next): the
+# short, most telling ones first, so that the lower bound on its score (`Scoring.bound`)
+# passes the best one's soonest. The sine and the stochastic record separate candidates most
+# (the sine's three indices for PID, σ_e for the sliding-mode laws).
+ORDER = ("sine", "stochastic", "step", "quasi-sine-1hz", "multisine", "el-centro")
 
-    score: float
-    indices: dict[str, float | None] = field(default_factory=dict)
-    saturation: float = 0.0
+
+def ordered(references: tuple[TuneReference, ...]) -> tuple[TuneReference, ...]:
+    return tuple(sorted(references, key=lambda r: ORDER.index(r.key)))
+
+
+@dataclass
+class RunScore:
+    """One reference on one plant: its indices (ours, and normalised), saturation, trip."""
+
+    indices: dict[str, float | None]
+    normalised: dict[str, float]
+    saturated: int = 0
+    cycles: int = 0
     trip: str | None = None
 
 
@@ -96,29 +109,74 @@ def paper_figures() -> dict[str, float]:
     return {label: float(paper_value(paper, ppath)) for label, _, _, ppath in INDICES}
 
 
-def evaluate(rig: RigProfile, plant_path: Path, controller: str, gains: dict[str, float],
-             paper: dict[str, float], channel: str = "rig-tune",
-             references: tuple[TuneReference, ...] = REFERENCES) -> Evaluation:
-    """Every reference on one plant; stops at the first run that is not clean."""
-    ours: dict[str, float | None] = {}
-    sat_cycles = cycles = 0
-    run_rig = lockstep_rig(rig, plant_path, channel)
+def labels(references: tuple[TuneReference, ...]) -> list[str]:
+    """The indices the references are scored on."""
+    keys = {r.key for r in references}
+    return [label for label, key, _, _ in INDICES if key in keys]
+
+
+def run_reference(run_rig: RigProfile, controller: str, gains: dict[str, float],
+                  ref: TuneReference, paper: dict[str, float]) -> RunScore:
+    """One lockstep run of the full stack; a diverged index counts as CAP."""
+    exp = lockstep_experiment(f"tune-{ref.key}", controller, "bench", gains,
+                              ref.trajectory, ref.duration_s, ref.start_s)
     with tempfile.TemporaryDirectory(prefix="rig-tune-") as tmp:
-        for ref in references:
-            exp = lockstep_experiment(f"tune-{ref.key}", controller, "bench", gains,
-                                      ref.trajectory, ref.duration_s, ref.start_s)
-            summary = run_experiment(RunRequest(rig=run_rig, experiment=exp, lockstep=True,
-                                                record=False, quiet=True,
-                                                out_dir=Path(tmp) / ref.key))
-            trip = _trip(summary)
-            if trip is not None:
-                return Evaluation(CAP, ours, 1.0, f"{ref.key}: {trip}")
-            sat_cycles += (summary.get("saturation") or {}).get("cycles", 0)
-            cycles += summary.get("cycles") or 0
-            for label, key, path, _ in INDICES:
-                if key == ref.key:
-                    ours[label] = _lookup(summary.get("metrics") or {}, path)
-    normalised = [CAP if ours[label] is None else min(CAP, ours[label] / paper[label])
-                  for label in ours]
-    return Evaluation(sum(normalised) / len(normalised), ours,
-                      sat_cycles / cycles if cycles else 0.0)
+        summary = run_experiment(RunRequest(rig=run_rig, experiment=exp, lockstep=True,
+                                            record=False, quiet=True,
+                                            out_dir=Path(tmp) / ref.key))
+    trip = _trip(summary)
+    ours = {label: _lookup(summary.get("metrics") or {}, path)
+            for label, key, path, _ in INDICES if key == ref.key}
+    normalised = {label: CAP if v is None else min(CAP, v / paper[label])
+                  for label, v in ours.items()}
+    return RunScore(ours, normalised, (summary.get("saturation") or {}).get("cycles", 0),
+                    summary.get("cycles") or 0, None if trip is None else f"{ref.key}: {trip}")
+
+
+@dataclass
+class Scoring:
+    """A candidate's scores so far on each plant.
+
+    On one plant the score is the mean over all `n` indices of their normalised values, each
+    >= 0; so the sum of those measured so far over n, on any plant, is a lower bound on the
+    candidate's final score (the worst plant's). A candidate whose bound reaches the best
+    score can stop: it cannot become the best, whatever the references left show.
+    """
+
+    n: int
+    plants: int
+    planned_cycles: int  # every reference on one plant
+    sums: list[float] = field(default_factory=list)
+    indices: list[dict[str, float | None]] = field(default_factory=list)
+    saturated: list[int] = field(default_factory=list)
+    cycles: list[int] = field(default_factory=list)
+    trip: str | None = None
+
+    def __post_init__(self) -> None:
+        self.sums = [0.0] * self.plants
+        self.indices = [{} for _ in range(self.plants)]
+        self.saturated = [0] * self.plants
+        self.cycles = [0] * self.plants
+
+    def add(self, plant: int, run: RunScore) -> None:
+        self.sums[plant] += sum(run.normalised.values())
+        self.indices[plant].update(run.indices)
+        self.saturated[plant] += run.saturated
+        self.cycles[plant] += run.cycles
+        self.trip = self.trip or run.trip
+
+    def bound(self) -> float:
+        """The score when every reference has run, a lower bound on it before."""
+        return max(self.sums) / self.n
+
+    def worst(self) -> int:
+        return max(range(self.plants), key=lambda i: self.sums[i])
+
+    def saturation(self) -> float:
+        """The largest saturated fraction of the cycles run, over the plants."""
+        return max((s / c if c else 0.0) for s, c in zip(self.saturated, self.cycles,
+                                                          strict=True))
+
+    def saturation_exceeds(self, limit: float) -> bool:
+        """True once some plant has more saturated cycles than the limit allows in all."""
+        return any(s > limit * self.planned_cycles for s in self.saturated)

@@ -43,6 +43,11 @@ def convergence_png(trials: list, path: Path) -> Path | None:
                and bool(t.user_attrs.get("feasible")) == (label == "feasible")]
         if pts:
             ax.scatter(*zip(*pts, strict=True), c=colour, marker=marker, s=18, label=label)
+    stopped = [(t.number, t.intermediate_values[t.last_step]) for t in trials
+               if t.value is None and t.last_step is not None]
+    if stopped:
+        ax.scatter(*zip(*stopped, strict=True), c="tab:orange", marker=".", s=14,
+                   label="stopped: cannot be the best (its lower bound)")
     best, xs, ys = math.inf, [], []
     for t in sorted(trials, key=lambda t: t.number):
         if t.value is not None and t.user_attrs.get("feasible"):
@@ -73,12 +78,13 @@ def _num(value: Any, digits: int = 4) -> str:
 
 
 def tune_md(spec, best, shipped, paper: dict[str, float], margins: dict[str, dict],
-            png: Path | None, n_trials: int, wall_s: float) -> str:
+            png: Path | None, n_trials: int, wall_s: float, n_stopped: int = 0) -> str:
     """The report: settings, gains and indices against the shipped set and the paper, margins."""
     from rig.margins import margin_cells
 
     lines = [f"# rig tune — {spec.controller.upper()}", "",
-             f"{n_trials} trials in the study ({wall_s:.0f} s this run); plants: "
+             f"{n_trials} trials in the study, {n_stopped} of them stopped early as unable to "
+             f"become the best ({wall_s:.0f} s this run); plants: "
              f"{spec.draws} (the model and {spec.draws - 1} draws, ±{spec.spread:.0%} or ±2 "
              f"standard errors per parameter; OUT/draws/); seed {spec.seed}; storage "
              f"`{spec.storage}`.",

@@ -33,10 +33,20 @@ from rig.config import load_rig
 from rig.errors import ConfigError
 from rig.plant import PlantParams
 from rig.tune.draws import load_model, make_draws, write_draws
-from rig.tune.objective import CAP, QUICK, REFERENCES, evaluate, paper_figures
+from rig.tune.objective import (
+    CAP,
+    QUICK,
+    REFERENCES,
+    Scoring,
+    labels,
+    ordered,
+    paper_figures,
+    run_reference,
+)
 from rig.tune.space import gains_from_params, shipped_params, suggest
 
 TUNE_EXTRA = "rig tune needs optuna: pip install -e '.[tune]'"
+
 
 
 @dataclass(frozen=True)
@@ -77,6 +87,13 @@ def require_optuna():
         raise RigError(TUNE_EXTRA) from None
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     return optuna
+
+
+def finished() -> tuple:
+    """The trial states that count towards --trials: scored to the end, or stopped (pruned)
+    as unable to become the best."""
+    state = require_optuna().trial.TrialState
+    return (state.COMPLETE, state.PRUNED)
 
 
 def storage_for(url: str):
@@ -132,51 +149,79 @@ def feasible_best(trials: list) -> Any | None:
 
 
 class Objective:
-    """One process's view of the study: its rig, the plants on disk, the paper's figures."""
+    """One process's view of the study: its rig, the plants on disk, the paper's figures.
+
+    A candidate meets the references in `ordered` order, each on every plant, and stops at the
+    first sign that it is infeasible (an interlock trip or stop: value CAP; more saturated
+    cycles than the limit allows: value CAP) or that it cannot become the best (the lower bound
+    of `Scoring` at or above the best feasible score so far: pruned, its bound reported as the
+    intermediate value). Only a candidate that has run everything and beats the best has its
+    margins probed. With one worker this is deterministic: the best so far is.
+    """
 
     def __init__(self, spec: TuneSpec, study, rig, worker: int = 0) -> None:
+        from rig.margins.probe import lockstep_rig
+
         self.spec, self.study, self.rig = spec, study, rig
         self.plants = [PlantParams(**p) for p in study.user_attrs["plants"]]
         folder = Path(spec.out) / "draws"
-        self.paths = write_draws(self.plants, folder)
+        self.rigs = [lockstep_rig(rig, path, f"rig-tune-{worker}")
+                     for path in write_draws(self.plants, folder)]
         self.paper = paper_figures()
-        self.channel = f"rig-tune-{worker}"
+        self.references = ordered(QUICK if spec.quick else REFERENCES)
+        self.planned = sum(round(r.duration_s / rig.cycle.period_s) for r in self.references)
 
     def __call__(self, trial) -> float:
         optuna = require_optuna()
-        params = suggest(trial, self.spec.controller)
-        gains = gains_from_params(self.spec.controller, params)
+        gains = gains_from_params(self.spec.controller, suggest(trial, self.spec.controller))
+        trial.set_user_attr("gains", gains)
+        scoring = Scoring(len(labels(self.references)), len(self.rigs), self.planned)
+        runs = [(ref, i) for ref in self.references for i in range(len(self.rigs))]
+        for step, (ref, i) in enumerate(runs):
+            scoring.add(i, run_reference(self.rigs[i], self.spec.controller, gains, ref,
+                                         self.paper))
+            if scoring.trip is not None or \
+                    scoring.saturation_exceeds(self.spec.max_saturation):
+                return self._infeasible(trial, scoring, i)
+            trial.report(scoring.bound(), step)
+            bound = self._best()  # again each run: another worker may have found a better one
+            if scoring.bound() >= bound and step + 1 < len(runs):
+                self._record(trial, scoring, scoring.worst())
+                trial.set_user_attr("complete", False)
+                raise optuna.TrialPruned(f"lower bound {scoring.bound():.4f} >= best "
+                                         f"{bound:.4f} after {step + 1} of {len(runs)} runs")
+        score, bound = scoring.bound(), self._best()
+        feasible = score < bound and self._margins_hold(gains)
+        self._record(trial, scoring, scoring.worst())
+        trial.set_user_attr("complete", True)
+        trial.set_constraint("interlock", -1.0)
+        trial.set_constraint("saturation", scoring.saturation() - self.spec.max_saturation)
+        trial.set_constraint("margins", (-1.0 if feasible else 1.0) if score < bound else 0.0)
+        trial.set_user_attr("feasible", feasible)
+        return score
+
+    def _best(self) -> float:
+        """The best feasible score in the study so far (inf when there is none)."""
+        optuna = require_optuna()
         done = self.study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
         best = feasible_best(done)
-        bound = best.value if best is not None else math.inf
-        worst, worst_eval, sat, complete = -math.inf, None, 0.0, True
-        for i, path in enumerate(self.paths):
-            ev = evaluate(self.rig, path, self.spec.controller, gains, self.paper, self.channel,
-                          QUICK if self.spec.quick else REFERENCES)
-            sat = max(sat, ev.saturation)
-            if ev.trip is not None or ev.score > worst:
-                worst, worst_eval = ev.score, ev
-                trial.set_user_attr("worst_draw", i)
-            if ev.trip is not None:
-                break
-            if worst >= bound and i + 1 < len(self.paths):
-                complete = False  # already no better than the best: the rest cannot help
-                break
-        tripped = worst_eval.trip is not None
-        margins = 0.0  # not checked
-        if complete and not tripped and sat <= self.spec.max_saturation and worst < bound:
-            margins = -1.0 if self._margins_hold(gains) else 1.0
-        trial.set_user_attr("gains", gains)
-        trial.set_user_attr("indices", worst_eval.indices)
-        trial.set_user_attr("trip", worst_eval.trip)
-        trial.set_user_attr("saturation", sat)
-        trial.set_user_attr("complete", complete)
-        trial.set_constraint("interlock", 1.0 if tripped else -1.0)
-        trial.set_constraint("saturation", sat - self.spec.max_saturation)
-        trial.set_constraint("margins", margins)
-        trial.set_user_attr("feasible", complete and not tripped and margins < 0.0
-                            and sat <= self.spec.max_saturation)
-        return CAP if tripped else worst
+        return best.value if best is not None else math.inf
+
+    def _record(self, trial, scoring: Scoring, worst: int) -> None:
+        trial.set_user_attr("worst_draw", worst)
+        trial.set_user_attr("indices", scoring.indices[worst])
+        trial.set_user_attr("trip", scoring.trip)
+        trial.set_user_attr("saturation", scoring.saturation())
+
+    def _infeasible(self, trial, scoring: Scoring, plant: int) -> float:
+        """Stopped at a trip or at more saturation than allowed: no score, value CAP."""
+        self._record(trial, scoring, plant)
+        trial.set_user_attr("complete", False)
+        trial.set_user_attr("feasible", False)
+        trial.set_constraint("interlock", 1.0 if scoring.trip is not None else -1.0)
+        trial.set_constraint("saturation", 1.0 if scoring.trip is None else 0.0)
+        trial.set_constraint("margins", 0.0)
+        return CAP
 
     def _margins_hold(self, gains: dict[str, float]) -> bool:
         from rig.margins.measure import limit_cycle_detector, passes
@@ -200,11 +245,10 @@ def optimize(spec: TuneSpec, worker: int = 0, create: bool = True,
     study, rig = open_study(spec, create)
     study.sampler = sampler(spec, study, offset=1000 * worker)
     objective = Objective(spec, study, rig, worker)
-    complete = (optuna.trial.TrialState.COMPLETE,)
-    left = spec.trials - len(study.get_trials(deepcopy=False, states=complete))
+    left = spec.trials - len(study.get_trials(deepcopy=False, states=finished()))
     if left <= 0:
         return
-    stop = optuna.study.MaxTrialsCallback(spec.trials, states=complete)
+    stop = optuna.study.MaxTrialsCallback(spec.trials, states=finished())
     callbacks = [stop] + ([callback] if callback else [])
     study.optimize(objective, n_trials=left, callbacks=callbacks, catch=())
 
