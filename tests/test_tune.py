@@ -55,6 +55,10 @@ def test_the_same_seed_gives_the_same_trials(resumed, tmp_path):
 def test_a_stopped_trial_could_not_have_been_the_best(resumed):
     out, *_ = resumed
     trials = _trials(out)
+    pruned = sum(t.state == optuna.trial.TrialState.PRUNED for t in trials)
+    text = (out / "tune.md").read_text()
+    assert f"{len(trials)} trials in the study, {pruned} of them stopped early" in text
+    assert "## Goals" in text and "trials/min" in text
     for t in trials:
         if t.state == optuna.trial.TrialState.PRUNED:
             # its lower bound had reached the best feasible score of the trials before it

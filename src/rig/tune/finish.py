@@ -35,7 +35,7 @@ def finish(spec, wall_s: float, margins: bool = True) -> int:
     png = convergence_png(trials, out / "tune.png")
     (out / "tune.md").write_text(tune_md(spec, best, shipped, paper_figures(), docs, png,
                                          len(trials), wall_s,
-                                         sum(t.value is None for t in trials)))
+                                         sum(t.state.name == "PRUNED" for t in trials)))
     console.print(f"wrote {out / 'tune.md'}" + (f" and {png}" if png else ""), highlight=False)
     if best is None:
         console.print("rig tune: no candidate met the constraints", highlight=False)

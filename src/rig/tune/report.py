@@ -40,11 +40,12 @@ def convergence_png(trials: list, path: Path) -> Path | None:
     kinds = {"feasible": ("tab:green", "o"), "infeasible or not checked": ("tab:gray", "x")}
     for label, (colour, marker) in kinds.items():
         pts = [(t.number, t.value) for t in trials if t.value is not None
+               and t.state.name != "PRUNED"
                and bool(t.user_attrs.get("feasible")) == (label == "feasible")]
         if pts:
             ax.scatter(*zip(*pts, strict=True), c=colour, marker=marker, s=18, label=label)
     stopped = [(t.number, t.intermediate_values[t.last_step]) for t in trials
-               if t.value is None and t.last_step is not None]
+               if t.state.name == "PRUNED" and t.last_step is not None]
     if stopped:
         ax.scatter(*zip(*stopped, strict=True), c="tab:orange", marker=".", s=14,
                    label="stopped: cannot be the best (its lower bound)")
@@ -131,6 +132,38 @@ def tune_md(spec, best, shipped, paper: dict[str, float], margins: dict[str, dic
         lines += ["", "stack: bisection over lockstep probe runs (gain on the controller's "
                   "output; extra dead time in the emulator's plant delay); linear: the loop "
                   "linearised at mid-stroke, python-control (`rig margins`)."]
+    lines += _goals(spec, best, paper, margins.get("tuned"), n_trials, wall_s)
     if png is not None:
         lines += ["", "## Convergence", "", f"![convergence]({png.name})"]
     return "\n".join(lines) + "\n"
+
+
+GOAL_TRIALS, GOAL_MINUTES = 200, 10.0  # issue 15: a 200-trial tune in <= 10 min on 2 cores
+
+
+def _goals(spec, best, paper: dict[str, float], margins: dict | None, n_trials: int,
+           wall_s: float) -> list[str]:
+    """Issue 15's goals, each with the figure this study reached (nothing asserted)."""
+    lines = ["", "## Goals", ""]
+    if wall_s > 0 and n_trials:
+        minutes = GOAL_TRIALS * wall_s / 60.0 / n_trials
+        lines.append(f"- Speed: {n_trials} trials in {wall_s:.0f} s this run "
+                     f"({60.0 * n_trials / wall_s:.1f} trials/min), so {GOAL_TRIALS} trials in "
+                     f"~{minutes:.1f} min (goal <= {GOAL_MINUTES:g} min on this machine, "
+                     "at its load; tools/bench_tune.py measures 1 against 2 workers).")
+    if best is not None:
+        ours = best.user_attrs.get("indices") or {}
+        beat = [label for label in paper if (ours.get(label) is not None
+                                             and ours[label] < paper[label])]
+        missed = [label for label in paper if label not in beat]
+        lines.append(f"- Indices better than the paper's hardware ABSMC on the worst plant: "
+                     f"{len(beat)} of {len(paper)}"
+                     + (f" (not: {', '.join(missed)})" if missed else "") + ".")
+    if margins is not None:
+        from rig.margins import margin_cells
+
+        gain, _, delay, _ = margin_cells(margins)
+        lines.append(f"- Margins of the tuned set, stack: gain {gain} (goal >= "
+                     f"{spec.min_gain_db:g} dB), delay {delay} (goal >= {spec.min_delay_ms:g} "
+                     "ms).")
+    return lines
