@@ -6,13 +6,16 @@ Deterministic with a seed, resumable (the study in the out folder's SQLite goes 
 
 from __future__ import annotations
 
+import signal
+
 import optuna
 import pytest
 
 from rig.cli import main
 from rig.config import load_rig, parse_experiment
+from rig.errors import Interrupted
 from rig.run import RunRequest, run_experiment
-from rig.tune.objective import RunScore, Scoring
+from rig.tune.objective import RunScore, Scoring, raise_if_interrupted
 
 QUICK = ["tune", "--quick", "--draws", "1", "--seed", "7", "--no-margins"]
 
@@ -58,7 +61,7 @@ def test_a_stopped_trial_could_not_have_been_the_best(resumed):
     pruned = sum(t.state == optuna.trial.TrialState.PRUNED for t in trials)
     text = (out / "tune.md").read_text()
     assert f"{len(trials)} trials in the study, {pruned} of them stopped early" in text
-    assert "## Goals" in text and "trials/min" in text
+    assert "## Goals" in text and "trials/min per worker" in text
     for t in trials:
         if t.state == optuna.trial.TrialState.PRUNED:
             # its lower bound had reached the best feasible score of the trials before it
@@ -128,3 +131,14 @@ def _exit(argv) -> int:
         return main(argv)
     except SystemExit as exc:
         return int(exc.code)
+
+
+def test_a_signal_that_stopped_a_run_ends_the_tune_and_is_no_trip():
+    # A run stops safely on SIGINT/SIGTERM and returns; scored as a trip, the study went on.
+    with pytest.raises(Interrupted) as info:
+        raise_if_interrupted({"exit": "stopped: SIGTERM received"})
+    assert info.value.signum == signal.SIGTERM
+    with pytest.raises(Interrupted):
+        raise_if_interrupted({"exit": "stopped: SIGINT received"})
+    raise_if_interrupted({"exit": "stopped: tracking error (m): 0.03 beyond 0.03 at t=0.5 s"})
+    raise_if_interrupted({"exit": "completed"})

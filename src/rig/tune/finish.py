@@ -35,12 +35,20 @@ def finish(spec, wall_s: float, margins: bool = True) -> int:
     png = convergence_png(trials, out / "tune.png")
     (out / "tune.md").write_text(tune_md(spec, best, shipped, paper_figures(), docs, png,
                                          len(trials), wall_s,
-                                         sum(t.state.name == "PRUNED" for t in trials)))
+                                         sum(t.state.name == "PRUNED" for t in trials),
+                                         _mean_trial_s(trials)))
     console.print(f"wrote {out / 'tune.md'}" + (f" and {png}" if png else ""), highlight=False)
     if best is None:
         console.print("rig tune: no candidate met the constraints", highlight=False)
         return 1
     return 0
+
+
+def _mean_trial_s(trials: list) -> float | None:
+    """Mean start-to-end time of the trials (each worker's own; several overlap in time)."""
+    spans = [(t.datetime_complete - t.datetime_start).total_seconds() for t in trials
+             if t.datetime_start is not None and t.datetime_complete is not None]
+    return sum(spans) / len(spans) if spans else None
 
 
 def _margins(rig, spec, gains_path: Path, shipped) -> dict[str, dict]:

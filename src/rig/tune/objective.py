@@ -12,6 +12,7 @@ whose lower bound lets the study stop a candidate that can no longer become the 
 from __future__ import annotations
 
 import math
+import signal
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +21,7 @@ from typing import Any
 from rig.compare.paper import load_paper_results, paper_value
 from rig.compare.study import REFERENCES as STUDY
 from rig.config import RigProfile
+from rig.errors import Interrupted
 from rig.margins.probe import lockstep_experiment
 from rig.run import RunRequest, run_experiment
 
@@ -104,6 +106,14 @@ def _trip(summary: dict[str, Any]) -> str | None:
     return summary.get("exception")
 
 
+def raise_if_interrupted(summary: dict[str, Any]) -> None:
+    """A run stopped by SIGINT or SIGTERM (it stops safely and returns) ends the tune, as it
+    ends `rig run`: it says nothing about the candidate, so it must not be scored as a trip."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if summary.get("exit") == f"stopped: {sig.name} received":
+            raise Interrupted(sig)
+
+
 def paper_figures() -> dict[str, float]:
     paper = load_paper_results()
     return {label: float(paper_value(paper, ppath)) for label, _, _, ppath in INDICES}
@@ -124,6 +134,7 @@ def run_reference(run_rig: RigProfile, controller: str, gains: dict[str, float],
         summary = run_experiment(RunRequest(rig=run_rig, experiment=exp, lockstep=True,
                                             record=False, quiet=True,
                                             out_dir=Path(tmp) / ref.key))
+    raise_if_interrupted(summary)
     trip = _trip(summary)
     ours = {label: _lookup(summary.get("metrics") or {}, path)
             for label, key, path, _ in INDICES if key == ref.key}

@@ -79,7 +79,8 @@ def _num(value: Any, digits: int = 4) -> str:
 
 
 def tune_md(spec, best, shipped, paper: dict[str, float], margins: dict[str, dict],
-            png: Path | None, n_trials: int, wall_s: float, n_stopped: int = 0) -> str:
+            png: Path | None, n_trials: int, wall_s: float, n_stopped: int = 0,
+            trial_s: float | None = None) -> str:
     """The report: settings, gains and indices against the shipped set and the paper, margins."""
     from rig.margins import margin_cells
 
@@ -132,7 +133,7 @@ def tune_md(spec, best, shipped, paper: dict[str, float], margins: dict[str, dic
         lines += ["", "stack: bisection over lockstep probe runs (gain on the controller's "
                   "output; extra dead time in the emulator's plant delay); linear: the loop "
                   "linearised at mid-stroke, python-control (`rig margins`)."]
-    lines += _goals(spec, best, paper, margins.get("tuned"), n_trials, wall_s)
+    lines += _goals(spec, best, paper, margins.get("tuned"), trial_s)
     if png is not None:
         lines += ["", "## Convergence", "", f"![convergence]({png.name})"]
     return "\n".join(lines) + "\n"
@@ -141,16 +142,17 @@ def tune_md(spec, best, shipped, paper: dict[str, float], margins: dict[str, dic
 GOAL_TRIALS, GOAL_MINUTES = 200, 10.0  # issue 15: a 200-trial tune in <= 10 min on 2 cores
 
 
-def _goals(spec, best, paper: dict[str, float], margins: dict | None, n_trials: int,
-           wall_s: float) -> list[str]:
+def _goals(spec, best, paper: dict[str, float], margins: dict | None,
+           trial_s: float | None) -> list[str]:
     """Issue 15's goals, each with the figure this study reached (nothing asserted)."""
     lines = ["", "## Goals", ""]
-    if wall_s > 0 and n_trials:
-        minutes = GOAL_TRIALS * wall_s / 60.0 / n_trials
-        lines.append(f"- Speed: {n_trials} trials in {wall_s:.0f} s this run "
-                     f"({60.0 * n_trials / wall_s:.1f} trials/min), so {GOAL_TRIALS} trials in "
-                     f"~{minutes:.1f} min (goal <= {GOAL_MINUTES:g} min on this machine, "
-                     "at its load; tools/bench_tune.py measures 1 against 2 workers).")
+    if trial_s:
+        minutes = GOAL_TRIALS * trial_s / 60.0
+        lines.append(f"- Speed: a trial took {trial_s:.1f} s on average (start to end, "
+                     f"{60.0 / trial_s:.2f} trials/min per worker), so {GOAL_TRIALS} trials "
+                     f"take ~{minutes:.0f} min with one worker, ~{minutes / 2:.0f} min with two "
+                     f"that scale (goal <= {GOAL_MINUTES:g} min on this machine; at its load: "
+                     "tools/bench_tune.py measures 1 against 2 workers).")
     if best is not None:
         ours = best.user_attrs.get("indices") or {}
         beat = [label for label in paper if (ours.get(label) is not None
