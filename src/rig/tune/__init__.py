@@ -122,8 +122,8 @@ def register(subparsers) -> None:
                         "[standard_error] table sets the spread")
     p.add_argument("--controller", choices=("absmc", "smc", "pid"), default="absmc")
     p.add_argument("--trials", type=_int(1), default=200,
-                   help="complete trials the study should have (default 200; a resumed "
-                        "study goes on up to this)")
+                   help="finished (complete or pruned) trials the study should have "
+                        "(default 200; a resumed study goes on up to this)")
     p.add_argument("--jobs", type=_int(1), default=1, help="worker processes here (default 1)")
     p.add_argument("--storage", metavar="URL",
                    help="optuna storage URL (default: sqlite in the out folder)")
