@@ -78,10 +78,9 @@ def _progress(spec):
 
 
 def _update(progress, task, study) -> None:
-    from rig.tune.study import feasible_best, require_optuna
+    from rig.tune.study import feasible_best, finished
 
-    optuna = require_optuna()
-    done = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+    done = study.get_trials(deepcopy=False, states=finished())
     best = feasible_best(done)
     progress.update(task, completed=min(len(done), progress.tasks[0].total),
                     best="–" if best is None else f"{best.value:.4f} (trial {best.number})")
@@ -123,8 +122,8 @@ def register(subparsers) -> None:
                         "[standard_error] table sets the spread")
     p.add_argument("--controller", choices=("absmc", "smc", "pid"), default="absmc")
     p.add_argument("--trials", type=_int(1), default=200,
-                   help="complete trials the study should have (default 200; a resumed "
-                        "study goes on up to this)")
+                   help="finished (complete or pruned) trials the study should have "
+                        "(default 200; a resumed study goes on up to this)")
     p.add_argument("--jobs", type=_int(1), default=1, help="worker processes here (default 1)")
     p.add_argument("--storage", metavar="URL",
                    help="optuna storage URL (default: sqlite in the out folder)")

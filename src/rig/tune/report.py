@@ -40,9 +40,15 @@ def convergence_png(trials: list, path: Path) -> Path | None:
     kinds = {"feasible": ("tab:green", "o"), "infeasible or not checked": ("tab:gray", "x")}
     for label, (colour, marker) in kinds.items():
         pts = [(t.number, t.value) for t in trials if t.value is not None
+               and t.state.name != "PRUNED"
                and bool(t.user_attrs.get("feasible")) == (label == "feasible")]
         if pts:
             ax.scatter(*zip(*pts, strict=True), c=colour, marker=marker, s=18, label=label)
+    stopped = [(t.number, t.intermediate_values[t.last_step]) for t in trials
+               if t.state.name == "PRUNED" and t.last_step is not None]
+    if stopped:
+        ax.scatter(*zip(*stopped, strict=True), c="tab:orange", marker=".", s=14,
+                   label="stopped: cannot be the best (its lower bound)")
     best, xs, ys = math.inf, [], []
     for t in sorted(trials, key=lambda t: t.number):
         if t.value is not None and t.user_attrs.get("feasible"):
@@ -73,12 +79,14 @@ def _num(value: Any, digits: int = 4) -> str:
 
 
 def tune_md(spec, best, shipped, paper: dict[str, float], margins: dict[str, dict],
-            png: Path | None, n_trials: int, wall_s: float) -> str:
+            png: Path | None, n_trials: int, wall_s: float, n_stopped: int = 0,
+            trial_s: float | None = None) -> str:
     """The report: settings, gains and indices against the shipped set and the paper, margins."""
     from rig.margins import margin_cells
 
     lines = [f"# rig tune — {spec.controller.upper()}", "",
-             f"{n_trials} trials in the study ({wall_s:.0f} s this run); plants: "
+             f"{n_trials} trials in the study, {n_stopped} of them stopped early as unable to "
+             f"become the best ({wall_s:.0f} s this run); plants: "
              f"{spec.draws} (the model and {spec.draws - 1} draws, ±{spec.spread:.0%} or ±2 "
              f"standard errors per parameter; OUT/draws/); seed {spec.seed}; storage "
              f"`{spec.storage}`.",
@@ -125,6 +133,39 @@ def tune_md(spec, best, shipped, paper: dict[str, float], margins: dict[str, dic
         lines += ["", "stack: bisection over lockstep probe runs (gain on the controller's "
                   "output; extra dead time in the emulator's plant delay); linear: the loop "
                   "linearised at mid-stroke, python-control (`rig margins`)."]
+    lines += _goals(spec, best, paper, margins.get("tuned"), trial_s)
     if png is not None:
         lines += ["", "## Convergence", "", f"![convergence]({png.name})"]
     return "\n".join(lines) + "\n"
+
+
+GOAL_TRIALS, GOAL_MINUTES = 200, 10.0  # issue 15: a 200-trial tune in <= 10 min on 2 cores
+
+
+def _goals(spec, best, paper: dict[str, float], margins: dict | None,
+           trial_s: float | None) -> list[str]:
+    """Issue 15's goals, each with the figure this study reached (nothing asserted)."""
+    lines = ["", "## Goals", ""]
+    if trial_s:
+        minutes = GOAL_TRIALS * trial_s / 60.0
+        lines.append(f"- Speed: a trial took {trial_s:.1f} s on average (start to end, "
+                     f"{60.0 / trial_s:.2f} trials/min per worker), so {GOAL_TRIALS} trials "
+                     f"take ~{minutes:.0f} min with one worker, ~{minutes / 2:.0f} min with two "
+                     f"that scale (goal <= {GOAL_MINUTES:g} min on this machine; at its load: "
+                     "tools/bench_tune.py measures 1 against 2 workers).")
+    if best is not None:
+        ours = best.user_attrs.get("indices") or {}
+        beat = [label for label in paper if (ours.get(label) is not None
+                                             and ours[label] < paper[label])]
+        missed = [label for label in paper if label not in beat]
+        lines.append(f"- Indices better than the paper's hardware ABSMC on the worst plant: "
+                     f"{len(beat)} of {len(paper)}"
+                     + (f" (not: {', '.join(missed)})" if missed else "") + ".")
+    if margins is not None:
+        from rig.margins import margin_cells
+
+        gain, _, delay, _ = margin_cells(margins)
+        lines.append(f"- Margins of the tuned set, stack: gain {gain} (goal >= "
+                     f"{spec.min_gain_db:g} dB), delay {delay} (goal >= {spec.min_delay_ms:g} "
+                     "ms).")
+    return lines
