@@ -6,14 +6,12 @@ exactly as `candump` would on the bench, so a test can say what was (or was not)
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 from typing import Any
 
 import can
 
-from rig.bench import register
 from rig.cli import build_parser
 from rig.config import RigProfile, parse_rig
 from rig.errors import RigError
@@ -39,13 +37,9 @@ def rig_toml(path: Path, channel: str, extra: str = "") -> Path:
 
 
 def run_cli(argv: list[str]) -> int:
-    """`rig ARGV` as rig.cli.main runs it, with the bench commands registered."""
-    parser = build_parser()
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    if "check" not in sub.choices:  # until rig.cli registers them itself
-        register(sub)
+    """`rig ARGV` as rig.cli.main parses and dispatches it (signals and the last resort aside)."""
     try:
-        args = parser.parse_args(argv)
+        args = build_parser().parse_args(argv)
         return args.func(args)
     except RigError as exc:
         print(f"rig: error: {exc}", file=sys.stderr)

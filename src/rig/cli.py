@@ -52,13 +52,9 @@ from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from rig import __version__  # noqa: E402
+from rig.commands import EXIT_INTERNAL, EXIT_USAGE  # noqa: E402
 from rig.errors import Interrupted, RigError  # noqa: E402
-from rig.schema import argument, integer, positive, register, section  # noqa: E402
 
-EXIT_OK = 0
-EXIT_STOPPED = 1
-EXIT_USAGE = 2
-EXIT_INTERNAL = 70  # EX_SOFTWARE (sysexits.h)
 TRACEBACK_FILE = "traceback.txt"
 
 
@@ -70,182 +66,22 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(EXIT_USAGE)
 
 
-CLI = register("cli", section(
-    positive("duration", "s", 86400.0, "rig run / rig monitor --duration"),
-    positive("speed", "×", 1000.0, "rig replay --speed"),
-    integer("jobs", 0, 256, "rig compare --jobs (0: all cores)"),
-))
-
-
-def _cmd_run(args: argparse.Namespace) -> int:
-    from rig.config import load_experiment, load_rig
-    from rig.experiments import resolve_experiment
-    from rig.host.run import RunRequest, run_experiment
-
-    rig = load_rig(args.rig, args.calibration)
-    experiment = load_experiment(resolve_experiment(args.experiment))
-    interactive = sys.stdout.isatty() and sys.stdin.isatty()
-    request = RunRequest(
-        rig=rig, experiment=experiment, lockstep=True if args.lockstep else None,
-        controller=args.controller, duration_s=args.duration,
-        out_dir=Path(args.out) if args.out else None,
-        dashboard=interactive and not args.no_dashboard, record=not args.no_record,
-        clear_fault=args.clear_fault, quiet=args.quiet, overwrite=args.overwrite,
-    )
-    summary = run_experiment(request)
-    _print_summary(summary, args.quiet)
-    if summary.get("exception"):  # stopped safely, but on a bug: say so as the last resort does
-        saved = summary.get("traceback_file") or "the traceback could not be saved"
-        print(f"rig: internal error: {summary['exception']} (traceback saved in {saved}); "
-              f"the run stopped safely", file=sys.stderr)
-        return EXIT_INTERNAL
-    return EXIT_OK if summary.get("exit") == "completed" else EXIT_STOPPED
-
-
-def _print_summary(summary: dict, quiet: bool) -> None:
-    if quiet:
-        return
-    from rich.console import Console
-    from rich.table import Table
-
-    m = summary.get("metrics") or {}
-    timing = summary.get("timing") or {}
-    lat = timing.get("lateness_us") or {}
-    comp = timing.get("compute_us") or {}
-    table = Table(title=f"rig run: {summary.get('experiment')} / {summary.get('controller')}",
-                  show_header=False)
-    rows = [
-        ("exit", str(summary.get("exit"))),
-        ("mode / bus", f"{summary.get('mode')} on {summary.get('bus')}"),
-        ("plant / model", f"{summary.get('plant') or 'another node'} / {summary.get('model')}"),
-        ("cycles", f"{summary.get('cycles')} ({summary.get('duration_s')} s)"),
-        ("M_e / μ_e / σ_e", "{} / {} / {} mm".format(*(
-            _fmt(m.get(k)) for k in ("M_e_mm", "mu_e_mm", "sigma_e_mm")))),
-        ("saturation", f"{100 * (summary.get('saturation') or {}).get('fraction', 0):.2f} %"),
-        ("lateness p50/p99/max", "{} / {} / {} µs".format(*(
-            _fmt(lat.get(k)) for k in ("p50", "p99", "max")))),
-        ("compute p50/p99/max", "{} / {} / {} µs".format(*(
-            _fmt(comp.get(k)) for k in ("p50", "p99", "max")))),
-        ("deadline misses", f"{timing.get('deadline_misses')} (longest streak "
-                            f"{timing.get('longest_miss_streak')})"),
-        ("feedback missing", str(timing.get("feedback_missing"))),
-        ("recorded cycles", str((summary.get("recording") or {}).get("cycles_recorded"))),
-        ("run folder", str(summary.get("run_dir", ""))),
-    ]
-    for key, value in rows:
-        table.add_row(key, value)
-    Console(stderr=True).print(table)
-
-
-def _fmt(value: object) -> str:
-    return f"{value:.3f}" if isinstance(value, (int, float)) else "–"
-
-
-def _cmd_replay(args: argparse.Namespace) -> int:
-    from rig.commands.replay import replay_run
-    from rig.config import load_rig
-
-    rig = load_rig(args.rig) if args.rig else None
-    return replay_run(Path(args.run_dir), rig, speed=args.speed, channel=args.channel,
-                      interface=args.interface)
-
-
-def _cmd_report(args: argparse.Namespace) -> int:
-    from rig.commands.report import ReportDependencyError, ReportError, write_report
-
-    try:
-        written = write_report(Path(args.run_dir))
-    except (ReportError, ReportDependencyError) as exc:
-        raise RigError(str(exc)) from None
-    for path in written:
-        print(path)
-    return EXIT_OK
-
-
-def _cmd_monitor(args: argparse.Namespace) -> int:
-    from rig.commands.monitor import monitor
-    from rig.config import load_rig
-
-    return monitor(load_rig(args.rig), duration_s=args.duration, once=args.once)
-
-
-def _cmd_compare(args: argparse.Namespace) -> int:
-    from rig.compare import main as compare_main
-
-    return compare_main(out_dir=Path(args.out), quick=args.quick, jobs=args.jobs,
-                        overwrite=args.overwrite)
-
-
 def build_parser() -> argparse.ArgumentParser:
+    """The `rig` parser: each command module adds its own subparser (in this order in --help).
+
+    The modules are imported here, not above: the signal handlers come first, and a program
+    that imports rig.cli for main() pays for the commands only when it parses.
+    """
+    from rig import bench, compare, identify, margins, tune
+    from rig.commands import export, monitor, replay, report, run, runs
+    from rig.emulator import cli as emulate
+
     parser = _Parser(prog="rig", description="Hydraulic servo-actuator bench driver over CAN.")
     parser.add_argument("--version", action="version", version=f"rig {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-
-    run = sub.add_parser(
-        "run", help="run an experiment (default: the paper's sine, ABSMC, simulated rig)"
-    )
-    run.add_argument("experiment", nargs="?",
-                     help="experiment TOML, or the name of a shipped one such as sine or step "
-                          "(default: sine)")
-    run.add_argument("--rig", help="rig profile TOML (default: the embedded simulated rig)")
-    run.add_argument("--calibration", metavar="FILE",
-                     help="calibration file instead of the profile's [calibration] file")
-    run.add_argument("--controller", choices=("absmc", "smc", "pid"))
-    run.add_argument("--duration", type=argument(CLI["duration"]),
-                     help="seconds (overrides the experiment)")
-    run.add_argument("--lockstep", action="store_true",
-                     help="advance the emulated plant one period per cycle, as fast as possible")
-    run.add_argument("--no-dashboard", action="store_true", help="no live terminal view")
-    run.add_argument("--no-record", action="store_true", help="no recorder process")
-    run.add_argument("--clear-fault", action="store_true",
-                     help="clear a latched conditioner fault during pre-roll")
-    run.add_argument("--out", help="run folder (default: runs/<time>-<experiment>-<controller>)")
-    run.add_argument("--overwrite", action="store_true",
-                     help="reuse a non-empty --out: its run files are removed first")
-    run.add_argument("--quiet", action="store_true", help="print nothing but errors")
-    run.set_defaults(func=_cmd_run)
-
-    # Listed for the help only: main() hands `rig emulate ...` to rig.emulator.main as it is.
-    sub.add_parser("emulate", help="run the conditioner + plant emulator as a CAN node",
-                   add_help=False)
-
-    replay = sub.add_parser("replay", help="play a run's raw CAN log back onto a bus")
-    replay.add_argument("run_dir")
-    replay.add_argument("--rig", help="rig profile naming the bus (default: the recorded one)")
-    replay.add_argument("--interface")
-    replay.add_argument("--channel")
-    replay.add_argument("--speed", type=argument(CLI["speed"]), default=1.0)
-    replay.set_defaults(func=_cmd_replay)
-
-    report = sub.add_parser("report", help="plots and a markdown summary of a run folder")
-    report.add_argument("run_dir")
-    report.set_defaults(func=_cmd_report)
-
-    monitor = sub.add_parser("monitor", help="watch a bus without running a controller")
-    monitor.add_argument("--rig", help="rig profile TOML")
-    monitor.add_argument("--duration", type=argument(CLI["duration"]))
-    monitor.add_argument("--once", action="store_true", help="print one snapshot and exit")
-    monitor.set_defaults(func=_cmd_monitor)
-
-    compare = sub.add_parser("compare", help="the paper's comparative study on the emulator")
-    compare.add_argument("--out", default="compare")
-    compare.add_argument("--overwrite", action="store_true",
-                         help="reuse a non-empty --out: its study and run files are removed")
-    compare.add_argument("--quick", action="store_true", help="short runs (for tests)")
-    compare.add_argument("--jobs", type=argument(CLI["jobs"]), default=0,
-                         help="worker processes (0: all cores)")
-    compare.set_defaults(func=_cmd_compare)
-
-    from rig.bench import register as register_bench
-    from rig.commands.export import register as register_export
-    from rig.commands.runs import register as register_runs
-    from rig.identify import register as register_identify
-    from rig.margins import register as register_margins
-    from rig.tune import register as register_tune
-
-    for add_command in (register_bench, register_export, register_identify, register_margins,
-                        register_tune, register_runs):
-        add_command(sub)
+    for command in (run, emulate, replay, report, monitor, compare, bench, export, identify,
+                    margins, tune, runs):
+        command.add_subparser(sub)
     return parser
 
 
@@ -277,12 +113,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _dispatch(argv: list[str]) -> int:
-    if argv[:1] == ["emulate"]:
-        # The emulator parses its own options (rig emulate --help); argparse's REMAINDER
-        # would refuse a leading option such as --lockstep.
-        from rig.emulator import main as emulate_main
-
-        return emulate_main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func

@@ -234,9 +234,9 @@ def register(name_: str, fields: dict[str, Field]) -> dict[str, Field]:
 
 
 # The modules that declare sections (each registers its own when imported).
-SCHEMA_MODULES = ("rig.config", "rig.cli", "rig.bench", "rig.host.calibration", "rig.control.gains",
-                  "rig.emulator", "rig.plant", "rig.trajectory", "rig.identify",
-                  "rig.identify.settings")
+SCHEMA_MODULES = ("rig.config", "rig.commands", "rig.bench", "rig.host.calibration",
+                  "rig.control.gains", "rig.emulator", "rig.plant", "rig.trajectory",
+                  "rig.identify", "rig.identify.settings")
 
 
 def all_fields() -> Iterator[tuple[str, Field]]:

@@ -224,7 +224,7 @@ CALIBRATION_HELP = ("calibration file instead of the profile's [calibration] fil
                     "rig calibrate --calibration wrote)")
 
 
-def register(subparsers) -> None:
+def add_subparser(subparsers) -> None:
     """Add check, goto, center, calibrate and config to the `rig` command's subparsers."""
     rig_help = "rig profile TOML (default: the embedded simulated rig)"
 

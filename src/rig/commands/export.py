@@ -171,9 +171,9 @@ def export_run(run_dir: Path, fmt: str, out: Path | None = None) -> Path:
     return target
 
 
-def register(sub) -> None:
+def add_subparser(subparsers) -> None:
     """`rig export` on the command line."""
-    parser = sub.add_parser("export", help="a run folder as MDF4, BLF, ASC or CSV")
+    parser = subparsers.add_parser("export", help="a run folder as MDF4, BLF, ASC or CSV")
     parser.add_argument("run_dir")
     parser.add_argument("--format", required=True, choices=FORMATS,
                         help="mf4: cycle channels + raw CAN (needs rig[export]); blf/asc: raw "

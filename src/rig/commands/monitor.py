@@ -20,12 +20,14 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from rig.config import RigProfile
+from rig.commands import CLI
+from rig.config import RigProfile, load_rig
 from rig.dashboard import DashboardState, render
 from rig.host.bus import Link, open_bus
 from rig.host.embedded import EmbeddedRig
 from rig.protocol import DecodeError, UnknownIdError, load_protocol
 from rig.record.layout import make_cycle_records
+from rig.schema import argument
 
 BATCH = 200
 
@@ -177,3 +179,16 @@ def _idle_experiment():
     from rig.config import load_experiment
 
     return load_experiment(None)
+
+
+def add_subparser(subparsers) -> None:
+    """Add `rig monitor` to the `rig` command's subparsers."""
+    parser = subparsers.add_parser("monitor", help="watch a bus without running a controller")
+    parser.add_argument("--rig", help="rig profile TOML")
+    parser.add_argument("--duration", type=argument(CLI["duration"]))
+    parser.add_argument("--once", action="store_true", help="print one snapshot and exit")
+    parser.set_defaults(func=_cmd_monitor)
+
+
+def _cmd_monitor(args) -> int:
+    return monitor(load_rig(args.rig), duration_s=args.duration, once=args.once)

@@ -10,10 +10,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from rig.config import BusSettings, RigProfile
+from rig.commands import CLI
+from rig.config import BusSettings, RigProfile, load_rig
 from rig.errors import ConfigError, RigError
 from rig.host.bus import open_bus
 from rig.record.replay import ReplayError, replay
+from rig.schema import argument
 
 
 def _recorded_bus(run_dir: Path) -> BusSettings | None:
@@ -48,3 +50,20 @@ def replay_run(run_dir: Path, rig: RigProfile | None, speed: float = 1.0,
         bus.shutdown()
     print(f"rig replay: {sent} frames from {run_dir} onto {settings.describe()}")
     return 0
+
+
+def add_subparser(subparsers) -> None:
+    """Add `rig replay` to the `rig` command's subparsers."""
+    replay_ = subparsers.add_parser("replay", help="play a run's raw CAN log back onto a bus")
+    replay_.add_argument("run_dir")
+    replay_.add_argument("--rig", help="rig profile naming the bus (default: the recorded one)")
+    replay_.add_argument("--interface")
+    replay_.add_argument("--channel")
+    replay_.add_argument("--speed", type=argument(CLI["speed"]), default=1.0)
+    replay_.set_defaults(func=_cmd_replay)
+
+
+def _cmd_replay(args) -> int:
+    rig = load_rig(args.rig) if args.rig else None
+    return replay_run(Path(args.run_dir), rig, speed=args.speed, channel=args.channel,
+                      interface=args.interface)

@@ -553,3 +553,22 @@ def write_report(run_dir: str | Path) -> list[Path]:
     report = run_dir / REPORT_FILE
     report.write_text(_markdown(run_dir, cycles, summary, steps, figures), encoding="utf-8")
     return [*figures, report]
+
+
+def add_subparser(subparsers) -> None:
+    """Add `rig report` to the `rig` command's subparsers."""
+    report = subparsers.add_parser("report", help="plots and a markdown summary of a run folder")
+    report.add_argument("run_dir")
+    report.set_defaults(func=_cmd_report)
+
+
+def _cmd_report(args) -> int:
+    from rig.errors import RigError
+
+    try:
+        written = write_report(Path(args.run_dir))
+    except (ReportError, ReportDependencyError) as exc:
+        raise RigError(str(exc)) from None
+    for path in written:
+        print(path)
+    return 0

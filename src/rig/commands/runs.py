@@ -97,9 +97,9 @@ def print_runs(rows: list[RunRow], root: Path) -> None:
     Console().print(table if rows else f"no run folders in {root}")
 
 
-def register(sub) -> None:
+def add_subparser(subparsers) -> None:
     """`rig runs` on the command line."""
-    parser = sub.add_parser("runs", help="the run folders in a folder, newest first")
+    parser = subparsers.add_parser("runs", help="the run folders in a folder, newest first")
     parser.add_argument("dir", nargs="?", default="runs", help="folder of runs (default: runs)")
     parser.set_defaults(func=_cmd_runs)
 

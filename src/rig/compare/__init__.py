@@ -18,6 +18,7 @@ from typing import Any
 from rich.console import Console
 
 from rig import __version__
+from rig.commands import CLI
 from rig.compare.findings import all_findings
 from rig.compare.margins import compare_margins
 from rig.compare.paper import load_paper_results
@@ -44,8 +45,27 @@ from rig.compare.tables import (
 )
 from rig.errors import RigError
 from rig.host import rundir
+from rig.schema import argument
 
-__all__ = ["main"]
+__all__ = ["add_subparser", "main"]
+
+
+def add_subparser(subparsers) -> None:
+    """Add `rig compare` to the `rig` command's subparsers."""
+    compare = subparsers.add_parser("compare",
+                                    help="the paper's comparative study on the emulator")
+    compare.add_argument("--out", default="compare")
+    compare.add_argument("--overwrite", action="store_true",
+                         help="reuse a non-empty --out: its study and run files are removed")
+    compare.add_argument("--quick", action="store_true", help="short runs (for tests)")
+    compare.add_argument("--jobs", type=argument(CLI["jobs"]), default=0,
+                         help="worker processes (0: all cores)")
+    compare.set_defaults(func=_cmd_compare)
+
+
+def _cmd_compare(args) -> int:
+    return main(out_dir=Path(args.out), quick=args.quick, jobs=args.jobs,
+                overwrite=args.overwrite)
 
 FALLBACK_NOTE = ("the emulator has no 'combined' load profile yet: the 'sine' profile was "
                  "used, so the load step is missing from this run")

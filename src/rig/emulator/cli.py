@@ -70,6 +70,25 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def add_subparser(subparsers) -> None:
+    """Add `rig emulate` to the `rig` command's subparsers (argparse alone: the emulator knows
+    nothing of the host's CLI).
+
+    The emulator parses its own options, so `rig emulate --help` and its errors read as they do
+    from main(). The subparser takes every word after `emulate` as it is: with no option prefix
+    of its own ("\0" never starts an argument) a leading --lockstep is a word, which a REMAINDER
+    beside the usual "-" prefix would refuse as an unknown option.
+    """
+    parser = subparsers.add_parser("emulate", help="run the conditioner + plant emulator as a "
+                                   "CAN node", add_help=False, prefix_chars="\0")
+    parser.add_argument("argv", nargs=argparse.REMAINDER)
+    parser.set_defaults(func=_cmd_emulate)
+
+
+def _cmd_emulate(args: argparse.Namespace) -> int:
+    return main(args.argv)
+
+
 def read_rig(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     """The [bus] (interface, channel, bitrate) and [emulator] tables of a rig profile.
 

@@ -58,7 +58,7 @@ CLI = register("cli.identify", section(
 ))
 
 
-def register(subparsers) -> None:
+def add_subparser(subparsers) -> None:
     """Add `identify` to the `rig` command's subparsers."""
     p = subparsers.add_parser(
         "identify", help="identify the plant: an excitation run, then a fit of its recording")

@@ -134,7 +134,7 @@ def _steps(text: str) -> int:
     return value
 
 
-def register(subparsers) -> None:
+def add_subparser(subparsers) -> None:
     """Add `rig margins` to the `rig` command's subparsers."""
     p = subparsers.add_parser("margins", help="gain and delay margins: measured through the "
                                               "stack and from the linearised loop")

@@ -113,7 +113,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     return finish(spec, time.perf_counter() - started, margins=not args.no_margins)
 
 
-def register(subparsers) -> None:
+def add_subparser(subparsers) -> None:
     """Add `rig tune` to the `rig` command's subparsers."""
     p = subparsers.add_parser("tune", help="optuna search of gains on the emulated plant, "
                                            "robust over a spread of it")
