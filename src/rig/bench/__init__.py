@@ -224,42 +224,54 @@ CALIBRATION_HELP = ("calibration file instead of the profile's [calibration] fil
                     "rig calibrate --calibration wrote)")
 
 
+RIG_HELP = "rig profile TOML (default: the embedded simulated rig)"
+
+
 def add_subparser(subparsers) -> None:
     """Add check, goto, center, calibrate and config to the `rig` command's subparsers."""
-    rig_help = "rig profile TOML (default: the embedded simulated rig)"
+    _add_check(subparsers)
+    for name, text in (("goto", "move the piston to a position, smoothly, interlocks on"),
+                       ("center", "move the piston to the middle of the soft limits")):
+        _add_move(subparsers, name, text)
+    _add_calibrate(subparsers)
+    _add_config(subparsers)
 
+
+def _add_check(subparsers) -> None:
     check = subparsers.add_parser("check", help="bring-up checklist of the conditioner and bus")
-    check.add_argument("--rig", help=rig_help)
+    check.add_argument("--rig", help=RIG_HELP)
     check.add_argument("--calibration", metavar="FILE", help=CALIBRATION_HELP)
     check.add_argument("--seconds", type=_arg("seconds"), default=1.0,
                        help="length of the disabled measurement window (default 1 s)")
     check.set_defaults(func=_cmd_check)
 
-    for name, text in (("goto", "move the piston to a position, smoothly, interlocks on"),
-                       ("center", "move the piston to the middle of the soft limits")):
-        move = subparsers.add_parser(name, help=text)
-        if name == "goto":
-            move.add_argument("position_mm", type=_arg("position_mm"), help="target position [mm]")
-        move.add_argument("--rig", help=rig_help)
-        move.add_argument("--calibration", metavar="FILE", help=CALIBRATION_HELP)
-        move.add_argument("--speed", type=_arg("speed"), default=20.0, metavar="MM_S",
-                          help="speed limit [mm/s] (default 20)")
-        move.add_argument("--accel", type=_arg("accel"), default=200.0, metavar="MM_S2",
-                          help="acceleration limit [mm/s²] (default 200)")
-        move.add_argument("--hold", type=_arg("hold"), default=1.0, metavar="S",
-                          help="hold the target under control this long, then stop (default 1)")
-        move.add_argument("--release", action="store_true",
-                          help="safe stop as soon as the profile has ended")
-        move.add_argument("--controller", choices=("absmc", "pid"), default="absmc")
-        move.add_argument("--lockstep", action="store_true",
-                          help="simulated rig only: as fast as possible")
-        move.add_argument("--clear-fault", action="store_true",
-                          help="clear a latched conditioner fault during pre-roll")
-        move.add_argument("--out", help="run folder (default: runs/<time>-goto-<mm>)")
-        move.set_defaults(func=_cmd_goto)
 
+def _add_move(subparsers, name: str, text: str) -> None:
+    move = subparsers.add_parser(name, help=text)
+    if name == "goto":
+        move.add_argument("position_mm", type=_arg("position_mm"), help="target position [mm]")
+    move.add_argument("--rig", help=RIG_HELP)
+    move.add_argument("--calibration", metavar="FILE", help=CALIBRATION_HELP)
+    move.add_argument("--speed", type=_arg("speed"), default=20.0, metavar="MM_S",
+                      help="speed limit [mm/s] (default 20)")
+    move.add_argument("--accel", type=_arg("accel"), default=200.0, metavar="MM_S2",
+                      help="acceleration limit [mm/s²] (default 200)")
+    move.add_argument("--hold", type=_arg("hold"), default=1.0, metavar="S",
+                      help="hold the target under control this long, then stop (default 1)")
+    move.add_argument("--release", action="store_true",
+                      help="safe stop as soon as the profile has ended")
+    move.add_argument("--controller", choices=("absmc", "pid"), default="absmc")
+    move.add_argument("--lockstep", action="store_true",
+                      help="simulated rig only: as fast as possible")
+    move.add_argument("--clear-fault", action="store_true",
+                      help="clear a latched conditioner fault during pre-roll")
+    move.add_argument("--out", help="run folder (default: runs/<time>-goto-<mm>)")
+    move.set_defaults(func=_cmd_goto)
+
+
+def _add_calibrate(subparsers) -> None:
     cal = subparsers.add_parser("calibrate", help="measure sensor zero offsets at rest")
-    cal.add_argument("--rig", help=rig_help)
+    cal.add_argument("--rig", help=RIG_HELP)
     cal.add_argument("--calibration", metavar="FILE",
                      help="file to write instead of the profile's [calibration] file (on the "
                           "simulated rig: one in your own folder, then --calibration FILE on "
@@ -273,8 +285,10 @@ def add_subparser(subparsers) -> None:
     cal.add_argument("--yes", action="store_true", help="write without asking")
     cal.set_defaults(func=_cmd_calibrate)
 
+
+def _add_config(subparsers) -> None:
     cfg = subparsers.add_parser("config", help="read or set the conditioner's parameters")
-    cfg.add_argument("--rig", help=rig_help)
+    cfg.add_argument("--rig", help=RIG_HELP)
     cfg.add_argument("--watchdog-ms", type=_arg("watchdog_ms"), metavar="N")
     cfg.add_argument("--position-range", type=_arg("position_range"), nargs=2,
                      metavar=("MIN_MM", "MAX_MM"))
