@@ -59,7 +59,6 @@ EXIT_OK = 0
 EXIT_STOPPED = 1
 EXIT_USAGE = 2
 EXIT_INTERNAL = 70  # EX_SOFTWARE (sysexits.h)
-TRACEBACK_FILE = "traceback.txt"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -320,7 +319,7 @@ def _saved(exc: BaseException) -> str:
     state = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state") / "rig"
     candidates = [Path(tempfile.gettempdir()) / "rig" / name, state / name]
     if rundir.ACTIVE is not None:
-        candidates.append(rundir.ACTIVE / TRACEBACK_FILE)
+        candidates.append(rundir.RunFolder(rundir.ACTIVE).traceback)
     for path in reversed(candidates):
         try:
             path.parent.mkdir(parents=True, exist_ok=True)

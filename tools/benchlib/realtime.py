@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from benchlib.stats import budget, median, ratio
+from rig.host.rundir import RunFolder
 
 TOOLS = Path(__file__).resolve().parents[1]
 BUDGET_MISS_RATIO = 1.5
@@ -113,7 +114,7 @@ def _run_rig(seconds: float, out_dir: Path, extra: tuple[str, ...] = ()) -> dict
             proc.wait()
         reader.join(timeout=5.0)
         os.close(master)
-    summary_path = out_dir / "summary.json"
+    summary_path = RunFolder(out_dir).summary
     if not summary_path.exists():
         tail = drawn[-400:].decode(errors="replace")
         raise RuntimeError(f"bench realtime: rig run exited {code} without a summary: {tail}")

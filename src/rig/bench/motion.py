@@ -203,8 +203,8 @@ def goto(rig: RigProfile, target_m: float, *, speed: float = DEFAULT_SPEED,
                         (summary.get("safety") or {}).get("stop_reason"), str(run.out_dir),
                         cycles=int(summary.get("cycles") or 0))
     if record:
-        _measure(result, run.out_dir / "cycles.npy")
-    _write(run.out_dir / "move.json", {**asdict(result), "error_m": result.error_m,
+        _measure(result, run.folder.cycles)
+    _write(run.folder.move, {**asdict(result), "error_m": result.error_m,
                                         "reached": result.reached,
                                         "speed_excess": result.speed_excess})
     return result

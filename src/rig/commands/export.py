@@ -18,7 +18,6 @@ frames keep their absolute times in BLF and ASC.
 from __future__ import annotations
 
 import csv
-import json
 from collections.abc import Iterator
 from datetime import datetime, timezone
 from pathlib import Path
@@ -27,6 +26,7 @@ import can
 import numpy as np
 
 from rig.errors import RigError
+from rig.host.rundir import RunFolder
 from rig.record.layout import CYCLE_UNITS
 from rig.record.recorder import CYCLES_FILE, FRAMES_LOG
 
@@ -72,7 +72,7 @@ def _frames(run_dir: Path) -> Iterator[can.Message]:
 def _started(run_dir: Path, first_frame: float | None) -> datetime:
     """The run's start: the summary's `started`, else the first frame's time, else now."""
     try:
-        text = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))["started"]
+        text = RunFolder(run_dir).read_json(RunFolder.SUMMARY)["started"]
         return datetime.fromisoformat(text)
     except (OSError, ValueError, KeyError, TypeError):
         if first_frame is not None:

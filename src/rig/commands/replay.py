@@ -7,18 +7,18 @@ refused with the way out.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from rig.config import BusSettings, RigProfile
 from rig.errors import ConfigError, RigError
 from rig.host.bus import open_bus
+from rig.host.rundir import RunFolder
 from rig.record.replay import ReplayError, replay
 
 
 def _recorded_bus(run_dir: Path) -> BusSettings | None:
     try:
-        doc = json.loads((run_dir / "config.json").read_text())
+        doc = RunFolder(run_dir).read_json(RunFolder.CONFIG)
         bus = doc["rig"]["bus"]
         return BusSettings(interface=bus["interface"], channel=str(bus["channel"]),
                            bitrate=int(bus.get("bitrate", 1_000_000)))

@@ -31,9 +31,11 @@ from typing import Any
 
 import numpy as np
 
-CYCLES_FILE = "cycles.npy"
-SUMMARY_FILE = "summary.json"
-REPORT_FILE = "report.md"
+from rig.host.rundir import RunFolder
+
+CYCLES_FILE = RunFolder.CYCLES
+SUMMARY_FILE = RunFolder.SUMMARY
+REPORT_FILE = RunFolder.REPORT
 SETTLING_BAND = 0.02  # ±2 % of the step size
 U_MAX = 24.0
 _MAX_STEPS = 20  # more level changes than this is not a step reference
@@ -376,7 +378,7 @@ def _step_plot(plt, cycles, steps: list[StepResponse], path: Path) -> Path:
 def _deadlines(run_dir: Path) -> dict[str, float]:
     """The cycle's period and the feedback / command deadlines from config.json, in s."""
     try:
-        cycle = json.loads((run_dir / "config.json").read_text())["rig"]["cycle"]
+        cycle = RunFolder(run_dir).read_json(RunFolder.CONFIG)["rig"]["cycle"]
     except (OSError, ValueError, KeyError, TypeError):
         cycle = {}
     out = {"period": 1e-3}

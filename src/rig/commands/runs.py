@@ -14,8 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from rig.errors import RigError
-
-SUMMARY = "summary.json"
+from rig.host.rundir import RunFolder
 
 
 @dataclass(frozen=True)
@@ -38,9 +37,10 @@ def _number(value: Any) -> float | None:
 
 def _row(folder: Path) -> RunRow | None:
     """The folder's row; None for a folder that holds no run's files at all."""
-    summary_path = folder / SUMMARY
+    run = RunFolder(folder)
+    summary_path = run.summary
     if not summary_path.is_file():
-        if not (folder / "cycles.npy").exists() and not (folder / "frames.log").exists():
+        if not run.has_recording():
             return None
         mtime = datetime.fromtimestamp(folder.stat().st_mtime, timezone.utc)
         return RunRow(folder, mtime, "?", "?", "?", "no summary", None, None)
@@ -61,7 +61,7 @@ def _row(folder: Path) -> RunRow | None:
 def _rig_name(folder: Path, summary: dict[str, Any]) -> str:
     """The rig profile's name from config.json, else the bus it ran on."""
     try:
-        return str(json.loads((folder / "config.json").read_text(encoding="utf-8"))["rig"]["name"])
+        return str(RunFolder(folder).read_json(RunFolder.CONFIG)["rig"]["name"])
     except (OSError, ValueError, KeyError, TypeError):
         return str(summary.get("bus", "?"))
 

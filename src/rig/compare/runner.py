@@ -25,6 +25,7 @@ from rig.config import parse_experiment, parse_rig
 from rig.control.gains import resolve_gains
 from rig.errors import Interrupted
 from rig.host.run import RunRequest, run_experiment, sigint_ignored_by_children
+from rig.host.rundir import RunFolder
 from rig.plant import load_plant
 
 # What compare.json keeps of each run's summary.json (the rest stays in OUT/runs/<name>/).
@@ -55,7 +56,7 @@ def run_task(task: Task, runs_dir: Path) -> dict[str, Any]:
 
 
 def _analyse(task: Task, out_dir: Path, period_s: float) -> dict[str, Any]:
-    path = out_dir / "cycles.npy"
+    path = RunFolder(out_dir).cycles
     try:
         cycles = np.load(path)
     except (OSError, ValueError) as exc:

@@ -75,10 +75,6 @@ STATUS_WAIT_S = 0.15
 # Lockstep over a bus: SYNCs in a row answered by nothing at all before the pre-roll gives up
 # (each waits lockstep_timeout_s; a conditioner sends STATUS every 100 ms whatever it does).
 PREROLL_SILENT_SYNCS = 3
-# Space kept free in the run folder for summary.json and config.json (released, and the files
-# written into it, when the disk is full at the end of the run).
-RESERVE_BYTES = 64 * 1024
-RESERVE_FILE = ".summary.reserve"
 
 
 @dataclass
@@ -483,11 +479,11 @@ class Run:
         if problems:
             self.summary["stop_problems"] = problems
             self.summary["warnings"] = [*self.summary.get("warnings", []), *problems]
-        self._write_json("summary.json", self.summary)
+        self._write_json(rundir.RunFolder.SUMMARY, self.summary)
         config = self._attempt("resolved configuration", problems, self._resolved_config)
         if config is not None:
-            self._write_json("config.json", config)
-        (self.out_dir / RESERVE_FILE).unlink(missing_ok=True)
+            self._write_json(rundir.RunFolder.CONFIG, config)
+        self.folder.release_space()
 
     def _keep_traceback(self) -> None:
         """An unexpected exception (not a RigError) stopped the run or failed a step of its
@@ -495,7 +491,7 @@ class Run:
         exc = getattr(self, "_exception", None)
         if exc is None or isinstance(exc, RigError):
             return
-        path = self.out_dir / "traceback.txt"
+        path = self.folder.traceback
         self.summary["exception"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
         try:
             path.write_text("".join(traceback.format_exception(exc)))
@@ -654,7 +650,7 @@ class Run:
             recording["dashboard_exit"] = dashboard.exitcode
         recorder = helpers.get("recorder")
         if recorder is not None:
-            info_path = self.out_dir / "recording.json"
+            info_path = self.folder.recording
             try:
                 recording.update(json.loads(info_path.read_text()))
             except (OSError, ValueError):
@@ -781,10 +777,13 @@ class Run:
                                    f"recording incomplete: {rec['problem']}"]
             self._say(f"rig: warning: recording incomplete: {rec['problem']}")
 
+    @property
+    def folder(self) -> rundir.RunFolder:
+        """The run's folder (`out_dir` is claimed, so final, once `execute` has begun)."""
+        return rundir.RunFolder(self.out_dir)
+
     def _reserve_space(self) -> None:
-        """Hold RESERVE_BYTES in the run folder, released for the summary on a full disk."""
-        with contextlib.suppress(OSError):  # already full: the summary is still returned
-            (self.out_dir / RESERVE_FILE).write_bytes(bytes(RESERVE_BYTES))
+        self.folder.reserve_space()
 
     def _new_trace(self) -> Trace:
         """The run's trace (TRACE_BLOCK cycles), whose full blocks feed its running metrics
@@ -806,21 +805,9 @@ class Run:
                        "calibration": self.calibration.as_dict()})
 
     def _write_json(self, name: str, doc: dict[str, Any]) -> None:
-        path = self.out_dir / name
-        tmp = path.with_suffix(".tmp")
-        text = json.dumps(doc, indent=2, default=str) + "\n"
-        for attempt in range(2):
-            try:
-                tmp.write_text(text)
-                os.replace(tmp, path)
-                return
-            except OSError as exc:
-                reserve = self.out_dir / RESERVE_FILE
-                if attempt == 0 and reserve.exists():
-                    reserve.unlink()  # a full disk: write into the space kept for this
-                    continue
-                tmp.unlink(missing_ok=True)
-                self._say(f"rig: cannot write {path}: {exc}")
+        error = self.folder.write_json(name, doc)
+        if error is not None:
+            self._say(f"rig: cannot write {self.out_dir / name}: {error}")
 
 
 def _clean(value: Any) -> Any:

@@ -17,24 +17,138 @@ Every refusal is a `RunDirError` (one line, exit 2), raised before the bus is op
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 import re
 from datetime import datetime
 from pathlib import Path
+from typing import Any
 
 from rig.errors import RigError
+from rig.record import recorder as _recorder
 
 RUNS_ROOT = Path("runs")
+
+
+class RunFolder:
+    """One run folder's files by role, and the host's atomic writes into it.
+
+    Every module that reads or writes a run's files names them here (the recorder, whose
+    process must not import the host, keeps its own names in rig.record.recorder; they are
+    re-read from there), so a file is renamed in one place and `--overwrite` removes exactly
+    what a run writes.
+    """
+
+    SUMMARY = "summary.json"
+    CONFIG = "config.json"
+    TRACEBACK = "traceback.txt"
+    # Space kept free for summary.json and config.json: released, and the files written into
+    # it, when the disk is full at the end of the run.
+    RESERVE = ".summary.reserve"
+    RESERVE_BYTES = 64 * 1024
+    CYCLES = _recorder.CYCLES_FILE
+    FRAMES_LOG = _recorder.FRAMES_LOG
+    FRAMES_BLF = _recorder.FRAMES_BLF
+    RECORDING = _recorder.RECORDING_JSON
+    RECORDER_RESERVE = _recorder.RESERVE_FILE
+    MOVE = "move.json"  # rig bench goto / center
+    REPORT = "report.md"  # rig report, with its plots
+    PLOTS = ("tracking.png", "error.png", "control.png", "disturbance.png", "step.png",
+             "timing.png")
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+
+    def __repr__(self) -> str:
+        return f"RunFolder({str(self.path)!r})"
+
+    @property
+    def summary(self) -> Path:
+        return self.path / self.SUMMARY
+
+    @property
+    def config(self) -> Path:
+        return self.path / self.CONFIG
+
+    @property
+    def traceback(self) -> Path:
+        return self.path / self.TRACEBACK
+
+    @property
+    def recording(self) -> Path:
+        return self.path / self.RECORDING
+
+    @property
+    def cycles(self) -> Path:
+        return self.path / self.CYCLES
+
+    @property
+    def frames_log(self) -> Path:
+        return self.path / self.FRAMES_LOG
+
+    @property
+    def move(self) -> Path:
+        return self.path / self.MOVE
+
+    @property
+    def report(self) -> Path:
+        return self.path / self.REPORT
+
+    def has_recording(self) -> bool:
+        """Whether the recorder left anything (cycles or the raw frame log)."""
+        return self.cycles.exists() or self.frames_log.exists()
+
+    def read_json(self, name: str) -> Any:
+        """The JSON document `name` of the folder (OSError, ValueError as they come)."""
+        return json.loads((self.path / name).read_text(encoding="utf-8"))
+
+    def reserve_space(self) -> None:
+        """Hold RESERVE_BYTES in the folder, released for the summary on a full disk."""
+        with contextlib.suppress(OSError):  # already full: the summary is still returned
+            (self.path / self.RESERVE).write_bytes(bytes(self.RESERVE_BYTES))
+
+    def release_space(self) -> None:
+        (self.path / self.RESERVE).unlink(missing_ok=True)
+
+    def write_json(self, name: str, doc: Any) -> OSError | None:
+        """Write `doc` as `name` atomically (a .tmp file, then rename); on a full disk release
+        the reserve and try once more. Returns the error that the second try did not cure."""
+        path = self.path / name
+        text = json.dumps(doc, indent=2, default=str) + "\n"
+        error = _write_atomic(path, text)
+        reserve = self.path / self.RESERVE
+        if error is not None and reserve.exists():
+            reserve.unlink()  # a full disk: write into the space kept for this
+            error = _write_atomic(path, text)
+        return error
+
+
+def _write_atomic(path: Path, text: str) -> OSError | None:
+    tmp = path.with_suffix(".tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        return exc
+    return None
+
+
+def _tmp(name: str) -> str:
+    return str(Path(name).with_suffix(".tmp"))
+
+
 # The files a run writes into its folder (host, recorder, report, bench move, the CLI's saved
 # traceback). `--overwrite` removes these and only these.
 RUN_FILES = (
-    "summary.json", "summary.tmp", "config.json", "config.tmp", ".summary.reserve",
-    "cycles.npy", "frames.log", "frames.blf", "recording.json", "recording.tmp",
-    ".recording.reserve", "move.json", "report.md", "tracking.png", "error.png",
-    "control.png", "disturbance.png", "step.png", "timing.png", "traceback.txt",
+    RunFolder.SUMMARY, _tmp(RunFolder.SUMMARY), RunFolder.CONFIG, _tmp(RunFolder.CONFIG),
+    RunFolder.RESERVE, RunFolder.CYCLES, RunFolder.FRAMES_LOG, RunFolder.FRAMES_BLF,
+    RunFolder.RECORDING, _tmp(RunFolder.RECORDING), RunFolder.RECORDER_RESERVE,
+    RunFolder.MOVE, RunFolder.REPORT, *RunFolder.PLOTS, RunFolder.TRACEBACK,
 )
 # What `rig compare` writes beside its runs/ folder of run folders.
-COMPARE_FILES = ("compare.json", "compare.md", "margins-cache.json", "traceback.txt")
+COMPARE_FILES = ("compare.json", "compare.md", "margins-cache.json", RunFolder.TRACEBACK)
 NAME_MAX = 80  # characters of the experiment/controller part of a default folder name
 _UNSAFE = re.compile(r"[^A-Za-z0-9._+-]+")
 # The run folder this process last prepared: where the CLI saves a traceback it did not expect.

@@ -9,7 +9,6 @@ the position interlocks are narrowed to the operator's window (never widened).
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +18,7 @@ from rig.config import Experiment, Limit, RigProfile
 from rig.errors import ConfigError, RigError
 from rig.host.embedded import EmbeddedRig
 from rig.host.run import Run, RunRequest
+from rig.host.rundir import RunFolder
 from rig.identify.excitation import ExcitedController, excitation_buffer
 from rig.identify.fit import Recording
 from rig.identify.settings import IdentifySettings
@@ -88,9 +88,9 @@ def emulator_truth(rig: RigProfile, experiment: Experiment) -> tuple[PlantParams
 
 def read_summary(run_dir: Path) -> dict[str, Any]:
     try:
-        return json.loads((run_dir / "summary.json").read_text())
+        return RunFolder(run_dir).read_json(RunFolder.SUMMARY)
     except (OSError, ValueError) as exc:
-        raise ConfigError(f"{run_dir}: summary.json: cannot read: {exc}") from None
+        raise ConfigError(f"{run_dir}: {RunFolder.SUMMARY}: cannot read: {exc}") from None
 
 
 def load_recording(run_dir: Path, summary: dict[str, Any],
@@ -99,7 +99,7 @@ def load_recording(run_dir: Path, summary: dict[str, Any],
     time in lockstep and the median measured one (command sent − sync) in real time."""
     from scipy.signal import savgol_filter
 
-    path = run_dir / "cycles.npy"
+    path = RunFolder(run_dir).cycles
     try:
         cycles = np.load(path)
     except (OSError, ValueError) as exc:
