@@ -35,12 +35,11 @@ from typing import Any
 import can
 import numpy as np
 
-from rig import __version__
 from rig.config import Experiment, RigProfile
 from rig.control import IdealState, Observer, make_controller
 from rig.control.gains import ControlConfigError
 from rig.errors import ConfigError, RigError
-from rig.host import rundir
+from rig.host import rundir, summary
 from rig.host.bus import Link, open_bus
 from rig.host.calibration import Calibration, load_calibration
 from rig.host.client import ConditionerClient
@@ -49,10 +48,9 @@ from rig.host.embedded import EmbeddedRig
 from rig.host.safety import Interlocks
 from rig.host.scheduler import Scheduler, apply_realtime, restore_realtime
 from rig.host.stopstate import last_frames
-from rig.metrics import MetricsError, RunMetrics
+from rig.metrics import RunMetrics
 from rig.plant import PlantConfigError, load_plant
 from rig.protocol import Protocol, default_dbc_path, load_protocol
-from rig.protocol.fingerprint import describe
 from rig.record import CYCLE_DTYPE, FRAME_DTYPE, Ring, RunControl, RunState
 from rig.trajectory import (
     Envelope,
@@ -289,7 +287,7 @@ class Run:
         self.out_dir = request.out_dir or rundir.default_run_dir(
             request.out_label or f"{exp.name}-{self.controller_name}")
         self.n_cycles = round(self.duration_s / period)
-        self.summary: dict[str, Any] = {}
+        self.summary = summary.RunSummary()
         self._signal: str | None = None
         self.realtime_report: dict[str, list[str]] | None = None
 
@@ -438,7 +436,7 @@ class Run:
             finally:
                 self._stop(state, started, scheduler, cycle, interlocks, driver, helpers,
                            control, frames_ring, protocol, rt_report)
-        return self.summary
+        return self.summary.to_dict()
 
     def _stop(self, state: dict, started: datetime, scheduler: Scheduler, cycle: Cycle,
               interlocks: Interlocks, driver: ConditionerClient, helpers: dict[str, Any],
@@ -465,21 +463,21 @@ class Run:
         recording = self._finish_helpers(helpers, control)
         last = self._attempt("reading back the last frames", problems, last_frames, frames,
                              mark, protocol)
-        summary = self._attempt("summary", problems, self._summary, state, started, scheduler,
+        built = self._attempt("summary", problems, self._summary, state, started, scheduler,
                                 cycle, interlocks, driver, self.trace, recording, last or {})
-        self.summary = summary or {"experiment": self.request.experiment.name,
-                                   "controller": self.controller_name, "exit": state["exit"],
-                                   "run_dir": str(self.out_dir), "recording": recording}
+        self.summary = built or summary.RunSummary.from_dict({
+            "experiment": self.request.experiment.name, "controller": self.controller_name,
+            "exit": state["exit"], "run_dir": str(self.out_dir), "recording": recording})
         self._attempt("helpers report", problems, self._report_helpers, lost)
         if self.embedded is not None and self.embedded.failure is not None:
             failure = f"the in-process emulator failed: {self.embedded.failure}"
-            self.summary["emulator_failure"] = self.embedded.failure
+            self.summary.emulator_failure = self.embedded.failure
             problems.append(failure)
         self._keep_traceback()
         if problems:
-            self.summary["stop_problems"] = problems
-            self.summary["warnings"] = [*self.summary.get("warnings", []), *problems]
-        self._write_json(rundir.RunFolder.SUMMARY, self.summary)
+            self.summary.stop_problems = problems
+            self.summary.warn(*problems)
+        self._write_json(rundir.RunFolder.SUMMARY, self.summary.to_dict())
         config = self._attempt("resolved configuration", problems, self._resolved_config)
         if config is not None:
             self._write_json(rundir.RunFolder.CONFIG, config)
@@ -492,12 +490,12 @@ class Run:
         if exc is None or isinstance(exc, RigError):
             return
         path = self.folder.traceback
-        self.summary["exception"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+        self.summary.exception = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
         try:
             path.write_text("".join(traceback.format_exception(exc)))
         except OSError:
             return
-        self.summary["traceback_file"] = str(path)
+        self.summary.traceback_file = str(path)
 
     def _attempt(self, what: str, problems: list[str], action: Callable[..., Any],
                  *args: Any) -> Any:
@@ -664,118 +662,26 @@ class Run:
 
     def _summary(self, state: dict, started: datetime, scheduler: Scheduler, cycle: Cycle,
                  interlocks: Interlocks, driver: ConditionerClient, trace: Trace,
-                 recording: dict, last: dict[str, Any]) -> dict[str, Any]:
-        n = trace.count
-        scored = self._run_metrics
-        scored.add(*trace.block())  # the last block, not full: the sink has not seen it
-        exp = self.request.experiment
-        metrics: dict[str, Any] = {}
-        if n:
-            try:
-                metrics = scored.result()
-            except MetricsError as exc:  # the summary must be written whatever the run was
-                metrics = {"error": str(exc)}
-        mon = scheduler.monitor
-        timing = mon.summary()
-        timing["feedback_missing"] = cycle.feedback_missing
-        timing["late_commands"] = cycle.late_commands
-        return _clean({
-            "rig_version": __version__,
-            "experiment": exp.name,
-            "controller": self.controller_name,
-            "gain_set": exp.gain_set,
-            "trajectory": exp.trajectory.get("kind"),
-            "plant": self.embedded.plant_name if self.embedded else None,
-            "model": self.model.name,
-            "bus": self.request.rig.bus.describe(),
-            "mode": "lockstep" if self.lockstep else "realtime",
-            "started": started.isoformat(),
-            "duration_s": round(n * scheduler.period, 6),
-            "requested_duration_s": self.duration_s,
-            "cycles": n,
-            "metrics": metrics,
-            "saturation": {"cycles": scored.saturated, "fraction": scored.saturated_fraction},
-            "timing": timing,
-            "bus_counters": {
-                "tx_frames": driver.link.tx_frames, "rx_frames": driver.link.rx_frames,
-                "tx_errors": driver.link.tx_errors, "tx_buffer_full": driver.link.tx_buffer_full,
-                "error_frames": driver.link.error_frames, "crc_errors": driver.crc_errors,
-                "counter_errors": driver.counter_errors, "dlc_errors": driver.dlc_errors,
-                "unknown_ids": driver.unknown_ids, "stale_feedback": driver.stale_feedback,
-                "foreign_host_frames": driver.foreign_host_frames,
-                "encode_refused": driver.encode_refused,
-            },
-            "conditioner": {
-                # What the conditioner itself last reported after the safe stop began (the
-                # driver's state is the last STATUS, sent every 100 ms: often from before it).
-                "state": last.get("state") or driver.state_name,
-                "state_from": last.get("state_from", "last STATUS"),
-                "enabled_after_stop": last.get("enabled"),
-                "fault": driver.fault_name,
-                "protocol_version": driver.protocol_version,
-                "contract_fingerprint": None if driver.contract_fingerprint is None
-                else describe(driver.contract_fingerprint),
-                "firmware": ".".join(map(str, driver.firmware)),
-                "watchdog_trips": driver.watchdog_trips, "heartbeats": driver.heartbeats,
-                "crc_errors_seen": driver.cond_crc_errors,
-                "counter_errors_seen": driver.cond_counter_errors,
-                "late_commands_seen": driver.cond_late_commands,
-            },
-            "contract": {"dbc": str(driver.protocol.path),
-                         "protocol_version": driver.protocol.version,
-                         "fingerprint": describe(driver.protocol.fingerprint)},
-            "safety": {"stop_reason": state["stop_reason"], "trips": interlocks.summary()},
-            "warnings": self.warnings,
-            "recording": recording,
-            "realtime": self.realtime_report or {
-                "applied": [], "refused": [], "enabled": self.request.rig.realtime.enabled,
-                **({"skipped": "lockstep"} if self.lockstep and self.request.rig.realtime.enabled
-                   else {})},
-            "last_command": last.get("last_command"),
-            "run_dir": str(self.out_dir),
-            "exit": state["exit"],
-        })
+                 recording: dict, last: dict[str, Any]) -> summary.RunSummary:
+        self._run_metrics.add(*trace.block())  # the last block, not full: the sink has not seen it
+        rig = self.request.rig
+        facts = summary.RunFacts(
+            self.request.experiment, self.controller_name,
+            self.embedded.plant_name if self.embedded else None, self.model.name,
+            rig.bus.describe(), self.lockstep, self.duration_s, self.out_dir,
+            rig.realtime.enabled)
+        return summary.build_summary(
+            facts, started=started, scheduler=scheduler, cycle=cycle, interlocks=interlocks,
+            driver=driver, scored=self._run_metrics, cycles=trace.count, recording=recording,
+            last=last, warnings=self.warnings, realtime=self.realtime_report,
+            stop_reason=state["stop_reason"], stop_kind=state.get("stop_kind"),
+            exit=state["exit"])
 
     def _report_helpers(self, lost: dict[str, int | None]) -> None:
-        """Say in the summary what became of the recorder and the dashboard.
-
-        Neither is a safety function, so neither ends the run: the cycle, the interlocks and
-        the safe stop do not depend on them, and the metrics come from the host's own trace.
-        A dashboard that dies leaves the run without a view; a recorder that dies (or a full
-        disk) leaves it without its files. The run goes on to its end either way and the
-        summary's `recording.complete` / `helpers` / `warnings` say what is missing and why.
-        """
-        summary = self.summary
-        helpers: dict[str, str] = {}
-        for name in ("recorder", "dashboard"):
-            if name in lost:
-                helpers[name] = (f"lost: exited with code {lost[name]} during the run "
-                                 "(the run went on)")
-            elif (name == "recorder" and self.request.record) or (
-                    name == "dashboard" and self.request.dashboard):
-                helpers[name] = "ok"
-        summary["helpers"] = helpers
-        if not self.request.record:
-            return
-        rec = summary["recording"]
-        n = summary["cycles"]
-        recorded = rec.get("cycles_recorded") or 0
-        status = rec.get("status")
-        problem = None
-        if "recorder" in lost:
-            problem = f"recorder {helpers['recorder']}"
-        elif status != "done":
-            error = rec.get("error")
-            problem = f"recorder {status or 'did not report'}" + (f": {error}" if error else "")
-        elif recorded != n or rec.get("lost_records"):
-            problem = (f"{recorded} of {n} cycles recorded, "
-                       f"{rec.get('lost_records', 0)} lapped in the ring")
-        rec["complete"] = problem is None
-        if problem is not None:
-            rec["problem"] = f"{problem} ({recorded} of {n} cycles recorded)"
-            summary["warnings"] = [*summary.get("warnings", []),
-                                   f"recording incomplete: {rec['problem']}"]
-            self._say(f"rig: warning: recording incomplete: {rec['problem']}")
+        warning = summary.report_helpers(self.summary, lost, record=self.request.record,
+                                         dashboard=self.request.dashboard)
+        if warning is not None:
+            self._say(warning)
 
     @property
     def folder(self) -> rundir.RunFolder:
@@ -800,7 +706,7 @@ class Run:
 
         rig = asdict(self.request.rig)
         exp = asdict(self.request.experiment)
-        return _clean({"rig": rig, "experiment": exp, "lockstep": self.lockstep,
+        return summary.clean({"rig": rig, "experiment": exp, "lockstep": self.lockstep,
                        "controller": self.controller_name, "duration_s": self.duration_s,
                        "calibration": self.calibration.as_dict()})
 
@@ -808,22 +714,6 @@ class Run:
         error = self.folder.write_json(name, doc)
         if error is not None:
             self._say(f"rig: cannot write {self.out_dir / name}: {error}")
-
-
-def _clean(value: Any) -> Any:
-    """JSON-safe: NaN and infinities become null, numpy scalars plain numbers, paths text."""
-    if isinstance(value, dict):
-        return {str(k): _clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
-    if isinstance(value, (np.floating, float)):
-        v = float(value)
-        return v if math.isfinite(v) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, Path):
-        return str(value)
-    return value
 
 
 def run_experiment(request: RunRequest) -> dict[str, Any]:
