@@ -50,10 +50,14 @@ import argparse  # noqa: E402 - after the handlers, on purpose
 import signal  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import TYPE_CHECKING  # noqa: E402
 
 from rig import __version__  # noqa: E402
 from rig.errors import Interrupted, RigError  # noqa: E402
 from rig.schema import argument, integer, positive, register, section  # noqa: E402
+
+if TYPE_CHECKING:
+    from rig.host.summary import RunSummary
 
 EXIT_OK = 0
 EXIT_STOPPED = 1
@@ -80,6 +84,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from rig.config import load_experiment, load_rig
     from rig.experiments import resolve_experiment
     from rig.host.run import RunRequest, run_experiment
+    from rig.host.summary import RunSummary
 
     rig = load_rig(args.rig, args.calibration)
     experiment = load_experiment(resolve_experiment(args.experiment))
@@ -91,45 +96,49 @@ def _cmd_run(args: argparse.Namespace) -> int:
         dashboard=interactive and not args.no_dashboard, record=not args.no_record,
         clear_fault=args.clear_fault, quiet=args.quiet, overwrite=args.overwrite,
     )
-    summary = run_experiment(request)
+    summary = RunSummary.from_dict(run_experiment(request))
     _print_summary(summary, args.quiet)
-    if summary.get("exception"):  # stopped safely, but on a bug: say so as the last resort does
-        saved = summary.get("traceback_file") or "the traceback could not be saved"
-        print(f"rig: internal error: {summary['exception']} (traceback saved in {saved}); "
+    if summary.exception:  # stopped safely, but on a bug: say so as the last resort does
+        saved = summary.traceback_file or "the traceback could not be saved"
+        print(f"rig: internal error: {summary.exception} (traceback saved in {saved}); "
               f"the run stopped safely", file=sys.stderr)
         return EXIT_INTERNAL
-    return EXIT_OK if summary.get("exit") == "completed" else EXIT_STOPPED
+    return EXIT_OK if summary.completed else EXIT_STOPPED
 
 
-def _print_summary(summary: dict, quiet: bool) -> None:
+def _print_summary(summary: RunSummary, quiet: bool) -> None:
     if quiet:
         return
     from rich.console import Console
     from rich.table import Table
 
-    m = summary.get("metrics") or {}
-    timing = summary.get("timing") or {}
-    lat = timing.get("lateness_us") or {}
-    comp = timing.get("compute_us") or {}
-    table = Table(title=f"rig run: {summary.get('experiment')} / {summary.get('controller')}",
+    from rig.host import summary as typed
+
+    m = summary.metrics or typed.Metrics()
+    timing = summary.timing or typed.Timing()
+    lat = timing.lateness_us or typed.Percentiles()
+    comp = timing.compute_us or typed.Percentiles()
+    saturation = (summary.saturation or typed.Saturation()).fraction or 0
+    recording = summary.recording or typed.Recording()
+    table = Table(title=f"rig run: {summary.experiment} / {summary.controller}",
                   show_header=False)
     rows = [
-        ("exit", str(summary.get("exit"))),
-        ("mode / bus", f"{summary.get('mode')} on {summary.get('bus')}"),
-        ("plant / model", f"{summary.get('plant') or 'another node'} / {summary.get('model')}"),
-        ("cycles", f"{summary.get('cycles')} ({summary.get('duration_s')} s)"),
+        ("exit", str(summary.exit)),
+        ("mode / bus", f"{summary.mode} on {summary.bus}"),
+        ("plant / model", f"{summary.plant or 'another node'} / {summary.model}"),
+        ("cycles", f"{summary.cycles} ({summary.duration_s} s)"),
         ("M_e / μ_e / σ_e", "{} / {} / {} mm".format(*(
-            _fmt(m.get(k)) for k in ("M_e_mm", "mu_e_mm", "sigma_e_mm")))),
-        ("saturation", f"{100 * (summary.get('saturation') or {}).get('fraction', 0):.2f} %"),
+            _fmt(v) for v in (m.m_e_mm, m.mu_e_mm, m.sigma_e_mm)))),
+        ("saturation", f"{100 * saturation:.2f} %"),
         ("lateness p50/p99/max", "{} / {} / {} µs".format(*(
-            _fmt(lat.get(k)) for k in ("p50", "p99", "max")))),
+            _fmt(v) for v in (lat.p50, lat.p99, lat.max)))),
         ("compute p50/p99/max", "{} / {} / {} µs".format(*(
-            _fmt(comp.get(k)) for k in ("p50", "p99", "max")))),
-        ("deadline misses", f"{timing.get('deadline_misses')} (longest streak "
-                            f"{timing.get('longest_miss_streak')})"),
-        ("feedback missing", str(timing.get("feedback_missing"))),
-        ("recorded cycles", str((summary.get("recording") or {}).get("cycles_recorded"))),
-        ("run folder", str(summary.get("run_dir", ""))),
+            _fmt(v) for v in (comp.p50, comp.p99, comp.max)))),
+        ("deadline misses", f"{timing.deadline_misses} (longest streak "
+                            f"{timing.longest_miss_streak})"),
+        ("feedback missing", str(timing.feedback_missing)),
+        ("recorded cycles", str(recording.cycles_recorded)),
+        ("run folder", summary.run_dir or ""),
     ]
     for key, value in rows:
         table.add_row(key, value)
