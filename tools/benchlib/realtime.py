@@ -28,6 +28,7 @@ from typing import Any
 
 from benchlib.stats import budget, median, ratio
 from rig.host.rundir import RunFolder
+from rig.host.summary import Recording, RunSummary, Timing
 
 TOOLS = Path(__file__).resolve().parents[1]
 BUDGET_MISS_RATIO = 1.5
@@ -71,14 +72,14 @@ def _run_bare(seconds: float) -> dict[str, Any]:
                          capture_output=True, text=True, timeout=seconds * 3 + 60, check=True)
     doc = json.loads(out.stdout.strip().splitlines()[-1])
     return {"cycles": doc["cycles"], "stop": doc["stop"], "realtime": doc["realtime"],
-            **_figures(doc["timing"])}
+            **_figures(Timing.from_dict(doc["timing"]))}
 
 
-def _figures(timing: dict[str, Any]) -> dict[str, Any]:
-    lat = timing["lateness_us"]
-    return {"miss_fraction": timing["miss_fraction"], "misses": timing["deadline_misses"],
-            "lateness_p50_us": lat["p50"], "lateness_p99_us": lat["p99"],
-            "lateness_p999_us": lat["p999"], "lateness_max_us": lat["max"]}
+def _figures(timing: Timing) -> dict[str, Any]:
+    lat = timing.lateness_us
+    return {"miss_fraction": timing.miss_fraction, "misses": timing.deadline_misses,
+            "lateness_p50_us": lat.p50, "lateness_p99_us": lat.p99,
+            "lateness_p999_us": lat.p999, "lateness_max_us": lat.max}
 
 
 def _run_rig(seconds: float, out_dir: Path, extra: tuple[str, ...] = ()) -> dict[str, Any]:
@@ -118,18 +119,18 @@ def _run_rig(seconds: float, out_dir: Path, extra: tuple[str, ...] = ()) -> dict
     if not summary_path.exists():
         tail = drawn[-400:].decode(errors="replace")
         raise RuntimeError(f"bench realtime: rig run exited {code} without a summary: {tail}")
-    summary = json.loads(summary_path.read_text())
-    recording = summary.get("recording") or {}
+    summary = RunSummary.read(summary_path)
+    recording = summary.recording or Recording()
     return {
-        "cycles": summary["cycles"], "exit": summary["exit"], "returncode": code,
-        "realtime": summary.get("realtime"),
-        **_figures(summary["timing"]),
+        "cycles": summary.cycles, "exit": summary.exit, "returncode": code,
+        "realtime": summary.realtime.to_dict() if summary.realtime else None,
+        **_figures(summary.timing),
         "dashboard_bytes": len(drawn),
         "dashboard_rendered": b"\x1b[" in drawn and len(drawn) > 1000,
-        "dashboard_exit": recording.get("dashboard_exit"),
-        "recorder_exit": recording.get("recorder_exit"),
-        "compute_p50_us": summary["timing"]["compute_us"]["p50"],
-        "compute_p99_us": summary["timing"]["compute_us"]["p99"],
+        "dashboard_exit": recording.dashboard_exit,
+        "recorder_exit": recording.recorder_exit,
+        "compute_p50_us": summary.timing.compute_us.p50,
+        "compute_p99_us": summary.timing.compute_us.p99,
     }
 
 

@@ -198,10 +198,10 @@ def goto(rig: RigProfile, target_m: float, *, speed: float = DEFAULT_SPEED,
                                               "speed_m_s": speed, "accel_m_s2": accel}}))
     run.reference = move
     run.warnings = check_feasibility(move, run.model, duration, dt=rig.cycle.period_s)
-    summary = run.execute()
-    result = MoveResult(start, target_m, speed, accel, move.duration_s, str(summary.get("exit")),
-                        (summary.get("safety") or {}).get("stop_reason"), str(run.out_dir),
-                        cycles=int(summary.get("cycles") or 0))
+    run.execute()
+    summary = run.summary
+    result = MoveResult(start, target_m, speed, accel, move.duration_s, str(summary.exit),
+                        summary.stop_reason, str(run.out_dir), cycles=summary.cycles or 0)
     if record:
         _measure(result, run.folder.cycles)
     _write(run.folder.move, {**asdict(result), "error_m": result.error_m,

@@ -7,7 +7,6 @@ SIGKILL, a run still going) is listed too, as "no summary", so nothing recorded 
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -15,6 +14,7 @@ from typing import Any
 
 from rig.errors import RigError
 from rig.host.rundir import RunFolder
+from rig.host.summary import RunSummary, SummaryError
 
 
 @dataclass(frozen=True)
@@ -38,32 +38,35 @@ def _number(value: Any) -> float | None:
 def _row(folder: Path) -> RunRow | None:
     """The folder's row; None for a folder that holds no run's files at all."""
     run = RunFolder(folder)
-    summary_path = run.summary
-    if not summary_path.is_file():
+    if not run.summary.is_file():
         if not run.has_recording():
             return None
         mtime = datetime.fromtimestamp(folder.stat().st_mtime, timezone.utc)
         return RunRow(folder, mtime, "?", "?", "?", "no summary", None, None)
     try:
-        s = json.loads(summary_path.read_text(encoding="utf-8"))
-        started = datetime.fromisoformat(s["started"])
-    except (OSError, ValueError, KeyError, TypeError):
-        mtime = datetime.fromtimestamp(summary_path.stat().st_mtime, timezone.utc)
+        s = RunSummary.read(run.summary)
+    except SummaryError:
+        s = RunSummary()
+    started = s.started_at
+    if started is None:  # not a summary, or one without its start: the file's time
+        mtime = datetime.fromtimestamp(run.summary.stat().st_mtime, timezone.utc)
         return RunRow(folder, mtime, "?", "?", "?", "unreadable summary", None, None)
-    timing = s.get("timing") if isinstance(s.get("timing"), dict) else {}
-    metrics = s.get("metrics") if isinstance(s.get("metrics"), dict) else {}
-    misses = _number(timing.get("deadline_misses"))
-    return RunRow(folder, started, str(s.get("experiment", "?")), str(s.get("controller", "?")),
-                  _rig_name(folder, s), str(s.get("exit", "?")),
-                  _number(metrics.get("M_e_mm")), None if misses is None else int(misses))
+    misses = _number(s.timing.deadline_misses if s.timing else None)
+    return RunRow(folder, started, _text(s.experiment), _text(s.controller), _rig_name(run, s),
+                  _text(s.exit), _number(s.metrics.m_e_mm if s.metrics else None),
+                  None if misses is None else int(misses))
 
 
-def _rig_name(folder: Path, summary: dict[str, Any]) -> str:
+def _text(value: Any) -> str:
+    return "?" if value is None else str(value)
+
+
+def _rig_name(run: RunFolder, summary: RunSummary) -> str:
     """The rig profile's name from config.json, else the bus it ran on."""
     try:
-        return str(RunFolder(folder).read_json(RunFolder.CONFIG)["rig"]["name"])
+        return str(run.read_json(RunFolder.CONFIG)["rig"]["name"])
     except (OSError, ValueError, KeyError, TypeError):
-        return str(summary.get("bus", "?"))
+        return _text(summary.bus)
 
 
 def list_runs(root: Path) -> list[RunRow]:

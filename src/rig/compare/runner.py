@@ -26,6 +26,7 @@ from rig.control.gains import resolve_gains
 from rig.errors import Interrupted
 from rig.host.run import RunRequest, run_experiment, sigint_ignored_by_children
 from rig.host.rundir import RunFolder
+from rig.host.summary import RunSummary
 from rig.plant import load_plant
 
 # What compare.json keeps of each run's summary.json (the rest stays in OUT/runs/<name>/).
@@ -72,7 +73,7 @@ def _analyse(task: Task, out_dir: Path, period_s: float) -> dict[str, Any]:
 
 
 def _stopped_by_signal(result: dict[str, Any]) -> int | None:
-    exit_ = str(result.get("summary", {}).get("exit", ""))
+    exit_ = RunSummary.from_dict(result.get("summary")).exit
     for sig in (signal.SIGINT, signal.SIGTERM):
         if exit_ == f"stopped: {sig.name} received":
             return sig

@@ -23,6 +23,7 @@ from rig.compare.study import (
     sweep_points,
     table_name,
 )
+from rig.host.summary import RunSummary
 
 POSITION_TABLES = (
     # (section key, paper table, reference, title)
@@ -89,30 +90,31 @@ def printed(value: float | str) -> str:
     return value if isinstance(value, str) else f"{value:g}"
 
 
+def summary_of(result: dict[str, Any]) -> RunSummary:
+    """The run's summary (the part of summary.json that compare.json keeps), typed."""
+    return RunSummary.from_dict(result.get("summary"))
+
+
 def status(result: dict[str, Any]) -> str:
     """'ok', or why the run stopped early (its indices then cover a shortened window)."""
-    s = result["summary"]
-    if s.get("exit") == "completed":
+    s = summary_of(result)
+    if s.completed:
         return "ok"
-    reason = (s.get("safety") or {}).get("stop_reason") or s.get("exit") or "unknown"
-    return f"stopped: {reason}"
+    return f"stopped: {s.stop_reason or s.exit or 'unknown'}"
 
 
 def completed(result: dict[str, Any]) -> bool:
-    return result["summary"].get("exit") == "completed"
+    return summary_of(result).completed
 
 
 def metric(result: dict[str, Any], *path: str) -> Any:
-    node: Any = result["summary"].get("metrics", {})
-    for part in path:
-        if not isinstance(node, dict) or part not in node:
-            return None
-        node = node[part]
-    return node
+    """An index of the run's metrics by its summary keys (None when the run has none)."""
+    metrics = summary_of(result).metrics
+    return metrics.at(*path) if metrics is not None else None
 
 
 def sat_pct(result: dict[str, Any]) -> str:
-    return num(100.0 * result["summary"]["saturation"]["fraction"])
+    return num(100.0 * summary_of(result).saturation.fraction)
 
 
 def present_configs(results: dict[str, dict[str, Any]], reference: str) -> list[Config]:
@@ -158,10 +160,10 @@ def position_section(key: str, paper_table: str, reference: str, title: str,
             sec.rows.append(row)
     run = results[table_name(reference, present_configs(results, reference)[0], "absmc")]
     window = metric(run, "window_s") or [0.0, 0.0]
-    sec.notes.append(f"{run['summary']['requested_duration_s']:g} s per run, scored over "
+    sec.notes.append(f"{summary_of(run).requested_duration_s:g} s per run, scored over "
                      f"{window[0]:g}–{window[1]:.3g} s; paper: {paper[paper_table]['title']} "
                      f"({paper[paper_table]['unit']}).")
-    warnings = run["summary"].get("warnings") or []
+    warnings = summary_of(run).warnings or []
     if warnings:
         sec.notes.append("feasibility check (model plant): " + "; ".join(warnings))
     if reference == "quasi-sine-1hz":
@@ -334,7 +336,7 @@ def verdict(result: dict[str, Any]) -> str:
 
 
 def timing_section(results: dict[str, dict[str, Any]], wall_s: float, jobs: int) -> Section:
-    sim = sum(r["summary"].get("duration_s") or 0.0 for r in results.values())
+    sim = sum(summary_of(r).duration_s or 0.0 for r in results.values())
     busy = sum(r["wall_s"] for r in results.values())
     sec = Section("timing", "Study timing", ["runs", "simulated [s]", "sum of run walls [s]",
                                              "study wall [s]", "jobs",

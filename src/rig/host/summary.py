@@ -110,6 +110,17 @@ class _Doc:
         """Whether an unset field is written as null: read as such, or built and not optional."""
         return key in self._present if self._present is not None else name not in self._optional
 
+    def at(self, *keys: str) -> Any:
+        """The value at a path of JSON keys, None where a key is missing: for tables that name
+        their figures by key (rig compare's index tables: `metrics.at("step", "overshoot_pct")`)."""
+        node: Any = self
+        for key in keys:
+            if not isinstance(node, _Doc):
+                return None
+            names = {k: name for name, (k, _, _) in _layout(type(node)).items()}
+            node = getattr(node, names[key]) if key in names else node._extra.get(key)
+        return node
+
     @property
     def extra(self) -> dict[str, Any]:
         """The keys read that this type does not know (kept as read)."""
