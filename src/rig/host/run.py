@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import json
 import math
 import os
 import signal
@@ -650,7 +649,7 @@ class Run:
         if recorder is not None:
             info_path = self.folder.recording
             try:
-                recording.update(json.loads(info_path.read_text()))
+                recording.update(self.folder.read_json(rundir.RunFolder.RECORDING))
             except (OSError, ValueError):
                 # Missing or cut short (a full disk, a killed recorder): the recorder mirrors
                 # the same document in the control block at every flush.

@@ -13,6 +13,10 @@ next to the cycles of a run that was SIGKILLed), so:
   get two folders (`-2`, `-3`, ... appended).
 
 Every refusal is a `RunDirError` (one line, exit 2), raised before the bus is opened.
+
+`RunFolder` names the files inside a run folder (summary.json, config.json, the recorder's
+cycles.npy / frames.log / recording.json, traceback.txt, ...) and writes the host's JSON
+files atomically, with space reserved for them on a full disk.
 """
 
 from __future__ import annotations

@@ -8,10 +8,12 @@ value, or null).
 
 Reading is tolerant: a summary cut short (the minimal one a run writes when building the full
 one failed, one of an older version, a nested table missing keys) reads without error, every
-missing field None. A document read and written back is the document read: keys read as null
-stay null, keys this type does not know are kept (`extra`), keys absent stay absent. A summary
-built here writes every field, null when unknown, except the few that appear only when they
-apply (marked `optional`: `helpers`, `exception`, `metrics.step`, `recording.problem`, ...).
+missing field None; only a file that is not a JSON object at all (e.g. cut mid-text, which the
+run's atomic write never leaves) is a SummaryError. A document read and written back is the
+document read: keys read as null stay null, keys this type does not know are kept (`extra`),
+keys absent stay absent. A summary built here writes every field, null when unknown, except
+the few that appear only when they apply (`_optional`: `helpers`, `exception`, `metrics.step`,
+`recording.problem`, ...).
 """
 
 from __future__ import annotations
