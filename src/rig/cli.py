@@ -55,8 +55,6 @@ from rig import __version__  # noqa: E402
 from rig.commands import EXIT_INTERNAL, EXIT_USAGE  # noqa: E402
 from rig.errors import Interrupted, RigError  # noqa: E402
 
-TRACEBACK_FILE = "traceback.txt"
-
 
 class _Parser(argparse.ArgumentParser):
     """argparse with its errors on one line: `rig: error: <reason>`."""
@@ -150,7 +148,7 @@ def _saved(exc: BaseException) -> str:
     state = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state") / "rig"
     candidates = [Path(tempfile.gettempdir()) / "rig" / name, state / name]
     if rundir.ACTIVE is not None:
-        candidates.append(rundir.ACTIVE / TRACEBACK_FILE)
+        candidates.append(rundir.RunFolder(rundir.ACTIVE).traceback)
     for path in reversed(candidates):
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
