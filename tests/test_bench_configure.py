@@ -31,7 +31,7 @@ def test_watchdog_round_trip_changes_the_trip_time(channel):
 
         enabled, trip = probe_watchdog(session, max_s=0.2)
         assert enabled and trip == pytest.approx(0.050, abs=2 * period)
-        assert session.driver.watchdog_tripped
+        assert session.driver.feedback.watchdog_tripped
 
 
 def test_read_all_lists_every_parameter_with_its_default(channel):
@@ -73,7 +73,7 @@ def test_refusals_are_one_line_errors_and_change_nothing(channel, op, name, valu
 def test_writes_are_refused_while_enabled(channel):
     with BenchSession(sim_rig(channel), lockstep=True) as session:
         session.idle(0.002, enable=True)  # enabled at 0 V; FEEDBACK shows it a cycle later
-        assert session.driver.enabled
+        assert session.driver.feedback.enabled
         with pytest.raises(ConfigRequestError, match="NOT_WHILE_ENABLED"):
             request(session, WRITE, "WATCHDOG_TIMEOUT_US", 30_000)
 

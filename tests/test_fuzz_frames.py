@@ -101,7 +101,7 @@ def test_host_decoder_counts_every_bad_frame_and_never_raises(pair, batch):
     host_bus, node = pair
     host = ConditionerClient(Link(host_bus), P)
     host.send_sync()  # the host now waits for FEEDBACK with this SYNC's counter
-    want = host.sequence
+    want = host.out.sequence
     _send(node, batch)
     got = host.wait_feedback(host.clock() + 0.05)
     host.drain(0.0)
@@ -118,14 +118,15 @@ def test_host_decoder_counts_every_bad_frame_and_never_raises(pair, batch):
             else:
                 stale += 1  # an answer to another SYNC, read while waiting: late
     assert got == bool(awaited)
-    assert host.unknown_ids == buckets["unknown"]
-    assert host.dlc_errors == buckets["dlc"]
+    assert host.errors.unknown_ids == buckets["unknown"]
+    assert host.errors.dlc_errors == buckets["dlc"]
     assert host.crc_errors == buckets["crc"]
-    assert host.stale_feedback == stale
-    assert host.feedback_count == awaited
+    assert host.errors.stale_feedback == stale
+    assert host.feedback.count == awaited
     # Every frame accounted for, once: the bad ones in the error counters, the rest used.
     assert host.link.rx_frames == len(batch)
-    bad = host.unknown_ids + host.dlc_errors + host.crc_errors + host.stale_feedback
+    errors = host.errors
+    bad = errors.unknown_ids + errors.dlc_errors + host.crc_errors + errors.stale_feedback
     assert bad == len(batch) - buckets["valid"] + stale
 
 
@@ -135,7 +136,7 @@ def test_frames_with_the_hosts_own_ids_from_another_node_are_counted(pair):
     _send(node, [(P.sync.frame_id, valid(P.sync.frame_id, bytes(7)), False, False),
                  (P.command.frame_id, valid(P.command.frame_id, bytes(7)), False, False)])
     host.drain(0.05)
-    assert host.foreign_host_frames == 2 and host.unknown_ids == 0
+    assert host.foreign_host_frames == 2 and host.errors.unknown_ids == 0
 
 
 @FUZZ

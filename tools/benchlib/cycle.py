@@ -141,10 +141,10 @@ def _wrap_all(meter: _Meter):
         s = STAGES.index
         drv, cyc, link = stack.driver, stack.cycle, stack.driver.link
         drv.pump = _timed(drv.pump, meter, EMULATOR)
-        drv._encode_cmd = _timed(drv._encode_cmd, meter, s("encode"))
-        drv._decode_fb = _timed(drv._decode_fb, meter, s("decode"))
-        drv._slow_decode = {fid: _timed(f, meter, s("decode"))
-                            for fid, f in drv._slow_decode.items()}
+        drv.out.encode_command = _timed(drv.out.encode_command, meter, s("encode"))
+        drv.inbound.decode_feedback = _timed(drv.inbound.decode_feedback, meter, s("decode"))
+        drv.inbound.slow_decode = {fid: _timed(f, meter, s("decode"))
+                                    for fid, f in drv.inbound.slow_decode.items()}
         _retime(link.bus, {"send": (s("bus send"), SENDS), "recv": (s("bus recv"), RECVS)},
                 meter)
         link.tap = _timed(link.tap, meter, s("frame tap"))

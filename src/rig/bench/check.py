@@ -146,7 +146,7 @@ def probe_watchdog(session: BenchSession, max_s: float,
     enabled = False
     for _ in range(round(ENABLE_S / session.period)):
         session.cycle(0.0, True, wait_s=wait_s)
-        enabled = enabled or drv.enabled
+        enabled = enabled or drv.feedback.enabled
     if not enabled or drv.fault:
         session.cycle(0.0, False, wait_s=wait_s)
         return False, None
@@ -226,8 +226,8 @@ class _Checklist:
         supply = array("d", bytes(8 * n))
         # Before the first `rig calibrate` the check reads raw values (nothing moves here).
         calibrate = load_calibration(self.rig.calibration_file, missing_ok=True).apply
-        host0 = (drv.crc_errors, drv.dlc_errors, s.slow_counter_errors)
-        cond0 = (drv.cond_crc_errors, drv.cond_counter_errors, drv.cond_late_commands)
+        host0 = (drv.crc_errors, drv.errors.dlc_errors, s.slow_counter_errors)
+        cond0 = (drv.reported.crc_errors, drv.reported.counter_errors, drv.reported.late_commands)
         diag0 = s.diag_frames
         hb, hb_times = drv.heartbeats, []
         answered = 0
@@ -241,7 +241,7 @@ class _Checklist:
                 answered += 1
             if drv.heartbeats != hb:
                 hb = drv.heartbeats
-                hb_times.append(drv.heartbeat_time)
+                hb_times.append(drv.reported.heartbeat_time)
         t_end = time.monotonic()
         # The DIAG that covers the window's last cycles comes up to 100 ms later.
         diag_end = s.diag_frames
@@ -272,11 +272,11 @@ class _Checklist:
     def frames(self, host0: tuple[int, int, int], cond0: tuple[int, int, int],
                diags: int) -> None:
         drv = self.drv
-        crc, dlc, cnt = (drv.crc_errors - host0[0], drv.dlc_errors - host0[1],
+        crc, dlc, cnt = (drv.crc_errors - host0[0], drv.errors.dlc_errors - host0[1],
                          self.s.slow_counter_errors - host0[2])
-        c_crc, c_cnt, c_late = (drv.cond_crc_errors - cond0[0],
-                                drv.cond_counter_errors - cond0[1],
-                                drv.cond_late_commands - cond0[2])
+        c_crc, c_cnt, c_late = (drv.reported.crc_errors - cond0[0],
+                                drv.reported.counter_errors - cond0[1],
+                                drv.reported.late_commands - cond0[2])
         value = (f"host CRC {crc}, DLC {dlc}, counter {cnt}; conditioner CRC {c_crc}, "
                  f"counter {c_cnt} (late commands {c_late})")
         if diags == 0:
@@ -362,7 +362,7 @@ class _Checklist:
         drv, cond = self.drv, self.rig.conditioner
         want = self.s.protocol.version  # the host's DBC's
         if drv.heartbeats:
-            proto, fw, source = drv.protocol_version, drv.firmware, "STATUS"
+            proto, fw, source = drv.reported.protocol_version, drv.reported.firmware, "STATUS"
         else:
             proto = proto_cfg
             fw = (firmware_cfg >> 8, firmware_cfg & 0xFF) if firmware_cfg is not None else None
@@ -430,7 +430,7 @@ class _Checklist:
             s.cycle(0.0, False, wait_s=self.wait_s)
         code = drv.fault_name if drv.heartbeats != hb else "FaultCode not seen (no STATUS)"
         value = f"tripped {trip * 1e3:.0f} ms after the last COMMAND; {code}"
-        ok = (drv.watchdog_tripped and trip <= timeout + margin
+        ok = (drv.feedback.watchdog_tripped and trip <= timeout + margin
               and (drv.heartbeats == hb or drv.fault_code == FAULT_WATCHDOG))
         self.add(WATCHDOG, value, limit, ok,
                  "a fault latched, but not WATCHDOG: see STATUS.FaultCode (faults.md)")
@@ -450,8 +450,8 @@ class _Checklist:
             s.cycle(0.0, False, wait_s=self.wait_s)
         seen = drv.heartbeats != hb
         state = f"{drv.state_name}, {drv.fault_name}" if seen else "no STATUS"
-        value = (f"FEEDBACK fault={int(drv.fault)} enabled={int(drv.enabled)}; {state}")
-        ok = not drv.fault and not drv.enabled and (
+        value = (f"FEEDBACK fault={int(drv.fault)} enabled={int(drv.feedback.enabled)}; {state}")
+        ok = not drv.fault and not drv.feedback.enabled and (
             not seen or (drv.state == STATE_DISABLED and drv.fault_code == 0))
         self.add(CLEAR, value, limit, ok,
                  "FaultClear (0 V, disabled) did not clear: the cause is still present "

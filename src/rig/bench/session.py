@@ -145,7 +145,7 @@ class BenchSession:
         else:
             deadline = tick + (wait_s if wait_s is not None else self.rig.cycle.feedback_deadline_s)
         got = drv.wait_feedback(deadline)
-        self.last_latency = drv.feedback_time - drv.sync_sent_at if got else -1.0
+        self.last_latency = drv.feedback.time - drv.sync_sent_at if got else -1.0
         if command:
             drv.send_command(voltage, enable, fault_clear)
         sch.finish(0.0, self.last_latency, 0.0, 0.0)
@@ -166,9 +166,9 @@ class BenchSession:
         drv = self.driver
         counter = drv.send_config(op, param, value)
         deadline = time.monotonic() + timeout
-        while drv.config_reply is None:
+        while drv.reported.config_reply is None:
             remaining = deadline - time.monotonic()
             if remaining <= 0.0 or drv.link.bus_down:
                 break
             drv.drain(0.0 if self.lockstep else min(remaining, 0.001))
-        return counter, drv.config_reply
+        return counter, drv.reported.config_reply

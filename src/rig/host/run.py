@@ -564,8 +564,8 @@ class Run:
                 return "stop requested"
             if driver.link.bus_down:
                 return f"bus down: {driver.link.last_error}"
-            if k + 1 >= n and driver.heartbeats > 0 and driver.feedback_count > 0 and (
-                    driver.contract_fingerprint is not None or driver.contract_refusal) and (
+            if k + 1 >= n and driver.heartbeats > 0 and driver.feedback.count > 0 and (
+                    driver.probe.answered) and (
                     not driver.fault or not self.request.clear_fault or cleared) and (
                     not driver.fault or k + 1 >= 2 * n):
                 break
@@ -593,18 +593,19 @@ class Run:
         bus = rig.bus.describe()
         if driver.heartbeats == 0:
             return f"no conditioner heartbeat (STATUS) on {bus}"
-        if driver.feedback_count == 0:
+        if driver.feedback.count == 0:
             return f"no FEEDBACK answering SYNC on {bus}"
         want = driver.protocol.version  # the host's DBC's
-        if driver.protocol_version != want:
-            return (f"conditioner speaks protocol {driver.protocol_version}, rig needs {want} "
+        speaks = driver.reported.protocol_version
+        if speaks != want:
+            return (f"conditioner speaks protocol {speaks}, rig needs {want} "
                     f"(host DBC {driver.protocol.path})")
         contract = driver.contract_problem(self.embedded.config.dbc or default_dbc_path()
                                            if self.embedded is not None else None)
         if contract is not None:
             return contract
-        if driver.firmware < rig.conditioner.firmware_min:
-            fw = ".".join(map(str, driver.firmware))
+        if driver.reported.firmware < rig.conditioner.firmware_min:
+            fw = driver.reported.firmware_text
             need = ".".join(map(str, rig.conditioner.firmware_min))
             return f"conditioner firmware {fw} is older than {need}"
         if driver.estop:
@@ -704,10 +705,11 @@ class Run:
                 "tx_frames": driver.link.tx_frames, "rx_frames": driver.link.rx_frames,
                 "tx_errors": driver.link.tx_errors, "tx_buffer_full": driver.link.tx_buffer_full,
                 "error_frames": driver.link.error_frames, "crc_errors": driver.crc_errors,
-                "counter_errors": driver.counter_errors, "dlc_errors": driver.dlc_errors,
-                "unknown_ids": driver.unknown_ids, "stale_feedback": driver.stale_feedback,
+                "counter_errors": driver.counter_errors, "dlc_errors": driver.errors.dlc_errors,
+                "unknown_ids": driver.errors.unknown_ids,
+                "stale_feedback": driver.errors.stale_feedback,
                 "foreign_host_frames": driver.foreign_host_frames,
-                "encode_refused": driver.encode_refused,
+                "encode_refused": driver.errors.encode_refused,
             },
             "conditioner": {
                 # What the conditioner itself last reported after the safe stop began (the
@@ -716,14 +718,14 @@ class Run:
                 "state_from": last.get("state_from", "last STATUS"),
                 "enabled_after_stop": last.get("enabled"),
                 "fault": driver.fault_name,
-                "protocol_version": driver.protocol_version,
-                "contract_fingerprint": None if driver.contract_fingerprint is None
-                else describe(driver.contract_fingerprint),
-                "firmware": ".".join(map(str, driver.firmware)),
-                "watchdog_trips": driver.watchdog_trips, "heartbeats": driver.heartbeats,
-                "crc_errors_seen": driver.cond_crc_errors,
-                "counter_errors_seen": driver.cond_counter_errors,
-                "late_commands_seen": driver.cond_late_commands,
+                "protocol_version": driver.reported.protocol_version,
+                "contract_fingerprint": None if driver.probe.fingerprint is None
+                else describe(driver.probe.fingerprint),
+                "firmware": driver.reported.firmware_text,
+                "watchdog_trips": driver.reported.watchdog_trips, "heartbeats": driver.heartbeats,
+                "crc_errors_seen": driver.reported.crc_errors,
+                "counter_errors_seen": driver.reported.counter_errors,
+                "late_commands_seen": driver.reported.late_commands,
             },
             "contract": {"dbc": str(driver.protocol.path),
                          "protocol_version": driver.protocol.version,
