@@ -20,7 +20,7 @@ from rig.host.clientstate import (
     OutgoingFrames,
 )
 from rig.protocol import COUNTER_MODULO, load_protocol
-from rig.protocol.fingerprint import as_config_value
+from rig.protocol.fingerprint import as_config_value, describe
 
 P = load_protocol()
 _channels = itertools.count()
@@ -217,3 +217,45 @@ def test_the_client_reads_the_fingerprint_through_the_bus(pair) -> None:
           as_config_value(P.fingerprint), req["Counter"])
     client.drain(0.05)
     assert client.probe.fingerprint == P.fingerprint and client.contract_problem() is None
+
+
+# ---------------------------------------------------------------------- the run summary's parts
+def test_bus_counters_are_the_links_counts_and_every_counted_problem(pair) -> None:
+    client, node = pair
+    good = P.diag.encode(0, 0, 0, 0)
+    node.send(can.Message(arbitration_id=P.diag.frame_id, data=good[:-1] + bytes(
+        ((good[-1] + 1) & 0xFF,)), is_extended_id=False))
+    node.send(can.Message(arbitration_id=0x7F0, data=good, is_extended_id=False))
+    node.send(can.Message(arbitration_id=P.sync.frame_id, data=P.sync.encode(0),
+                          is_extended_id=False))
+    client.send_sync()
+    client.send_command(float("nan"), True)
+    client.drain(0.05)
+    counters = client.bus_counters()
+    assert list(counters) == [
+        "tx_frames", "rx_frames", "tx_errors", "tx_buffer_full", "error_frames", "crc_errors",
+        "counter_errors", "dlc_errors", "unknown_ids", "stale_feedback", "foreign_host_frames",
+        "encode_refused"]
+    assert counters == {"tx_frames": 2, "rx_frames": 3, "tx_errors": 0, "tx_buffer_full": 0,
+                        "error_frames": 0, "crc_errors": 1, "counter_errors": 0,
+                        "dlc_errors": 0, "unknown_ids": 1, "stale_feedback": 0,
+                        "foreign_host_frames": 1, "encode_refused": 1}
+
+
+def test_the_conditioner_report_prefers_the_state_seen_after_the_stop(pair) -> None:
+    client, node = pair
+    _send(node, P.status, 2, 0, 0, P.version, 1, 3, 5, 2)
+    _send(node, P.diag, 4, 5, 6, 0)
+    client.drain(0.05)
+    report = client.conditioner_report({})
+    assert report == {
+        "state": "ENABLED", "state_from": "last STATUS", "enabled_after_stop": None,
+        "fault": "NONE", "protocol_version": P.version, "contract_fingerprint": None,
+        "firmware": "1.3", "watchdog_trips": 2, "heartbeats": 1, "crc_errors_seen": 4,
+        "counter_errors_seen": 5, "late_commands_seen": 6}
+    client.probe.fingerprint = 0xABCD0123
+    after = client.conditioner_report({"state": "DISABLED", "enabled": False,
+                                       "state_from": "FEEDBACK after the safe stop"})
+    assert (after["state"], after["state_from"], after["enabled_after_stop"]) == (
+        "DISABLED", "FEEDBACK after the safe stop", False)
+    assert after["contract_fingerprint"] == describe(0xABCD0123)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import Any
 
 import can
 
@@ -28,6 +29,7 @@ from rig.host.clientstate import (
     SlowReport,
 )
 from rig.protocol import COUNTER_MODULO, CrcError, DlcError, EncodeRangeError, Protocol
+from rig.protocol.fingerprint import describe
 from rig.protocol.layout import STATES
 
 STATE_NAMES = STATES
@@ -267,3 +269,38 @@ class ConditionerClient:
         for _ in range(SAFE_STOP_FRAMES):
             self.send_sync()
             self.send_command(0.0, False)
+
+    # ----------------------------------------------------------------- the run summary
+    def bus_counters(self) -> dict[str, int]:
+        """The summary's "bus_counters": the link's frame counts and every counted problem."""
+        link = self.link
+        errors = self.errors
+        return {
+            "tx_frames": link.tx_frames, "rx_frames": link.rx_frames,
+            "tx_errors": link.tx_errors, "tx_buffer_full": link.tx_buffer_full,
+            "error_frames": link.error_frames, "crc_errors": self.crc_errors,
+            "counter_errors": self.counter_errors, "dlc_errors": errors.dlc_errors,
+            "unknown_ids": errors.unknown_ids, "stale_feedback": errors.stale_feedback,
+            "foreign_host_frames": self.foreign_host_frames,
+            "encode_refused": errors.encode_refused,
+        }
+
+    def conditioner_report(self, after_stop: dict[str, Any]) -> dict[str, Any]:
+        """The summary's "conditioner": what it reported, its state taken from `after_stop`
+        (rig.host.stopstate.last_frames: the frames after the safe stop began) when known,
+        else the last STATUS (sent every 100 ms, so often from before the stop)."""
+        reported = self.reported
+        fingerprint = self.probe.fingerprint
+        return {
+            "state": after_stop.get("state") or self.state_name,
+            "state_from": after_stop.get("state_from", "last STATUS"),
+            "enabled_after_stop": after_stop.get("enabled"),
+            "fault": self.fault_name,
+            "protocol_version": reported.protocol_version,
+            "contract_fingerprint": None if fingerprint is None else describe(fingerprint),
+            "firmware": reported.firmware_text,
+            "watchdog_trips": reported.watchdog_trips, "heartbeats": self.heartbeats,
+            "crc_errors_seen": reported.crc_errors,
+            "counter_errors_seen": reported.counter_errors,
+            "late_commands_seen": reported.late_commands,
+        }

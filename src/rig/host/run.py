@@ -701,32 +701,9 @@ class Run:
             "metrics": metrics,
             "saturation": {"cycles": scored.saturated, "fraction": scored.saturated_fraction},
             "timing": timing,
-            "bus_counters": {
-                "tx_frames": driver.link.tx_frames, "rx_frames": driver.link.rx_frames,
-                "tx_errors": driver.link.tx_errors, "tx_buffer_full": driver.link.tx_buffer_full,
-                "error_frames": driver.link.error_frames, "crc_errors": driver.crc_errors,
-                "counter_errors": driver.counter_errors, "dlc_errors": driver.errors.dlc_errors,
-                "unknown_ids": driver.errors.unknown_ids,
-                "stale_feedback": driver.errors.stale_feedback,
-                "foreign_host_frames": driver.foreign_host_frames,
-                "encode_refused": driver.errors.encode_refused,
-            },
-            "conditioner": {
-                # What the conditioner itself last reported after the safe stop began (the
-                # driver's state is the last STATUS, sent every 100 ms: often from before it).
-                "state": last.get("state") or driver.state_name,
-                "state_from": last.get("state_from", "last STATUS"),
-                "enabled_after_stop": last.get("enabled"),
-                "fault": driver.fault_name,
-                "protocol_version": driver.reported.protocol_version,
-                "contract_fingerprint": None if driver.probe.fingerprint is None
-                else describe(driver.probe.fingerprint),
-                "firmware": driver.reported.firmware_text,
-                "watchdog_trips": driver.reported.watchdog_trips, "heartbeats": driver.heartbeats,
-                "crc_errors_seen": driver.reported.crc_errors,
-                "counter_errors_seen": driver.reported.counter_errors,
-                "late_commands_seen": driver.reported.late_commands,
-            },
+            "bus_counters": driver.bus_counters(),
+            # What the conditioner itself last reported after the safe stop began.
+            "conditioner": driver.conditioner_report(last),
             "contract": {"dbc": str(driver.protocol.path),
                          "protocol_version": driver.protocol.version,
                          "fingerprint": describe(driver.protocol.fingerprint)},
