@@ -10,7 +10,7 @@ import can
 import pytest
 
 from rig.host.bus import Link
-from rig.host.client import ConditionerClient
+from rig.host.client import ConditionerClient, state_name
 from rig.host.clientstate import (
     CONFIG_OK,
     CONFIG_READ,
@@ -21,6 +21,7 @@ from rig.host.clientstate import (
 )
 from rig.protocol import COUNTER_MODULO, load_protocol
 from rig.protocol.fingerprint import as_config_value, describe
+from rig.record.layout import CondState
 
 P = load_protocol()
 _channels = itertools.count()
@@ -259,3 +260,17 @@ def test_the_conditioner_report_prefers_the_state_seen_after_the_stop(pair) -> N
     assert (after["state"], after["state_from"], after["enabled_after_stop"]) == (
         "DISABLED", "FEEDBACK after the safe stop", False)
     assert after["contract_fingerprint"] == describe(0xABCD0123)
+
+
+# ---------------------------------------------------------------------- CondState
+def test_cond_state_is_the_dbcs_state_value_table() -> None:
+    assert P.status.signals["State"].choices == {s.value: s.name for s in CondState}
+
+
+def test_the_state_is_named_by_cond_state_and_an_undefined_value_by_its_number(pair) -> None:
+    client, node = pair
+    assert (client.state, client.state_name) == (CondState.BOOT, "BOOT")
+    _send(node, P.status, CondState.FAULT, 0, 0, P.version, 1, 0, 0, 0)
+    client.drain(0.05)
+    assert client.state == CondState.FAULT and client.state_name == "FAULT"
+    assert state_name(CondState.DISABLED) == "DISABLED" and state_name(9) == "9"

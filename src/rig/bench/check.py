@@ -30,6 +30,7 @@ from rig.config import BusSettings, RigProfile
 from rig.errors import BusError
 from rig.host.calibration import load_calibration
 from rig.protocol.fingerprint import describe, from_config_value
+from rig.record.layout import CondState
 
 PASS, FAIL, SKIP = "PASS", "FAIL", "SKIP"
 
@@ -55,7 +56,7 @@ DEFAULT_SUPPLY_MIN_PA = 1.0e6  # "supply present" when the profile sets no minim
 WARMUP_S = 0.2  # cycles before the window: start-up counter resyncs fall in here
 ENABLE_S = 0.05  # enabled at 0 V before the commands stop
 STATUS_WAIT_S = 0.25  # longest wait for the STATUS (or DIAG) that reports what just happened
-STATE_DISABLED, FAULT_WATCHDOG = 1, 1  # STATUS.State DISABLED, STATUS.FaultCode WATCHDOG
+FAULT_WATCHDOG = 1  # STATUS.FaultCode WATCHDOG
 
 
 @dataclass(frozen=True)
@@ -452,7 +453,7 @@ class _Checklist:
         state = f"{drv.state_name}, {drv.fault_name}" if seen else "no STATUS"
         value = (f"FEEDBACK fault={int(drv.fault)} enabled={int(drv.feedback.enabled)}; {state}")
         ok = not drv.fault and not drv.feedback.enabled and (
-            not seen or (drv.state == STATE_DISABLED and drv.fault_code == 0))
+            not seen or (drv.state == CondState.DISABLED and drv.fault_code == 0))
         self.add(CLEAR, value, limit, ok,
                  "FaultClear (0 V, disabled) did not clear: the cause is still present "
                  "(e-stop, sensor range) — see faults.md")

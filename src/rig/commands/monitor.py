@@ -25,7 +25,7 @@ from rig.dashboard import DashboardState, render
 from rig.host.bus import Link, open_bus
 from rig.host.embedded import EmbeddedRig
 from rig.protocol import DecodeError, UnknownIdError, load_protocol
-from rig.record.layout import make_cycle_records
+from rig.record.layout import CondState, make_cycle_records
 
 BATCH = 200
 
@@ -91,7 +91,7 @@ class BusView:
     def _row(self, timestamp: float, values: dict[str, float]) -> dict[str, float]:
         """A cycle record of what was seen up to ``timestamp``, with the bus counters."""
         host = sum(n for name, n in self.counts.items() if name in HOST_FRAMES)
-        state = self.status.get("State", 0)
+        state = self.status.get("State", CondState.BOOT)
         return {
             "seq": len(self.rows), "t": timestamp - (self.t0 or timestamp),
             "f_load": self.aux.get("LoadForce", float("nan")),

@@ -30,10 +30,18 @@ from rig.host.clientstate import (
 )
 from rig.protocol import COUNTER_MODULO, CrcError, DlcError, EncodeRangeError, Protocol
 from rig.protocol.fingerprint import describe
-from rig.protocol.layout import STATES
+from rig.record.layout import CondState
 
-STATE_NAMES = STATES
 SAFE_STOP_FRAMES = 3
+
+
+def state_name(state: int) -> str:
+    """A STATUS State value's name (CondState), or the number as text for one it does not
+    define."""
+    try:
+        return CondState(state).name
+    except ValueError:
+        return str(state)
 
 
 class ConditionerClient:
@@ -72,7 +80,7 @@ class ConditionerClient:
         self.estop = False
         self.feedback = LastFeedback()
         # Slow frames: what the cycle reads (publishes, watches) here, the rest in `reported`.
-        self.state = 0
+        self.state: int = CondState.BOOT
         self.fault_code = 0
         self.heartbeats = 0
         self.supply_pressure = float("nan")
@@ -241,7 +249,7 @@ class ConditionerClient:
     # ----------------------------------------------------------------- helpers
     @property
     def state_name(self) -> str:
-        return STATE_NAMES[self.state] if 0 <= self.state < len(STATE_NAMES) else str(self.state)
+        return state_name(self.state)
 
     @property
     def fault_name(self) -> str:

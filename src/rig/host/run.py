@@ -54,6 +54,7 @@ from rig.plant import PlantConfigError, load_plant
 from rig.protocol import Protocol, default_dbc_path, load_protocol
 from rig.protocol.fingerprint import describe
 from rig.record import CYCLE_DTYPE, FRAME_DTYPE, Ring, RunControl, RunState
+from rig.record.layout import CondState
 from rig.trajectory import (
     Envelope,
     TrajectoryConfigError,
@@ -610,7 +611,7 @@ class Run:
             return f"conditioner firmware {fw} is older than {need}"
         if driver.estop:
             return "conditioner e-stop is open"
-        if driver.fault or driver.state == 3:
+        if driver.fault or driver.state == CondState.FAULT:
             hint = "" if self.request.clear_fault else " (check the bench, then --clear-fault)"
             return f"conditioner fault {driver.fault_name} latched{hint}"
         return None

@@ -12,10 +12,10 @@ from __future__ import annotations
 
 from typing import Any
 
+from rig.host.client import state_name
 from rig.protocol import DecodeError, Protocol
-from rig.record import Ring
+from rig.record import CondState, Ring
 
-STATE_NAMES = ("BOOT", "DISABLED", "ENABLED", "FAULT")
 # Frames read back from the end of the ring: a run's last cycles and the safe stop's frames.
 LOOKBACK = 256
 
@@ -67,14 +67,14 @@ def _state_from(protocol: Protocol, fid: int, data: bytes, result: dict[str, Any
     try:
         if fid == protocol.status.frame_id:
             state = int(protocol.status.decode_dict(data)["State"])
-            result["state"] = STATE_NAMES[state] if state < len(STATE_NAMES) else str(state)
+            result["state"] = state_name(state)
             result["state_from"] = "STATUS after the safe stop"
         elif fid == protocol.feedback.frame_id:
             values = protocol.feedback.decode_dict(data)
             enabled = bool(values["Enabled"])
             result["enabled"] = enabled
-            result["state"] = ("FAULT" if values["Fault"] else
-                               "ENABLED" if enabled else "DISABLED")
+            result["state"] = (CondState.FAULT if values["Fault"] else
+                               CondState.ENABLED if enabled else CondState.DISABLED).name
             result["state_from"] = "FEEDBACK after the safe stop"
     except (DecodeError, KeyError):
         return  # a corrupt frame (counted by the driver already) says nothing; look further
