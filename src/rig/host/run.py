@@ -51,6 +51,7 @@ from rig.metrics import RunMetrics
 from rig.plant import PlantConfigError, load_plant
 from rig.protocol import Protocol, default_dbc_path, load_protocol
 from rig.record import CYCLE_DTYPE, FRAME_DTYPE, Ring, RunControl, RunState
+from rig.record.layout import CondState
 from rig.trajectory import (
     Envelope,
     TrajectoryConfigError,
@@ -557,8 +558,8 @@ class Run:
                 return "stop requested"
             if driver.link.bus_down:
                 return f"bus down: {driver.link.last_error}"
-            if k + 1 >= n and driver.heartbeats > 0 and driver.feedback_count > 0 and (
-                    driver.contract_fingerprint is not None or driver.contract_refusal) and (
+            if k + 1 >= n and driver.heartbeats > 0 and driver.feedback.count > 0 and (
+                    driver.probe.answered) and (
                     not driver.fault or not self.request.clear_fault or cleared) and (
                     not driver.fault or k + 1 >= 2 * n):
                 break
@@ -586,23 +587,24 @@ class Run:
         bus = rig.bus.describe()
         if driver.heartbeats == 0:
             return f"no conditioner heartbeat (STATUS) on {bus}"
-        if driver.feedback_count == 0:
+        if driver.feedback.count == 0:
             return f"no FEEDBACK answering SYNC on {bus}"
         want = driver.protocol.version  # the host's DBC's
-        if driver.protocol_version != want:
-            return (f"conditioner speaks protocol {driver.protocol_version}, rig needs {want} "
+        speaks = driver.reported.protocol_version
+        if speaks != want:
+            return (f"conditioner speaks protocol {speaks}, rig needs {want} "
                     f"(host DBC {driver.protocol.path})")
         contract = driver.contract_problem(self.embedded.config.dbc or default_dbc_path()
                                            if self.embedded is not None else None)
         if contract is not None:
             return contract
-        if driver.firmware < rig.conditioner.firmware_min:
-            fw = ".".join(map(str, driver.firmware))
+        if driver.reported.firmware < rig.conditioner.firmware_min:
+            fw = driver.reported.firmware_text
             need = ".".join(map(str, rig.conditioner.firmware_min))
             return f"conditioner firmware {fw} is older than {need}"
         if driver.estop:
             return "conditioner e-stop is open"
-        if driver.fault or driver.state == 3:
+        if driver.fault or driver.state == CondState.FAULT:
             hint = "" if self.request.clear_fault else " (check the bench, then --clear-fault)"
             return f"conditioner fault {driver.fault_name} latched{hint}"
         return None

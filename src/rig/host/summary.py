@@ -509,29 +509,13 @@ def metrics_of(scored: RunMetrics, cycles: int) -> Metrics:
 
 
 def bus_counters_of(driver: ConditionerClient) -> BusCounters:
-    link = driver.link
-    return BusCounters(
-        tx_frames=link.tx_frames, rx_frames=link.rx_frames, tx_errors=link.tx_errors,
-        tx_buffer_full=link.tx_buffer_full, error_frames=link.error_frames,
-        crc_errors=driver.crc_errors, counter_errors=driver.counter_errors,
-        dlc_errors=driver.dlc_errors, unknown_ids=driver.unknown_ids,
-        stale_feedback=driver.stale_feedback, foreign_host_frames=driver.foreign_host_frames,
-        encode_refused=driver.encode_refused)
+    return BusCounters.from_dict(driver.bus_counters())
 
 
 def conditioner_of(driver: ConditionerClient, last: dict[str, Any]) -> ConditionerReport:
     """What the conditioner itself last reported after the safe stop began (the driver's state
     is the last STATUS, sent every 100 ms: often from before it), and its own counters."""
-    fingerprint = driver.contract_fingerprint
-    return ConditionerReport(
-        state=last.get("state") or driver.state_name,
-        state_from=last.get("state_from", "last STATUS"), enabled_after_stop=last.get("enabled"),
-        fault=driver.fault_name, protocol_version=driver.protocol_version,
-        contract_fingerprint=None if fingerprint is None else describe(fingerprint),
-        firmware=".".join(map(str, driver.firmware)), watchdog_trips=driver.watchdog_trips,
-        heartbeats=driver.heartbeats, crc_errors_seen=driver.cond_crc_errors,
-        counter_errors_seen=driver.cond_counter_errors,
-        late_commands_seen=driver.cond_late_commands)
+    return ConditionerReport.from_dict(driver.conditioner_report(last))
 
 
 def report_helpers(summary: RunSummary, lost: dict[str, int | None], *, record: bool,
