@@ -64,22 +64,40 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(EXIT_USAGE)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The `rig` parser: each command module adds its own subparser (in this order in --help).
+# Each command's module, in --help's order, with the command names it adds: `rig X ...` imports
+# X's module alone (`rig emulate` must not load the host, `rig runs` not the study); `rig`,
+# `rig --help` or an unknown command import them all, to list them.
+COMMANDS = (
+    ("rig.commands.run", ("run",)),
+    ("rig.emulator.cli", ("emulate",)),
+    ("rig.commands.replay", ("replay",)),
+    ("rig.commands.report", ("report",)),
+    ("rig.commands.monitor", ("monitor",)),
+    ("rig.compare", ("compare",)),
+    ("rig.bench", ("check", "goto", "center", "calibrate", "config")),
+    ("rig.commands.export", ("export",)),
+    ("rig.identify", ("identify",)),
+    ("rig.margins", ("margins",)),
+    ("rig.tune", ("tune",)),
+    ("rig.commands.runs", ("runs",)),
+)
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The `rig` parser: each command module adds its own subparser (cantools' way).
 
     The modules are imported here, not above: the signal handlers come first, and a program
-    that imports rig.cli for main() pays for the commands only when it parses.
+    that imports rig.cli for main() pays for the commands only when it parses. With `command`
+    (a name of COMMANDS), only the module that adds it is imported.
     """
-    from rig import bench, compare, identify, margins, tune
-    from rig.commands import export, monitor, replay, report, run, runs
-    from rig.emulator import cli as emulate
+    import importlib
 
     parser = _Parser(prog="rig", description="Hydraulic servo-actuator bench driver over CAN.")
     parser.add_argument("--version", action="version", version=f"rig {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for command in (run, emulate, replay, report, monitor, compare, bench, export, identify,
-                    margins, tune, runs):
-        command.add_subparser(sub)
+    for module, names in COMMANDS:
+        if command is None or command in names:
+            importlib.import_module(module).add_subparser(sub)
     return parser
 
 
@@ -111,7 +129,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _dispatch(argv: list[str]) -> int:
-    parser = build_parser()
+    known = {name for _, names in COMMANDS for name in names}
+    parser = build_parser(argv[0] if argv and argv[0] in known else None)
     args = parser.parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
     return func(args)
