@@ -14,7 +14,12 @@ from rig.record.npyfile import NpyAppender
 from rig.report import (
     ReportDependencyError,
     ReportError,
+    _counters_section,
     _deadlines,
+    _step_section,
+    _summary_section,
+    _timing_section,
+    _tracking_section,
     error_indices,
     scoring_window,
     step_responses,
@@ -105,6 +110,24 @@ def test_report_scores_the_summarys_window(tmp_path):
     assert f"| M_e (max \\|e\\|) | {m_e * 1e3:.4f} |" in md
     assert "Over t = 1.000 … 2.999 s, the summary's scoring window." in md
     assert scoring_window(cycles, {}) == (0.0, pytest.approx(2.999))
+
+
+def test_report_sections_appear_only_for_what_the_run_recorded():
+    """A recording with only the required columns gets the indices and no empty tables."""
+    bare = make_cycle_records(
+        [{"seq": i, "t": i * 1e-3, "xd": 0.0, "y": 0.0, "u": 0.0} for i in range(10)])
+    tracking = _tracking_section(bare, {})
+    assert "Over t = 0.000 … 0.009 s, the whole run (no summary.json names a scoring window)." \
+        in tracking
+    assert "| M_e (max \\|e\\|) | 0.0000 |" in tracking
+    assert _step_section([]) == [] and _summary_section({}) == []
+    counted = make_cycle_records(sine_rows())  # u = 30 sin: |u| > 24 V where |sin| > 0.8
+    counters = _counters_section(counted)
+    assert counters[:2] == ["## Counters at the end", ""] and counters[-1] == ""
+    (share,) = [line for line in counters if line.startswith("| saturated cycles |")]
+    expected = (1 - 2 / math.pi * math.asin(0.8)) * 100  # share of time that |sin| > 0.8
+    assert float(share.split("|")[2].split("%")[0]) == pytest.approx(expected, abs=0.2)
+    assert any(line.startswith("| wake-up lateness") for line in _timing_section(counted))
 
 
 def test_disturbance_plot_only_where_there_is_an_estimate(tmp_path):

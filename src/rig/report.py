@@ -452,23 +452,17 @@ def _flatten(doc: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
     return rows
 
 
-def _markdown(
-    run_dir: Path,
-    cycles: np.ndarray,
-    summary: dict[str, Any],
-    steps: list[StepResponse],
-    figures: list[Path],
-) -> str:
+_END_COUNTERS = ("deadline_misses", "longest_miss_streak", "feedback_missing", "tx_frames",
+                 "rx_frames", "crc_errors", "counter_errors", "error_frames", "trips")
+
+
+def _tracking_section(cycles: np.ndarray, summary: dict[str, Any]) -> list[str]:
+    """The paper's eq. 34 indices over the scoring window, in mm."""
     window = scoring_window(cycles, summary)
     idx = error_indices(_in_window(cycles, window))
-    t = cycles["t"]
     scored = ("the summary's scoring window" if (summary.get("metrics") or {}).get("window_s")
               else "the whole run (no summary.json names a scoring window)")
-    lines = [
-        f"# Run report: {run_dir.name}",
-        "",
-        f"{len(cycles)} cycles, t = {t[0]:.3f} … {t[-1]:.3f} s.",
-        "",
+    return [
         "## Tracking indices (paper eq. 34)",
         "",
         f"Over t = {window[0]:.3f} … {window[1]:.3f} s, {scored}.",
@@ -480,65 +474,83 @@ def _markdown(
         f"| σ_e (std of \\|e\\|) | {_fmt(idx['sigma_e'], 1e3)} |",
         "",
     ]
-    if steps:
-        lines += [
-            "## Step response (±2 % band)",
-            "",
-            "| Step | From (mm) | To (mm) | Settling time (s) | Overshoot (%) "
-            "| Steady-state error (mm) |",
-            "|---|---|---|---|---|---|",
-        ]
-        for i, s in enumerate(steps, 1):
-            lines.append(
-                f"| {i} at {s.t_start:.3f} s | {s.start * 1e3:.3f} | {s.target * 1e3:.3f} | "
-                f"{_fmt(s.settling_time, digits=3)} | {_fmt(s.overshoot, digits=2)} | "
-                f"{_fmt(s.steady_state_error, 1e3)} |"
-            )
-        lines.append("")
-    timing = timing_percentiles(cycles)
-    if timing:
-        lines += [
-            "## Loop timing",
-            "",
-            "| Measure | p50 (µs) | p99 (µs) | max (µs) |",
-            "|---|---|---|---|",
-        ]
-        for name, (p50, p99, vmax) in timing.items():
-            lines.append(f"| {TIMING_LABELS[name]} | {p50 * 1e6:.1f} | {p99 * 1e6:.1f} "
-                         f"| {vmax * 1e6:.1f} |")
-        lines.append("")
-    counters = [
-        n
-        for n in (
-            "deadline_misses",
-            "longest_miss_streak",
-            "feedback_missing",
-            "tx_frames",
-            "rx_frames",
-            "crc_errors",
-            "counter_errors",
-            "error_frames",
-            "trips",
-        )
-        if n in cycles.dtype.names
+
+
+def _step_section(steps: list[StepResponse]) -> list[str]:
+    """One row per level change of a step reference; nothing for a run without steps."""
+    if not steps:
+        return []
+    lines = [
+        "## Step response (±2 % band)",
+        "",
+        "| Step | From (mm) | To (mm) | Settling time (s) | Overshoot (%) "
+        "| Steady-state error (mm) |",
+        "|---|---|---|---|---|---|",
     ]
-    if counters:
-        lines += ["## Counters at the end", "", "| Counter | Value |", "|---|---|"]
-        lines += [f"| {n} | {int(cycles[n][-1])} |" for n in counters]
-        if "sat" in cycles.dtype.names:
-            share = float(np.mean(cycles["sat"] != 0)) * 100
-            lines.append(f"| saturated cycles | {share:.2f} % |")
-        lines.append("")
-    if summary:
-        lines += ["## Summary (summary.json)", "", "| Key | Value |", "|---|---|"]
-        lines += [
-            f"| {k} | {json.dumps(v) if not isinstance(v, str) else v} |"
-            for k, v in _flatten(summary)
-        ]
-        lines.append("")
-    lines += ["## Figures", ""]
-    lines += [f"![{p.stem}]({p.name})" for p in figures]
-    lines.append("")
+    for i, s in enumerate(steps, 1):
+        lines.append(
+            f"| {i} at {s.t_start:.3f} s | {s.start * 1e3:.3f} | {s.target * 1e3:.3f} | "
+            f"{_fmt(s.settling_time, digits=3)} | {_fmt(s.overshoot, digits=2)} | "
+            f"{_fmt(s.steady_state_error, 1e3)} |"
+        )
+    return [*lines, ""]
+
+
+def _timing_section(cycles: np.ndarray) -> list[str]:
+    """Percentiles of the loop's timing columns, in µs; nothing if none was recorded."""
+    timing = timing_percentiles(cycles)
+    if not timing:
+        return []
+    lines = ["## Loop timing", "", "| Measure | p50 (µs) | p99 (µs) | max (µs) |",
+             "|---|---|---|---|"]
+    for name, (p50, p99, vmax) in timing.items():
+        lines.append(f"| {TIMING_LABELS[name]} | {p50 * 1e6:.1f} | {p99 * 1e6:.1f} "
+                     f"| {vmax * 1e6:.1f} |")
+    return [*lines, ""]
+
+
+def _counters_section(cycles: np.ndarray) -> list[str]:
+    """The last cycle's running counters and the share of saturated cycles."""
+    counters = [n for n in _END_COUNTERS if n in cycles.dtype.names]
+    if not counters:
+        return []
+    lines = ["## Counters at the end", "", "| Counter | Value |", "|---|---|"]
+    lines += [f"| {n} | {int(cycles[n][-1])} |" for n in counters]
+    if "sat" in cycles.dtype.names:
+        share = float(np.mean(cycles["sat"] != 0)) * 100
+        lines.append(f"| saturated cycles | {share:.2f} % |")
+    return [*lines, ""]
+
+
+def _summary_section(summary: dict[str, Any]) -> list[str]:
+    """summary.json flattened to dotted keys, one row each."""
+    if not summary:
+        return []
+    lines = ["## Summary (summary.json)", "", "| Key | Value |", "|---|---|"]
+    lines += [
+        f"| {k} | {json.dumps(v) if not isinstance(v, str) else v} |"
+        for k, v in _flatten(summary)
+    ]
+    return [*lines, ""]
+
+
+def _markdown(
+    run_dir: Path,
+    cycles: np.ndarray,
+    summary: dict[str, Any],
+    steps: list[StepResponse],
+    figures: list[Path],
+) -> str:
+    """report.md: a heading, then one section per kind of figure the run has."""
+    t = cycles["t"]
+    span = f"{len(cycles)} cycles, t = {t[0]:.3f} … {t[-1]:.3f} s."
+    lines = [f"# Run report: {run_dir.name}", "", span, ""]
+    lines += _tracking_section(cycles, summary)
+    lines += _step_section(steps)
+    lines += _timing_section(cycles)
+    lines += _counters_section(cycles)
+    lines += _summary_section(summary)
+    lines += ["## Figures", "", *(f"![{p.stem}]({p.name})" for p in figures), ""]
     return "\n".join(lines)
 
 
