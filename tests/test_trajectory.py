@@ -13,6 +13,8 @@ from rig.trajectory import (
     load_el_centro,
     make_reference,
 )
+from rig.trajectory.acceleration import _fit_stroke, _on_grid
+from rig.trajectory.base import product
 
 # Short stochastic record so the whole module stays fast.
 SMALL = {"stochastic": {"duration_s": 4.0}}
@@ -120,6 +122,38 @@ def test_time_fit_keeps_the_acceleration_peak():
     assert fast.time_scale > 1.0 and fast.scale == 1.0
     assert fast.peak_acceleration_m_s2 == pytest.approx(amp.peak_acceleration_m_s2 / amp.scale)
     assert fast.duration_s == pytest.approx(amp.duration_s / fast.time_scale)
+
+
+def test_record_is_resampled_between_lead_and_tail_of_zeros():
+    t = np.array([0.0, 0.0015, 0.003])  # 1.5 ms samples onto a 1 ms grid
+    a = _on_grid(t, np.array([1.0, 4.0, 1.0]), 1000.0, lead_s=0.002, tail_s=0.001)
+    assert np.allclose(a, [0.0, 0.0, 1.0, 3.0, 3.0, 1.0, 0.0])
+
+
+def test_product_rule_gives_the_derivatives_of_a_product_of_arrays():
+    x = np.linspace(-1.0, 1.0, 7)
+    f = (x**3, 3 * x**2, 6 * x, 6 + 0 * x)
+    g = (np.sin(x), np.cos(x), -np.sin(x), -np.cos(x))
+    h = product(f, g)  # x³ sin x, differentiated by hand (the records' window uses arrays)
+    assert np.allclose(h[0], x**3 * np.sin(x))
+    assert np.allclose(h[1], 3 * x**2 * np.sin(x) + x**3 * np.cos(x))
+    assert np.allclose(h[2], 6 * x * np.sin(x) + 6 * x**2 * np.cos(x) - x**3 * np.sin(x))
+    assert np.allclose(h[3], 6 * np.sin(x) + 18 * x * np.cos(x) - 9 * x**2 * np.sin(x)
+                       - x**3 * np.cos(x))
+
+
+def test_stroke_fit_scales_amplitude_or_time():
+    t = np.linspace(0.0, 1.0, 11)
+    motion = (0.2 * t, 0.2 + 0 * t, 0 * t + 3.0, 0 * t + 5.0)  # peak displacement 0.2 m
+    same, scale, time_scale = _fit_stroke(*motion, 0.5, "amplitude")
+    assert (scale, time_scale) == (1.0, 1.0) and same[0] is motion[0]
+    (d, v, a, j), scale, time_scale = _fit_stroke(*motion, 0.05, "amplitude")
+    assert (scale, time_scale) == (0.25, 1.0)
+    assert np.allclose(d, 0.05 * t) and np.allclose(a, 0.75) and np.allclose(j, 1.25)
+    (d, v, a, j), scale, time_scale = _fit_stroke(*motion, 0.05, "time")
+    assert scale == 1.0 and time_scale == pytest.approx(2.0)  # 4x less stroke: twice as fast
+    assert np.allclose(d, 0.05 * t) and np.allclose(v, 0.1) and a is motion[2]
+    assert np.allclose(j, 10.0)
 
 
 def test_stochastic_is_seeded_band_limited_with_stated_peak():

@@ -21,9 +21,10 @@ from importlib import resources
 
 import numpy as np
 
-from rig.trajectory.base import Sample, TrajectoryConfigError
+from rig.trajectory.base import Sample, TrajectoryConfigError, product
 
 EL_CENTRO_RESOURCE = "el-centro-1940-ns.csv"
+Motion = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # a signal and 3 derivatives
 
 # Solves for the upper four coefficients of a degree-7 polynomial on τ ∈ [0, 1] from the value and
 # first three derivatives it must reach at τ = 1.
@@ -84,7 +85,7 @@ def _smoothstep7(tau: np.ndarray) -> tuple[np.ndarray, ...]:
     return s0, s1, s2, s3
 
 
-def _window(n: int, fs_hz: float, lead_s: float, tail_s: float) -> tuple[np.ndarray, ...]:
+def _window(n: int, fs_hz: float, lead_s: float, tail_s: float) -> Motion:
     """Product of a C3 ramp-in over the lead and a C3 ramp-out over the tail, with derivatives."""
     t = np.arange(n) / fs_hz
     end = (n - 1) / fs_hz
@@ -92,12 +93,63 @@ def _window(n: int, fs_hz: float, lead_s: float, tail_s: float) -> tuple[np.ndar
     r1, r2, r3 = r1 / lead_s, r2 / lead_s**2, r3 / lead_s**3
     g0, g1, g2, g3 = _smoothstep7((end - t) / tail_s)
     g1, g2, g3 = -g1 / tail_s, g2 / tail_s**2, -g3 / tail_s**3
-    return (
-        r0 * g0,
-        r1 * g0 + r0 * g1,
-        r2 * g0 + 2.0 * r1 * g1 + r0 * g2,
-        r3 * g0 + 3.0 * r2 * g1 + 3.0 * r1 * g2 + r0 * g3,
-    )
+    return product((r0, r1, r2, r3), (g0, g1, g2, g3))
+
+
+def _on_grid(t_s: np.ndarray, accel_m_s2: np.ndarray, fs_hz: float, lead_s: float,
+             tail_s: float) -> np.ndarray:
+    """The record resampled onto the output grid, with lead_s and tail_s of zeros around it.
+
+    Linear interpolation's images are removed by the low-pass of _band_limited_motion.
+    """
+    t_s = np.asarray(t_s, dtype=float)
+    accel_m_s2 = np.asarray(accel_m_s2, dtype=float)
+    lead_n = round(lead_s * fs_hz)
+    tail_n = round(tail_s * fs_hz)
+    rec_n = math.floor((t_s[-1] - t_s[0]) * fs_hz + 1e-9) + 1
+    grid = t_s[0] + np.arange(rec_n) / fs_hz
+    return np.concatenate([np.zeros(lead_n), np.interp(grid, t_s, accel_m_s2), np.zeros(tail_n)])
+
+
+def _band_limited_motion(a: np.ndarray, fs_hz: float, highpass_hz: float,
+                         lowpass_hz: float | None, filter_order: int) -> Motion:
+    """Displacement, velocity, acceleration and jerk of `a` through zero-phase Butterworth-
+    magnitude high- (and optionally low-) pass filters, integrated twice in the frequency domain.
+
+    The FFT is twice the signal's length so the filters' circular wrap lands in discarded padding.
+    """
+    n = a.size
+    nfft = 2 * n
+    f = np.fft.rfftfreq(nfft, 1.0 / fs_hz)
+    w = 2.0 * np.pi * f
+    gain = np.zeros_like(f)
+    pos = f > 0.0
+    gain[pos] = 1.0 / np.sqrt(1.0 + (highpass_hz / f[pos]) ** (2 * filter_order))
+    if lowpass_hz is not None:
+        gain /= np.sqrt(1.0 + (f / lowpass_hz) ** (2 * filter_order))
+    acc_spec = np.fft.rfft(a, nfft) * gain
+    disp_spec = np.zeros_like(acc_spec)
+    disp_spec[pos] = -acc_spec[pos] / w[pos] ** 2
+    d = np.fft.irfft(disp_spec, nfft)[:n]
+    v = np.fft.irfft(1j * w * disp_spec, nfft)[:n]
+    acc = np.fft.irfft(acc_spec, nfft)[:n]
+    j = np.fft.irfft(1j * w * acc_spec, nfft)[:n]
+    return d, v, acc, j
+
+
+def _fit_stroke(d: np.ndarray, v: np.ndarray, acc: np.ndarray, j: np.ndarray,
+                max_displacement_m: float, fit: str) -> tuple[Motion, float, float]:
+    """The motion fitted into ±max_displacement_m, with the amplitude scale and the time scale
+    used (both 1 if it already fits): fit = "amplitude" scales everything down, fit = "time"
+    replays faster, which keeps the acceleration and divides the displacement by the square."""
+    peak = float(np.max(np.abs(d)))
+    if peak <= max_displacement_m:
+        return (d, v, acc, j), 1.0, 1.0
+    ratio = max_displacement_m / peak
+    if fit == "amplitude":
+        return (d * ratio, v * ratio, acc * ratio, j * ratio), ratio, 1.0
+    s = 1.0 / math.sqrt(ratio)
+    return (d / (s * s), v / s, acc, j * s), 1.0, s
 
 
 class AccelerationReference:
@@ -131,55 +183,17 @@ class AccelerationReference:
         if fit not in ("amplitude", "time"):
             raise TrajectoryConfigError(f"fit: must be 'amplitude' or 'time', got {fit!r}")
         self.kind = kind
-        t_s = np.asarray(t_s, dtype=float)
-        accel_m_s2 = np.asarray(accel_m_s2, dtype=float)
-        # Resample onto the output grid; the low-pass below removes linear interpolation's images.
-        lead_n = round(lead_s * fs_hz)
-        tail_n = round(tail_s * fs_hz)
-        rec_n = math.floor((t_s[-1] - t_s[0]) * fs_hz + 1e-9) + 1
-        grid = t_s[0] + np.arange(rec_n) / fs_hz
-        a = np.concatenate([np.zeros(lead_n), np.interp(grid, t_s, accel_m_s2), np.zeros(tail_n)])
+        a = _on_grid(t_s, accel_m_s2, fs_hz, lead_s, tail_s)
         n = a.size
-        # Twice the length so the zero-phase filters' circular wrap lands in discarded padding.
-        nfft = 2 * n
-        f = np.fft.rfftfreq(nfft, 1.0 / fs_hz)
-        w = 2.0 * np.pi * f
-        gain = np.zeros_like(f)
-        pos = f > 0.0
-        gain[pos] = 1.0 / np.sqrt(1.0 + (highpass_hz / f[pos]) ** (2 * filter_order))
-        if lowpass_hz is not None:
-            gain /= np.sqrt(1.0 + (f / lowpass_hz) ** (2 * filter_order))
-        acc_spec = np.fft.rfft(a, nfft) * gain
-        disp_spec = np.zeros_like(acc_spec)
-        disp_spec[pos] = -acc_spec[pos] / w[pos] ** 2
-        d = np.fft.irfft(disp_spec, nfft)[:n]
-        v = np.fft.irfft(1j * w * disp_spec, nfft)[:n]
-        acc = np.fft.irfft(acc_spec, nfft)[:n]
-        j = np.fft.irfft(1j * w * acc_spec, nfft)[:n]
-        e0, e1, e2, e3 = _window(n, fs_hz, lead_s, tail_s)
-        d, v, acc, j = (
-            e0 * d,
-            e1 * d + e0 * v,
-            e2 * d + 2.0 * e1 * v + e0 * acc,
-            e3 * d + 3.0 * e2 * v + 3.0 * e1 * acc + e0 * j,
-        )
+        motion = _band_limited_motion(a, fs_hz, highpass_hz, lowpass_hz, filter_order)
+        # The window times the motion, by the product rule: command and derivatives agree.
+        d, v, acc, j = product(_window(n, fs_hz, lead_s, tail_s), motion)
         if target_peak_m_s2 is not None:
             # Normalise the acceleration that will really be commanded, after filters and window.
             k = target_peak_m_s2 / float(np.max(np.abs(acc)))
             d, v, acc, j = d * k, v * k, acc * k, j * k
-        peak = float(np.max(np.abs(d)))
-        self.scale = 1.0
-        self.time_scale = 1.0
-        if peak > max_displacement_m:
-            ratio = max_displacement_m / peak
-            if fit == "amplitude":
-                self.scale = ratio
-                d, v, acc, j = d * ratio, v * ratio, acc * ratio, j * ratio
-            else:
-                # Replaying s times faster keeps the acceleration and divides displacement by s².
-                s = 1.0 / math.sqrt(ratio)
-                self.time_scale = s
-                d, v, j = d / (s * s), v / s, j * s
+        (d, v, acc, j), self.scale, self.time_scale = _fit_stroke(
+            d, v, acc, j, max_displacement_m, fit)
         self.peak_displacement_m = float(np.max(np.abs(d)))
         self.peak_acceleration_m_s2 = float(np.max(np.abs(acc)))
         self.offset_m = offset_m
