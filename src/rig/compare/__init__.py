@@ -13,7 +13,7 @@ import os
 import time
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from rich.console import Console
 
@@ -28,6 +28,7 @@ from rig.compare.study import (
     CONFIGS,
     PRIMARY,
     SEED,
+    Task,
     build_tasks,
     combined_profile_available,
 )
@@ -61,6 +62,62 @@ def build_sections(results: dict[str, dict[str, Any]], paper: dict[str, Any], wa
     return sections
 
 
+def _preamble(n_runs: int, quick: bool, wall_s: float, jobs: int, started: datetime,
+              fallback: str | None) -> list[str]:
+    """compare.md's opening lines: what ran, how, and where the details are."""
+    preamble = [
+        f"rig {__version__}, {started.isoformat(timespec='seconds')}: {n_runs} runs "
+        f"{'(quick subset, short durations) ' if quick else ''}in {wall_s:.1f} s with "
+        f"{jobs} job(s).",
+        "Every run is the full stack: host cycle + emulator on the in-process virtual bus, "
+        f"lockstep, emulator seed {SEED}, the controllers' model the 'paper' parameter set; "
+        f"acceleration records capped at {ACCEL_CAP_S:g} s. Paper values are transcribed in "
+        "src/rig/data/paper_results.toml; per-run summaries are in runs/<name>/summary.json.",
+    ]
+    if fallback:
+        preamble.append(f"Note: {fallback}.")
+    return preamble
+
+
+def _run_entry(task: Task, result: dict[str, Any]) -> dict[str, Any]:
+    """One run in compare.json: what it was (group, reference, controller, …) and its result."""
+    return {
+        "group": task.group,
+        "reference": task.reference,
+        "controller": task.controller,
+        "plant": task.config.plant,
+        "gain_set": task.config.gain_set,
+        "trajectory": task.trajectory,
+        "disturbance": task.disturbance,
+        "point": task.point,
+        **result,
+    }
+
+
+class Study(NamedTuple):
+    """What the study ran and what came out, before any table is laid out."""
+
+    tasks: list[Task]
+    results: dict[str, dict[str, Any]]
+    margins: dict[str, Any]
+    started: datetime
+    wall_s: float
+
+
+def _run_study(out_dir: Path, quick: bool, jobs: int, console: Console) -> Study:
+    """Every run (into out_dir/runs, progress on `console`) and the gain sets' margins."""
+    tasks = build_tasks(quick)
+    try:
+        (out_dir / "runs").mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RigError(f"--out {out_dir}: cannot create ({exc.strerror})") from None
+    started = datetime.now(timezone.utc)
+    t0 = time.perf_counter()
+    results = execute_all(tasks, out_dir / "runs", jobs, progress_printer(console))
+    margins = compare_margins((PRIMARY,) if quick else CONFIGS, out_dir, jobs)
+    return Study(tasks, results, margins, started, time.perf_counter() - t0)
+
+
 def main(out_dir: Path, quick: bool, jobs: int, overwrite: bool = False) -> int:
     """Run the study into out_dir (compare.md, compare.json, runs/<name>/); 0 when written.
 
@@ -74,30 +131,10 @@ def main(out_dir: Path, quick: bool, jobs: int, overwrite: bool = False) -> int:
     jobs = jobs if jobs and jobs > 0 else (os.cpu_count() or 1)
     console = Console(stderr=True)
     paper = load_paper_results()
-    tasks = build_tasks(quick)
     fallback = None if combined_profile_available() else FALLBACK_NOTE
-    try:
-        (out_dir / "runs").mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise RigError(f"--out {out_dir}: cannot create ({exc.strerror})") from None
-    started = datetime.now(timezone.utc)
-    t0 = time.perf_counter()
-    results = execute_all(tasks, out_dir / "runs", jobs, progress_printer(console))
-    margins = compare_margins((PRIMARY,) if quick else CONFIGS, out_dir, jobs)
-    wall = time.perf_counter() - t0
+    tasks, results, margins, started, wall = _run_study(out_dir, quick, jobs, console)
     findings = all_findings(results, paper)
     sections = build_sections(results, paper, wall, jobs, fallback, margins)
-    preamble = [
-        f"rig {__version__}, {started.isoformat(timespec='seconds')}: {len(tasks)} runs "
-        f"{'(quick subset, short durations) ' if quick else ''}in {wall:.1f} s with "
-        f"{jobs} job(s).",
-        "Every run is the full stack: host cycle + emulator on the in-process virtual bus, "
-        f"lockstep, emulator seed {SEED}, the controllers' model the 'paper' parameter set; "
-        f"acceleration records capped at {ACCEL_CAP_S:g} s. Paper values are transcribed in "
-        "src/rig/data/paper_results.toml; per-run summaries are in runs/<name>/summary.json.",
-    ]
-    if fallback:
-        preamble.append(f"Note: {fallback}.")
     tasks_by_name = {t.name: t for t in tasks}
     doc = {
         "rig_version": __version__,
@@ -109,22 +146,11 @@ def main(out_dir: Path, quick: bool, jobs: int, overwrite: bool = False) -> int:
         "findings": findings,
         "margins": margins,
         "paper": paper,
-        "runs": {
-            name: {
-                "group": tasks_by_name[name].group,
-                "reference": tasks_by_name[name].reference,
-                "controller": tasks_by_name[name].controller,
-                "plant": tasks_by_name[name].config.plant,
-                "gain_set": tasks_by_name[name].config.gain_set,
-                "trajectory": tasks_by_name[name].trajectory,
-                "disturbance": tasks_by_name[name].disturbance,
-                "point": tasks_by_name[name].point,
-                **result,
-            }
-            for name, result in sorted(results.items())
-        },
+        "runs": {name: _run_entry(tasks_by_name[name], result)
+                 for name, result in sorted(results.items())},
     }
     (out_dir / "compare.json").write_text(json.dumps(doc, indent=2, default=str) + "\n")
+    preamble = _preamble(len(tasks), quick, wall, jobs, started, fallback)
     (out_dir / "compare.md").write_text(
         markdown("rig compare — the paper's comparative study on the emulated rig", preamble,
                  sections, findings) + "\n")
