@@ -1,4 +1,5 @@
-"""Shared fixtures: a fresh virtual channel per test so in-process buses never cross-talk."""
+"""Shared fixtures: a fresh virtual channel per test so in-process buses never cross-talk, and
+the emulator tests' hosts."""
 
 from __future__ import annotations
 
@@ -31,3 +32,21 @@ def bus_spy(monkeypatch) -> list[dict]:
 
     monkeypatch.setattr(can.interfaces.virtual.VirtualBus, "__init__", spy)
     return made
+
+
+@pytest.fixture
+def make_host():
+    """make_host(**config): an emulator test host (test_emulator_support.Host), closed after
+    the test."""
+    from test_emulator_support import Host
+
+    hosts = []
+
+    def make(**config):
+        host = Host(**config)
+        hosts.append(host)
+        return host
+
+    yield make
+    for host in hosts:
+        host.close()

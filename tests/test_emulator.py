@@ -21,20 +21,6 @@ T = 0.001
 DEAD = 0.0003
 
 
-@pytest.fixture
-def make_host():
-    hosts = []
-
-    def make(**config):
-        host = Host(**config)
-        hosts.append(host)
-        return host
-
-    yield make
-    for host in hosts:
-        host.close()
-
-
 def _q(x: float, spec) -> float:
     """The A/D reading of x: nearest code on the DBC grid, clamped to the range."""
     code = min(max(round((x - spec.minimum) / spec.scale), 0),

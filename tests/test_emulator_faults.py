@@ -8,25 +8,11 @@ import pytest
 
 from rig.emulator import EmulatorConfigError, fault_event
 from rig.plant import load_plant
-from test_emulator_support import PROTOCOL, Host, ManualClock, feedbacks, named
+from test_emulator_support import PROTOCOL, ManualClock, feedbacks, named
 
 P = PROTOCOL
 POS = P.feedback.signals["Position"]
 T = 0.001
-
-
-@pytest.fixture
-def make_host():
-    hosts = []
-
-    def make(**config):
-        host = Host(**config)
-        hosts.append(host)
-        return host
-
-    yield make
-    for host in hosts:
-        host.close()
 
 
 def _counters(frames):

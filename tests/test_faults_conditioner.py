@@ -20,6 +20,7 @@ from test_emulator_support import ManualClock
 from test_faults_support import (
     COMMAND_ID,
     K_INJECT,
+    At,
     T,
     assert_safe,
     execute,
@@ -155,30 +156,11 @@ def test_a_host_that_stops_is_caught_by_the_watchdog_within_its_timeout():
         emu_bus.shutdown()
 
 
-class Hang:
-    """Wraps a controller; its step at index `at` blocks the host for `seconds` (SIGSTOP-like)."""
-
-    def __init__(self, inner, at: int, seconds: float) -> None:
-        self.inner, self.at, self.seconds, self.calls = inner, at, seconds, 0
-
-    def __getattr__(self, name):
-        return getattr(self.inner, name)
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-    def step(self, *args):
-        self.calls += 1
-        if self.calls == self.at:
-            time.sleep(self.seconds)
-        return self.inner.step(*args)
-
-
 def test_a_hung_host_is_stopped_by_the_watchdog_and_then_stops_itself(tmp_path, channel):
     # Real time, the emulator in its own thread: the host blocks 80 ms inside one cycle.
     summary, run = execute(
         tmp_path, channel, lockstep=False, experiment=sine(2.0),
-        controller=lambda r: Hang(r.controller, 400, 0.080),
+        controller=lambda r: At(r.controller, 400, lambda: time.sleep(0.080)),  # SIGSTOP-like
         cycle={"max_consecutive_misses": 1000, "max_misses_per_s": 1000},
         limits={"feedback_missing_max": 1000, "tracking_error_max_m": 1.0})
     emulator = run.embedded.emulator

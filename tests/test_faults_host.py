@@ -19,29 +19,10 @@ import can
 import pytest
 
 from rig import rundir
-from test_faults_support import execute
+from test_faults_support import At, execute
 from test_run import sine
 
 FIRST_ENABLED = 300  # the sim rig's pre-roll is cycles 0..299
-
-
-class At:
-    """Wraps a controller and calls `action()` in its step number `at` (1-based)."""
-
-    def __init__(self, inner, at: int, action) -> None:
-        self.inner, self.at, self.action, self.calls = inner, at, action, 0
-
-    def __getattr__(self, name):
-        return getattr(self.inner, name)
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-    def step(self, *args):
-        self.calls += 1
-        if self.calls == self.at:
-            self.action()
-        return self.inner.step(*args)
 
 
 def _child(name: str) -> multiprocessing.Process:

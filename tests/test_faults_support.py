@@ -38,6 +38,48 @@ T = 0.001
 K_INJECT = 1500
 
 
+def realtime_rig_toml(name: str, channel: str, limits: str = "") -> str:
+    """A rig profile for `rig run` in real time on a shared, loaded machine: deadline misses
+    and missing feedback are counted, never a stop; a 5 s emulator watchdog. `limits` is more
+    [limits] lines."""
+    return f"""
+name = "{name}"
+[bus]
+interface = "virtual"
+channel = "{channel}"
+[cycle]
+max_consecutive_misses = 100000
+max_misses_per_s = 100000
+[limits]
+feedback_missing_max = 100000
+tracking_error_max_m = 0.25
+{limits}
+[emulator]
+plant = "bench"
+watchdog_s = 5.0
+"""
+
+
+class At:
+    """Wraps a controller and calls `action()` in its step number `at` (1-based): a fault
+    injected from inside the run at a known cycle (a signal, a helper's death, a hang)."""
+
+    def __init__(self, inner, at: int, action: Callable[[], object]) -> None:
+        self.inner, self.at, self.action, self.calls = inner, at, action, 0
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def step(self, *args):
+        self.calls += 1
+        if self.calls == self.at:
+            self.action()
+        return self.inner.step(*args)
+
+
 def at(k: int) -> float:
     """The emulator time of SYNC k in lockstep (k counted from the first SYNC)."""
     return k * T

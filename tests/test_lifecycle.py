@@ -25,22 +25,8 @@ import pytest
 from rig.cli import EXIT_INTERNAL, main
 from rig.protocol import default_dbc_path
 from rig.record.segment import PREFIX
+from test_faults_support import realtime_rig_toml
 
-RIG = """
-name = "lifecycle"
-[bus]
-interface = "virtual"
-channel = "{channel}"
-[cycle]
-max_consecutive_misses = 100000
-max_misses_per_s = 100000
-[limits]
-feedback_missing_max = 100000
-tracking_error_max_m = 0.25
-[emulator]
-plant = "bench"
-watchdog_s = 5.0
-"""
 SHM = Path("/dev/shm")
 needs_shm = pytest.mark.skipif(not SHM.is_dir(), reason="needs /dev/shm")
 
@@ -48,7 +34,7 @@ needs_shm = pytest.mark.skipif(not SHM.is_dir(), reason="needs /dev/shm")
 @pytest.fixture
 def rig_file(tmp_path, channel) -> Path:
     path = tmp_path / "rig.toml"
-    path.write_text(RIG.format(channel=channel))
+    path.write_text(realtime_rig_toml("lifecycle", channel))
     return path
 
 
@@ -255,7 +241,7 @@ def test_an_exception_in_the_cycle_stops_safely_and_names_its_traceback(tmp_path
 def recorded(tmp_path_factory) -> Path:
     tmp = tmp_path_factory.mktemp("recorded")
     rig = tmp / "rig.toml"
-    rig.write_text(RIG.format(channel=f"rig-lifecycle-{os.getpid()}"))
+    rig.write_text(realtime_rig_toml("lifecycle", f"rig-lifecycle-{os.getpid()}"))
     out = tmp / "run"
     assert main(["run", "--rig", str(rig), "--lockstep", "--no-dashboard", "--quiet",
                  "--duration", "0.5", "--out", str(out)]) == 0

@@ -48,12 +48,13 @@ def frame_counts(text: str) -> dict[str, int]:
     return {name: int(n) for name, n in rows}
 
 
-def test_monitor_decodes_an_idle_conditioner(channel):
-    """No host on the bus: only the conditioner's STATUS, AUX and DIAG. The monitor shows its
-    state, fault and heartbeat from them, and offers no key it does not act on."""
+def watch_an_idle_conditioner(channel: str, *faults: str) -> str:
+    """What `rig monitor --once` shows over 0.5 s of a real-time emulator with no host (and
+    `faults` injected); the monitor must exit 0."""
     emu_bus = can.Bus(interface="virtual", channel=channel)
     emulator = Emulator(emu_bus, EmulatorConfig(mode="realtime", plant="bench"))
-    emulator.inject("no_heartbeat")
+    for kind in faults:
+        emulator.inject(kind)
     emulator.start_thread()
     rig = parse_rig({"name": "w", "bus": {"interface": "virtual", "channel": channel}}, "<w>")
     out = io.StringIO()
@@ -63,25 +64,20 @@ def test_monitor_decodes_an_idle_conditioner(channel):
     finally:
         emulator.stop()
         emu_bus.shutdown()
-    text = out.getvalue()
+    return out.getvalue()
+
+
+def test_monitor_decodes_an_idle_conditioner(channel):
+    """No host on the bus: only the conditioner's STATUS, AUX and DIAG. The monitor shows its
+    state, fault and heartbeat from them, and offers no key it does not act on."""
+    text = watch_an_idle_conditioner(channel, "no_heartbeat")
     counts = frame_counts(text)
     assert counts["STATUS"] == 0 and counts["FEEDBACK"] == 0 and counts["AUX"] > 0
     assert "none seen" in text  # no STATUS yet: the heartbeat is missing, not "—"
 
 
 def test_monitor_shows_the_conditioner_status(channel):
-    emu_bus = can.Bus(interface="virtual", channel=channel)
-    emulator = Emulator(emu_bus, EmulatorConfig(mode="realtime", plant="bench"))
-    emulator.start_thread()
-    rig = parse_rig({"name": "w", "bus": {"interface": "virtual", "channel": channel}}, "<w>")
-    out = io.StringIO()
-    try:
-        assert monitor(rig, duration_s=0.5, once=True,
-                       console=Console(file=out, width=80, height=24)) == 0
-    finally:
-        emulator.stop()
-        emu_bus.shutdown()
-    text = out.getvalue()
+    text = watch_an_idle_conditioner(channel)
     assert frame_counts(text)["STATUS"] >= 2  # every 100 ms
     header = text.splitlines()[0]
     assert "MONITOR" in header and "conditioner DISABLED" in header

@@ -8,28 +8,11 @@ really allocated, not on RSS (noisy); the RSS figures are in the commit that bou
 from __future__ import annotations
 
 from contextlib import ExitStack
+from functools import partial
 
 from rig.config import parse_experiment, parse_rig
 from rig.run import Run, RunRequest, create_rings
-
-
-class StopAfter:
-    """Wraps a controller; asks the run to stop (as SIGINT would) in its step `at`."""
-
-    def __init__(self, inner, run: Run, at: int) -> None:
-        self.inner, self.run, self.at, self.calls = inner, run, at, 0
-
-    def __getattr__(self, name):
-        return getattr(self.inner, name)
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-    def step(self, *args):
-        self.calls += 1
-        if self.calls == self.at:
-            self.run._signal = "SIGINT"
-        return self.inner.step(*args)
+from test_faults_support import At
 
 
 def buffers(run: Run) -> dict[str, int]:
@@ -49,7 +32,8 @@ def test_a_24_h_run_allocates_the_buffers_of_a_1_min_run(tmp_path, channel):
         exp = parse_experiment({"name": "sine", "duration_s": duration}, "<sine>")
         run = Run(RunRequest(rig=rig_profile, experiment=exp, lockstep=True,
                              out_dir=tmp_path / f"run-{duration:g}", record=True, quiet=True))
-        run.controller = StopAfter(run.controller, run, 200)
+        # asks the run to stop in step 200, as SIGINT would
+        run.controller = At(run.controller, 200, partial(setattr, run, "_signal", "SIGINT"))
         summary = run.execute()
         assert summary["exit"] == "stopped: SIGINT received", summary["exit"]
         assert summary["cycles"] == 200 and summary["recording"]["cycles_recorded"] == 200

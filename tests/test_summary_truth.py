@@ -17,26 +17,12 @@ import pytest
 
 from rig.cli import main
 from rig.protocol import default_dbc_path
-from test_faults_support import execute, fault
+from test_faults_support import execute, fault, realtime_rig_toml
 
-RIG = """
-name = "truth"
-[bus]
-interface = "virtual"
-channel = "{channel}"
-[cycle]
-max_consecutive_misses = 100000
-max_misses_per_s = 100000
-[limits]
-feedback_missing_max = 100000
-tracking_error_max_m = 0.25
-saturation_max_s = 100.0
+# More [limits] for this test's profile.
+TRUTH_LIMITS = """saturation_max_s = 100.0
 position_min_m = -0.124
-position_max_m = 0.124
-[emulator]
-plant = "bench"
-watchdog_s = 5.0
-"""
+position_max_m = 0.124"""
 
 
 def decoded(log: Path) -> list[tuple[str, bool, dict]]:
@@ -49,7 +35,7 @@ def decoded(log: Path) -> list[tuple[str, bool, dict]]:
 
 def run(tmp_path: Path, channel: str, *argv: str, stopped_ok: bool = False) -> dict:
     rig = tmp_path / "rig.toml"
-    rig.write_text(RIG.format(channel=channel))
+    rig.write_text(realtime_rig_toml("truth", channel, TRUTH_LIMITS))
     out = tmp_path / "run"
     code = main(["run", "--rig", str(rig), "--no-dashboard", "--quiet", "--out", str(out),
                  *argv])
