@@ -27,6 +27,8 @@ pB = (Ps − PL)/2 (then PL = pA − pB, as the controllers compute it from the 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
+from itertools import repeat
 
 from rig.plant.delay import DelayLine
 from rig.plant.params import PlantParams
@@ -63,6 +65,21 @@ def _friction(v: float, fd: float, fc: float, at_upper: bool, at_lower: bool) ->
     return fc if fd > 0.0 else -fc
 
 
+def _held_pressure(P: float, h: float, xa: float, xm: float, xb: float, ps: float, kq: float,
+                   kpct: float) -> float:
+    """One RK4 step of the load pressure alone, for a piston that is held (stuck or at a stop):
+    with y' = 0 the chambers only see the valve flow and the leakage."""
+    hh = 0.5 * h
+    k1 = kq * _flow(ps, xa, P) - kpct * P
+    P2 = P + hh * k1
+    k2 = kq * _flow(ps, xm, P2) - kpct * P2
+    P3 = P + hh * k2
+    k3 = kq * _flow(ps, xm, P3) - kpct * P3
+    P4 = P + h * k3
+    k4 = kq * _flow(ps, xb, P4) - kpct * P4
+    return P + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
 class Plant:
     """Hydraulic actuator state (y [m], v [m/s], PL [Pa]) integrated with fixed-step RK4.
 
@@ -87,6 +104,11 @@ class Plant:
             # plant times make a handful of them recur cycle after cycle (10 in a 60 s lockstep
             # run), so computing them once saves two spool transitions per period.
             self._phi_by_h: dict[float, tuple[float, ...]] = {}
+        # The constants of the equations of motion, unpacked once per integrated span.
+        self._constants = (p.A, p.B, p.K, p.Ct, p.Ps, p.coulomb, 1.0 / p.m, self._kp,
+                           self._kp * self._cq, p.y_min, p.y_max)
+        # The spool's path over a span of n steps, one reused buffer per n (_spool_path).
+        self._spool_paths: dict[int, list[float]] = {}
         self._delay = DelayLine(p.delay_s) if p.delay_s > 0.0 else None
         self._teps = 1e-6 * self.dt
         self.reset(y0)
@@ -179,61 +201,78 @@ class Plant:
         self.time = t_end
 
     def _integrate(self, span: float, u: float, f: float) -> None:
-        """RK4 over `span` seconds in equal steps <= dt with the valve input u constant."""
+        """RK4 over `span` seconds in equal steps <= dt with the valve input u constant.
+
+        The spool does not depend on the piston, so its path over the span is computed first
+        (three positions per step: start, midpoint, end) and the mechanics then read it.
+        """
         if span <= 0.0:
             return
         n = math.ceil(span / self.dt - 1e-6)
         n = n if n > 0 else 1
         h = span / n
-        p = self.params
-        m_inv = 1.0 / p.m
-        A, B, K, ct, ps, fc = p.A, p.B, p.K, p.Ct, p.Ps, p.coulomb
-        kp, kq = self._kp, self._kp * self._cq
-        y_min, y_max = p.y_min, p.y_max
-        r = p.ksv * u
-        dynamic = self._dynamic_valve
-        if dynamic:
-            if abs(h - self.dt) <= 1e-12 * self.dt:
-                phi = self._phi_dt
-            else:
-                phi = self._phi_by_h.get(h)
-                if phi is None:
-                    if len(self._phi_by_h) >= _PHI_CACHE_SIZE:
-                        self._phi_by_h.clear()
-                    phi = self._phi_by_h[h] = self._transitions(h)
-            m11, m12, _, _, f11, f12, f21, f22 = phi
-            xv_max = self._xv_max
-            xv, xv_rate = self.xv, self._xv_rate
-        xa = xm = xb = r
+        r = self.params.ksv * u
+        if self._dynamic_valve:
+            path = iter(self._spool_path(n, h, r))
+            self._mechanics(h, f, zip(path, path, path, strict=True))
+        else:
+            self._mechanics(h, f, repeat((r, r, r), n))
+            self.xv = r
+
+    def _spool_path(self, n: int, h: float, r: float) -> list[float]:
+        """Step the second-order spool n times towards r; the spool position at the start, the
+        midpoint and the end of each step, flat, in a buffer reused for every span of n steps.
+
+        The transition over h/2 and h is precomputed for dt and remembered for other h.
+        """
+        if abs(h - self.dt) <= 1e-12 * self.dt:
+            phi = self._phi_dt
+        else:
+            phi = self._phi_by_h.get(h)
+            if phi is None:
+                if len(self._phi_by_h) >= _PHI_CACHE_SIZE:
+                    self._phi_by_h.clear()
+                phi = self._phi_by_h[h] = self._transitions(h)
+        m11, m12, _, _, f11, f12, f21, f22 = phi
+        xv_max = self._xv_max
+        xv, xv_rate = self.xv, self._xv_rate
+        path = self._spool_paths.get(n)
+        if path is None:
+            if len(self._spool_paths) >= _PHI_CACHE_SIZE:
+                self._spool_paths.clear()
+            path = self._spool_paths[n] = [0.0] * (3 * n)
+        for j in range(0, 3 * n, 3):
+            e = xv - r
+            path[j] = xv
+            xm = r + m11 * e + m12 * xv_rate
+            xb = r + f11 * e + f12 * xv_rate
+            xv_rate = f21 * e + f22 * xv_rate
+            path[j + 1] = xv_max if xm > xv_max else (-xv_max if xm < -xv_max else xm)
+            if xb > xv_max:
+                xb = xv_max
+                xv_rate = min(xv_rate, 0.0)
+            elif xb < -xv_max:
+                xb = -xv_max
+                xv_rate = max(xv_rate, 0.0)
+            path[j + 2] = xv = xb
+        self.xv, self._xv_rate = xv, xv_rate
+        return path
+
+    def _mechanics(self, h: float, f: float, spool: Iterable[tuple[float, float, float]]) -> None:
+        """RK4 steps of h seconds of piston and load pressure, with stick-slip friction and end
+        stops: one step per (start, midpoint, end) spool position that `spool` yields."""
+        A, B, K, ct, ps, fc, m_inv, kp, kq, y_min, y_max = self._constants
         hh = 0.5 * h
         h6 = h / 6.0
         y, v, P = self.y, self.v, self.PL
-        for _ in range(n):
-            if dynamic:
-                e = xv - r
-                xa = xv
-                xm = r + m11 * e + m12 * xv_rate
-                xb = r + f11 * e + f12 * xv_rate
-                xv_rate = f21 * e + f22 * xv_rate
-                xm = xv_max if xm > xv_max else (-xv_max if xm < -xv_max else xm)
-                if xb > xv_max:
-                    xb = xv_max
-                    xv_rate = min(xv_rate, 0.0)
-                elif xb < -xv_max:
-                    xb = -xv_max
-                    xv_rate = max(xv_rate, 0.0)
-                xv = xb
-            if v == 0.0 or fc > 0.0:
+        for xa, xm, xb in spool:
+            if fc > 0.0 and (v > 0.0 or v < 0.0):  # sliding: _friction's answer, without a call
+                ff = fc if v > 0.0 else -fc
+                fe = f + ff
+            elif v == 0.0 or fc > 0.0:
                 ff = _friction(v, A * P - K * y - f, fc, y >= y_max, y <= y_min)
                 if ff is None:  # stuck or held at a stop: only the load pressure evolves
-                    k1 = kq * _flow(ps, xa, P) - kp * ct * P
-                    P2 = P + hh * k1
-                    k2 = kq * _flow(ps, xm, P2) - kp * ct * P2
-                    P3 = P + hh * k2
-                    k3 = kq * _flow(ps, xm, P3) - kp * ct * P3
-                    P4 = P + h * k3
-                    k4 = kq * _flow(ps, xb, P4) - kp * ct * P4
-                    P += h6 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+                    P = _held_pressure(P, h, xa, xm, xb, ps, kq, kp * ct)
                     continue
                 fe = f + ff
             else:
@@ -268,7 +307,3 @@ class Plant:
                 y = y_min
                 v = max(v, 0.0)
         self.y, self.v, self.PL = y, v, P
-        if dynamic:
-            self.xv, self._xv_rate = xv, xv_rate
-        else:
-            self.xv = r
