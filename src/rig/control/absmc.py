@@ -13,62 +13,27 @@ b0 > 0, so the law stays explicit in u.
 
 from __future__ import annotations
 
-from rig.control.base import ModelTerms, boundary_layer, sliding_surface
+from rig.control.base import ModelTerms, SlidingModeLaw, boundary_layer, sliding_surface
 
 
-class ABSMC:
+class ABSMC(SlidingModeLaw):
     """ABSMC with boundary layer φ, projection of F̂ and adaptation frozen under saturation."""
 
-    __slots__ = (
-        "F_hat",
-        "F_max",
-        "beta",
-        "c1",
-        "c2",
-        "gamma",
-        "h",
-        "k1",
-        "k2",
-        "model",
-        "name",
-        "phi",
-        "saturated",
-        "sigma",
-        "u_raw",
-    )
+    __slots__ = ("F_max", "beta", "gamma", "h")
 
     def __init__(self, model: ModelTerms, gains: dict[str, float]) -> None:
-        self.name = "absmc"
-        self.model = model
-        self.c1 = gains["c1"]
-        self.c2 = gains["c2"]
-        self.k1 = gains["k1"]
-        self.k2 = gains["k2"]
+        super().__init__("absmc", model, gains)
         self.h = gains["h"]
         self.beta = gains["beta"]
-        self.phi = gains["phi"]
         self.gamma = gains["gamma"]
         self.F_max = gains["F_max"]
-        self.reset()
 
     def reset(self) -> None:
         self.F_hat = 0.0
-        self.u_raw = 0.0
-        self.saturated = False
-        self.sigma = 0.0
+        super().reset()
 
-    def step(
-        self,
-        x1: float,
-        x2: float,
-        x3: float,
-        xd: float,
-        xd1: float,
-        xd2: float,
-        xd3: float,
-        PL: float,
-        dt: float,
-    ) -> float:
+    def step(self, x1: float, x2: float, x3: float, xd: float, xd1: float, xd2: float,
+             xd3: float, PL: float, dt: float) -> float:
         c1, c2, k1, k2, h = self.c1, self.c2, self.k1, self.k2, self.h
         m = self.model
         z1 = x1 - xd
@@ -87,19 +52,8 @@ class ABSMC:
             - dz1
             - h * (sigma + self.beta * sat)
         )
-        sgn = 1.0 if num >= 0.0 else -1.0
-        u = num / m.b0(PL, sgn)
-        u_max = m.u_max
-        self.u_raw = u
-        self.sigma = sigma
-        if u > u_max:
-            u = u_max
-            self.saturated = True
-        elif u < -u_max:
-            u = -u_max
-            self.saturated = True
-        else:
-            self.saturated = False
+        u = self._output(num, PL, sigma)
+        if not self.saturated:  # adaptation frozen while the valve saturates
             f = self.F_hat + self.gamma * sigma * dt
             f_max = self.F_max
             self.F_hat = f_max if f > f_max else (-f_max if f < -f_max else f)

@@ -29,18 +29,8 @@ class Controller(Protocol):
         """Forget all history (integrators, F̂); called whenever the loop is enabled."""
         ...
 
-    def step(
-        self,
-        x1: float,
-        x2: float,
-        x3: float,
-        xd: float,
-        xd1: float,
-        xd2: float,
-        xd3: float,
-        PL: float,
-        dt: float,
-    ) -> float:
+    def step(self, x1: float, x2: float, x3: float, xd: float, xd1: float, xd2: float,
+             xd3: float, PL: float, dt: float) -> float:
         """One period: state [m, m/s, m/s²], reference and derivatives, PL [Pa], dt [s] -> V."""
         ...
 
@@ -90,3 +80,48 @@ def boundary_layer(sigma: float, phi: float) -> float:
     """sat(σ/φ): the switching term of both sliding-mode laws, linear inside the layer."""
     s = sigma / phi
     return 1.0 if s > 1.0 else (-1.0 if s < -1.0 else s)
+
+
+class SlidingModeLaw:
+    """What ABSMC and the SMC baseline share (ERRATA: the SMC uses the ABSMC's z1, z3 and σ):
+    the back-stepping gains c1, c2, k1, k2, the boundary layer φ, the model terms, and the last
+    stage of both laws, u = num / b0(PL, sgn u) saturated at ±u_max, with its diagnostics."""
+
+    __slots__ = ("F_hat", "c1", "c2", "k1", "k2", "model", "name", "phi", "saturated", "sigma",
+                 "u_raw")  # fmt: skip
+
+    def __init__(self, name: str, model: ModelTerms, gains: dict[str, float]) -> None:
+        self.name = name
+        self.model = model
+        self.c1 = gains["c1"]
+        self.c2 = gains["c2"]
+        self.k1 = gains["k1"]
+        self.k2 = gains["k2"]
+        self.phi = gains["phi"]
+        self.F_hat = 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        self.u_raw = 0.0
+        self.saturated = False
+        self.sigma = 0.0
+
+    def _output(self, num: float, PL: float, sigma: float) -> float:
+        """The valve voltage for the law's numerator num [m/s³] and sliding variable σ.
+
+        b0 > 0, so sgn u = sgn num and the law stays explicit in u. Records u_raw, σ and
+        whether the output was clipped (the ABSMC freezes its adaptation on it).
+        """
+        m = self.model
+        u = num / m.b0(PL, 1.0 if num >= 0.0 else -1.0)
+        u_max = m.u_max
+        self.u_raw = u
+        self.sigma = sigma
+        if u > u_max:
+            self.saturated = True
+            return u_max
+        if u < -u_max:
+            self.saturated = True
+            return -u_max
+        self.saturated = False
+        return u

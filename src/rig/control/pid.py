@@ -30,18 +30,8 @@ class PID:
         self.u_raw = 0.0
         self.saturated = False
 
-    def step(
-        self,
-        x1: float,
-        x2: float,
-        x3: float,
-        xd: float,
-        xd1: float,
-        xd2: float,
-        xd3: float,
-        PL: float,
-        dt: float,
-    ) -> float:
+    def step(self, x1: float, x2: float, x3: float, xd: float, xd1: float, xd2: float,
+             xd3: float, PL: float, dt: float) -> float:
         e = xd - x1
         u = self.kp * e + self.ki * self.integral + self.kd * (xd1 - x2)
         u_max = self.u_max

@@ -11,77 +11,26 @@ z1''' = −kz1·z1 − kz3·z3 − k_sw·sat(σ/φ) + F: a fixed-gain design wit
 
 from __future__ import annotations
 
-from rig.control.base import ModelTerms, boundary_layer, sliding_surface
+from rig.control.base import ModelTerms, SlidingModeLaw, boundary_layer, sliding_surface
 
 
-class SMC:
+class SMC(SlidingModeLaw):
     """Sliding-mode baseline; k_z1, k_z3, k_sw are the paper's SMC k1, k2, k3."""
 
-    __slots__ = (
-        "F_hat",
-        "c1",
-        "c2",
-        "k1",
-        "k2",
-        "k_sw",
-        "k_z1",
-        "k_z3",
-        "model",
-        "name",
-        "phi",
-        "saturated",
-        "sigma",
-        "u_raw",
-    )
+    __slots__ = ("k_sw", "k_z1", "k_z3")
 
     def __init__(self, model: ModelTerms, gains: dict[str, float]) -> None:
-        self.name = "smc"
-        self.model = model
-        self.c1 = gains["c1"]
-        self.c2 = gains["c2"]
-        self.k1 = gains["k1"]
-        self.k2 = gains["k2"]
+        super().__init__("smc", model, gains)
         self.k_z1 = gains["k_z1"]
         self.k_z3 = gains["k_z3"]
         self.k_sw = gains["k_sw"]
-        self.phi = gains["phi"]
-        self.F_hat = 0.0
-        self.reset()
 
-    def reset(self) -> None:
-        self.u_raw = 0.0
-        self.saturated = False
-        self.sigma = 0.0
-
-    def step(
-        self,
-        x1: float,
-        x2: float,
-        x3: float,
-        xd: float,
-        xd1: float,
-        xd2: float,
-        xd3: float,
-        PL: float,
-        dt: float,
-    ) -> float:
+    def step(self, x1: float, x2: float, x3: float, xd: float, xd1: float, xd2: float,
+             xd3: float, PL: float, dt: float) -> float:
         m = self.model
         z1 = x1 - xd
         _, _, z3, sigma = sliding_surface(self.c1, self.c2, self.k1, self.k2, z1, x2 - xd1,
                                           x3 - xd2)
         sat = boundary_layer(sigma, self.phi)
         num = m.a1 * x2 + m.a2 * x3 + xd3 - self.k_z1 * z1 - self.k_z3 * z3 - self.k_sw * sat
-        sgn = 1.0 if num >= 0.0 else -1.0
-        u = num / m.b0(PL, sgn)
-        u_max = m.u_max
-        self.u_raw = u
-        self.sigma = sigma
-        if u > u_max:
-            u = u_max
-            self.saturated = True
-        elif u < -u_max:
-            u = -u_max
-            self.saturated = True
-        else:
-            self.saturated = False
-        return u
+        return self._output(num, PL, sigma)
