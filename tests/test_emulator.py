@@ -398,7 +398,7 @@ def test_run_blocks_in_recv_with_a_timeout_and_serves_a_threaded_host():
     host_bus = can.Bus(interface="virtual", channel="emu-thread", receive_own_messages=False)
     emu_bus = RecordingBus(channel="emu-thread", receive_own_messages=False)
     emu = Emulator(emu_bus, EmulatorConfig(mode="realtime"), protocol=P)
-    emu.start_thread()
+    thread = emu.start_thread()
     try:
         counters = []
         for k in range(30):
@@ -416,4 +416,4 @@ def test_run_blocks_in_recv_with_a_timeout_and_serves_a_threaded_host():
         emu_bus.shutdown()
     assert counters == [k % 16 for k in range(30)]
     assert timeouts and all(t is not None and t > 0 for t in timeouts)
-    assert emu._thread is None
+    assert not thread.is_alive()  # stop() ended and joined it

@@ -104,7 +104,8 @@ def test_periodic_sends_the_due_slow_frames_with_their_own_counters(wired):
     wired.plant.time = AUX_PERIOD_S
     wired.io.periodic()
     assert wired.received() == ["AUX"]
-    assert (wired.io.aux_counter, wired.io.status_counter, wired.io.diag_counter) == (2, 1, 1)
+    schedule = wired.io.schedule
+    assert (schedule.aux_counter, schedule.status_counter, schedule.diag_counter) == (2, 1, 1)
     assert wired.io.tx_frames == 4
 
 

@@ -86,14 +86,11 @@ class Emulator:
         self.unknown_ids = 0
         self.ignored_frames = 0  # remote, error, extended frames; our own ids from elsewhere
         self._ids = (p.sync.frame_id, p.command.frame_id, p.config_req.frame_id)
-        # The calls of the per-frame path, bound once.
-        self._decode, self._send_feedback, self._periodic = (
-            io.decode, io.send_feedback, io.periodic)
-        self._advance, self._apply, self._flush = (
-            stepper.advance_to, machine.apply, injector.flush_deferred)
-        self._deferred = injector.deferred  # delayed FEEDBACK (the same deque, never rebound)
-        self._thread: threading.Thread | None = None
-        self._stop_event: threading.Event | None = None
+        # The calls made on every frame or twice a cycle, bound once (the rest go through
+        # their unit: the per-frame path then keeps to the emulator's own attributes).
+        self._decode, self._periodic = io.decode, io.periodic
+        self._advance, self._apply = stepper.advance_to, machine.apply
+        self._runner: tuple[threading.Thread, threading.Event] | None = None  # start_thread()
 
     # The units' counters and settings, read as the emulator's own (no __getattr__: it would
     # slow every attribute access of the per-frame path).
@@ -214,21 +211,21 @@ class Emulator:
 
     def start_thread(self) -> threading.Thread:
         """Run `run()` in a daemon thread (an in-process real-time emulator); see stop()."""
-        if self._thread is not None and self._thread.is_alive():
+        if self._runner is not None and self._runner[0].is_alive():
             raise RuntimeError("the emulator thread is already running")
-        self._stop_event = threading.Event()
-        self._thread = threading.Thread(
-            target=self.run, args=(self._stop_event,), name="rig-emulator", daemon=True)
-        self._thread.start()
-        return self._thread
+        stop = threading.Event()
+        thread = threading.Thread(target=self.run, args=(stop,), name="rig-emulator", daemon=True)
+        self._runner = thread, stop
+        thread.start()
+        return thread
 
     def stop(self, timeout: float = 1.0) -> None:
         """Stop the thread started by start_thread() and wait for it."""
-        if self._stop_event is not None:
-            self._stop_event.set()
-        if self._thread is not None:
-            self._thread.join(timeout)
-            self._thread = None
+        if self._runner is not None:
+            thread, stop = self._runner
+            stop.set()
+            thread.join(timeout)
+            self._runner = None
 
     # ---- routing -----------------------------------------------------------------------
 
@@ -272,15 +269,15 @@ class Emulator:
         if limits.sync_check.check(counter) and limits.counter_error(self.plant.time):
             self.machine.latch("COUNTER_ERRORS")
         self.stepper.at_sync()
-        if self.lockstep and self._deferred:
-            self._flush(everything=True)
+        if self.lockstep and injector.deferred:
+            injector.flush_deferred(everything=True)
         limits.sync_counter = counter
         if injector.active:
             injector.release_held()
             slow = injector.active.get("slow_feedback")
             if slow is not None:
                 self._sample_late(slow)
-        self._send_feedback(counter)
+        self.io.send_feedback(counter)
 
     def _sample_late(self, slow: Any) -> None:
         """slow_feedback: the A/D samples latency_s after the SYNC (real time: the node sleeps)."""
@@ -309,8 +306,8 @@ class Emulator:
             self._advance(stepper.sync_time + stepper.dead_time)  # the old D/A value until now
             self._apply(voltage, enable, fault_clear)
             stepper.cmd_in_cycle = True
-            if self._deferred:
-                self._flush(everything=True)
+            if self.injector.deferred:
+                self.injector.flush_deferred(everything=True)
             self._advance(stepper.cycle_end)
         else:
             self._apply(voltage, enable, fault_clear)

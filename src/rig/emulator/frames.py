@@ -36,12 +36,15 @@ AUX, STATUS, DIAG = 1, 2, 4  # bits of SlowSchedule.due
 
 
 class SlowSchedule:
-    """When AUX, STATUS and DIAG are next due; `next` is the earliest of the three."""
+    """When AUX, STATUS and DIAG are next due (`next` is the earliest of the three), and the
+    rolling counter each of them carries next."""
 
-    __slots__ = ("next", "next_aux", "next_diag", "next_status")
+    __slots__ = ("aux_counter", "diag_counter", "next", "next_aux", "next_diag", "next_status",
+                 "status_counter")
 
     def __init__(self) -> None:
         self.next_aux = self.next_status = self.next_diag = self.next = 0.0
+        self.aux_counter = self.status_counter = self.diag_counter = 0
 
     def due(self, now: float) -> int:
         """The frames due at `now` (AUX | STATUS | DIAG bits), each rescheduled."""
@@ -71,10 +74,8 @@ class FrameIO:
     __slots__ = (
         "_sample",
         "active",
-        "aux_counter",
         "bus",
         "config_requests",
-        "diag_counter",
         "dlc_errors",
         "feedbacks_dropped",
         "feedbacks_sent",
@@ -89,7 +90,6 @@ class FrameIO:
         "protocol",
         "schedule",
         "sensors",
-        "status_counter",
         "stepper",
         "suppressed_frames",
         "tx_errors",
@@ -118,7 +118,6 @@ class FrameIO:
         self.id_fb = protocol.feedback.frame_id
         self._sample = sensors.sample
         self.schedule = SlowSchedule()
-        self.aux_counter = self.status_counter = self.diag_counter = 0
         self.tx_frames = 0
         self.tx_errors = 0  # bus.send failures (buffer full, bus down)
         self.config_requests = 0
@@ -216,10 +215,11 @@ class FrameIO:
         self.machine.check_supply()
         lo, hi = self.force_lim
         force = min(hi, max(lo, self.injector.aux_load_force()))
+        schedule = self.schedule
         data = self.protocol.aux.encode(
             self.sensors.q_supply(self.plant.params.Ps), force, self.oil_temperature,
-            self.aux_counter)
-        self.aux_counter = (self.aux_counter + 1) % COUNTER_MODULO
+            schedule.aux_counter)
+        schedule.aux_counter = (schedule.aux_counter + 1) % COUNTER_MODULO
         self.send(self.protocol.aux.frame_id, self.injector.corrupt("AUX", data))
 
     def send_status(self) -> None:
@@ -231,17 +231,17 @@ class FrameIO:
         version = self.protocol.version
         if wrong is not None:
             version = wrong.params.get("version", (version + 1) % 256)
-        m = self.machine
+        m, schedule = self.machine, self.schedule
         data = self.protocol.status.encode(
-            m.state, self.status_counter, m.fault_code, version, FIRMWARE[0], FIRMWARE[1],
+            m.state, schedule.status_counter, m.fault_code, version, FIRMWARE[0], FIRMWARE[1],
             min(65535, int(self.plant.time)), min(255, m.watchdog_trips))
-        self.status_counter = (self.status_counter + 1) % COUNTER_MODULO
+        schedule.status_counter = (schedule.status_counter + 1) % COUNTER_MODULO
         self.send(self.protocol.status.frame_id, self.injector.corrupt("STATUS", data))
 
     def send_diag(self) -> None:
-        lim = self.machine.limits
+        lim, schedule = self.machine.limits, self.schedule
         data = self.protocol.diag.encode(
             min(65535, lim.crc_errors), min(65535, lim.counter_errors),
-            min(65535, lim.late_commands), self.diag_counter)
-        self.diag_counter = (self.diag_counter + 1) % COUNTER_MODULO
+            min(65535, lim.late_commands), schedule.diag_counter)
+        schedule.diag_counter = (schedule.diag_counter + 1) % COUNTER_MODULO
         self.send(self.protocol.diag.frame_id, self.injector.corrupt("DIAG", data))
