@@ -86,6 +86,15 @@ class Table:
             return default
         return self.data[key]
 
+    def _in_range(self, key: str, value: Any, minimum: Any, maximum: Any) -> Any:
+        """value if it lies within the bounds given (None: unbounded), else the error that
+        names the bound it crosses."""
+        if minimum is not None and value < minimum:
+            raise self.error(key, f"must be >= {minimum}, got {value!r}")
+        if maximum is not None and value > maximum:
+            raise self.error(key, f"must be <= {maximum}, got {value!r}")
+        return value
+
     def str(self, key: str, default: Any = _MISSING, choices: tuple[str, ...] = ()) -> Any:
         value = self._get(key, default)
         if value is default and key not in self.data:
@@ -114,11 +123,7 @@ class Table:
             raise self.error(key, f"must be finite, got {value!r}")
         if positive and value <= 0:
             raise self.error(key, f"must be > 0, got {value!r}")
-        if minimum is not None and value < minimum:
-            raise self.error(key, f"must be >= {minimum}, got {value!r}")
-        if maximum is not None and value > maximum:
-            raise self.error(key, f"must be <= {maximum}, got {value!r}")
-        return value
+        return self._in_range(key, value, minimum, maximum)
 
     def int(
         self, key: str, default: Any = _MISSING, minimum: int | None = None,
@@ -129,11 +134,7 @@ class Table:
             return value
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.error(key, f"expected an integer, got {value!r}")
-        if minimum is not None and value < minimum:
-            raise self.error(key, f"must be >= {minimum}, got {value!r}")
-        if maximum is not None and value > maximum:
-            raise self.error(key, f"must be <= {maximum}, got {value!r}")
-        return value
+        return self._in_range(key, value, minimum, maximum)
 
     def bool(self, key: str, default: Any = _MISSING) -> Any:
         value = self._get(key, default)

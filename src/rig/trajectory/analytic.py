@@ -10,27 +10,30 @@ import math
 from rig.trajectory.base import Sample, product, smoothstep7
 
 
-class SineSum:
+class _ClosedForm:
+    """What every reference here is: a position command [m] around offset_m with no end of
+    its own (the experiment's duration ends it), named by its kind."""
+
+    quantity = "position"
+    duration_s = None
+
+    def __init__(self, kind: str, offset_m: float) -> None:
+        self.kind = kind
+        self.offset_m = offset_m
+
+
+class SineSum(_ClosedForm):
     """offset + envelope(t) · Σ Aᵢ sin(2π fᵢ t + φᵢ): the paper's sine and multisine.
 
     The paper's 60 sin 2πt mm starts at 0.38 m/s; the C3 envelope over `ramp_s` makes the start
     rest-to-motion (ramp_s = 0 gives the printed signal, with its velocity step at t = 0).
     """
 
-    quantity = "position"
-    duration_s = None
-
-    def __init__(
-        self,
-        kind: str,
-        components: list[tuple[float, float, float]],
-        offset_m: float = 0.0,
-        ramp_s: float = 0.5,
-    ) -> None:
-        self.kind = kind
+    def __init__(self, kind: str, components: list[tuple[float, float, float]],
+                 offset_m: float = 0.0, ramp_s: float = 0.5) -> None:
+        super().__init__(kind, offset_m)
         # (A, ω, φ) with ω in rad/s: one tuple per component, read-only on the hot path.
         self._comp = tuple((a, 2.0 * math.pi * f, p) for a, f, p in components)
-        self.offset_m = offset_m
         self.ramp_s = ramp_s
 
     def _base(self, t: float) -> Sample:
@@ -54,7 +57,7 @@ class SineSum:
         return self.offset_m + x0, x1, x2, x3
 
 
-class QuasiSine:
+class QuasiSine(_ClosedForm):
     """The paper's quasi-sine A·atan(sin 2πft)·(1 − e^(−r t)), optionally times a C3 ramp.
 
     As printed (A = 30 mm, f = 10 Hz) it needs ~22 kN on a 4 kN cylinder; `check_feasibility`
@@ -62,23 +65,12 @@ class QuasiSine:
     short C3 ramp is multiplied in as well; ramp_s = 0 is the printed signal verbatim.
     """
 
-    quantity = "position"
-    duration_s = None
-
-    def __init__(
-        self,
-        kind: str,
-        amplitude_m: float,
-        frequency_hz: float,
-        rise_rate_per_s: float = 6.0,
-        offset_m: float = 0.0,
-        ramp_s: float = 0.2,
-    ) -> None:
-        self.kind = kind
+    def __init__(self, kind: str, amplitude_m: float, frequency_hz: float,
+                 rise_rate_per_s: float = 6.0, offset_m: float = 0.0, ramp_s: float = 0.2) -> None:
+        super().__init__(kind, offset_m)
         self.amplitude_m = amplitude_m
         self._w = 2.0 * math.pi * frequency_hz
         self._r = rise_rate_per_s
-        self.offset_m = offset_m
         self.ramp_s = ramp_s
 
     def _base(self, t: float) -> Sample:
@@ -113,7 +105,7 @@ class QuasiSine:
         return self.offset_m + base[0], base[1], base[2], base[3]
 
 
-class PrefilteredStep:
+class PrefilteredStep(_ClosedForm):
     """A step of `amplitude_m` at `t_step_s` through a critically damped 4th-order prefilter.
 
     xd = offset + A·[1 − e^(−ωτ)(1 + ωτ + (ωτ)²/2 + (ωτ)³/6)], τ = t − t_step, ω = 2π·f.
@@ -121,22 +113,12 @@ class PrefilteredStep:
     controller an infinite x⃛d.  The 2 % settling time of the command itself is 9.08/ω.
     """
 
-    quantity = "position"
-    duration_s = None
-
-    def __init__(
-        self,
-        kind: str,
-        amplitude_m: float,
-        prefilter_hz: float = 2.0,
-        t_step_s: float = 0.0,
-        offset_m: float = 0.0,
-    ) -> None:
-        self.kind = kind
+    def __init__(self, kind: str, amplitude_m: float, prefilter_hz: float = 2.0,
+                 t_step_s: float = 0.0, offset_m: float = 0.0) -> None:
+        super().__init__(kind, offset_m)
         self.amplitude_m = amplitude_m
         self._w = 2.0 * math.pi * prefilter_hz
         self.t_step_s = t_step_s
-        self.offset_m = offset_m
 
     def sample(self, t: float) -> Sample:
         tau = t - self.t_step_s
