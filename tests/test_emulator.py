@@ -21,20 +21,6 @@ T = 0.001
 DEAD = 0.0003
 
 
-@pytest.fixture
-def make_host():
-    hosts = []
-
-    def make(**config):
-        host = Host(**config)
-        hosts.append(host)
-        return host
-
-    yield make
-    for host in hosts:
-        host.close()
-
-
 def _q(x: float, spec) -> float:
     """The A/D reading of x: nearest code on the DBC grid, clamped to the range."""
     code = min(max(round((x - spec.minimum) / spec.scale), 0),
@@ -412,7 +398,7 @@ def test_run_blocks_in_recv_with_a_timeout_and_serves_a_threaded_host():
     host_bus = can.Bus(interface="virtual", channel="emu-thread", receive_own_messages=False)
     emu_bus = RecordingBus(channel="emu-thread", receive_own_messages=False)
     emu = Emulator(emu_bus, EmulatorConfig(mode="realtime"), protocol=P)
-    emu.start_thread()
+    thread = emu.start_thread()
     try:
         counters = []
         for k in range(30):
@@ -430,4 +416,4 @@ def test_run_blocks_in_recv_with_a_timeout_and_serves_a_threaded_host():
         emu_bus.shutdown()
     assert counters == [k % 16 for k in range(30)]
     assert timeouts and all(t is not None and t > 0 for t in timeouts)
-    assert emu._thread is None
+    assert not thread.is_alive()  # stop() ended and joined it
