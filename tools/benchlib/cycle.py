@@ -1,10 +1,10 @@
 """Per-cycle host work of the lockstep stack, stage by stage, without touching the production loop.
 
 The production `Cycle.run` runs unchanged; the benchmark hands it timed stand-ins for the
-objects it calls: a Scheduler subclass that marks the start and end of each cycle, timing
-subclasses of the controller, estimator, interlocks, reference and bus classes, and timed
-wrappers around the driver's codec functions, the frame tap, the record publish and the
-emulator pump.
+objects it calls: the pacing's wait marking the start of each cycle and a Scheduler subclass
+its end, timing subclasses of the controller, estimator, interlocks, reference and bus classes,
+and timed wrappers around the driver's codec functions, the frame tap, the record publish and
+the emulator pump.
 Each stand-in adds a Python call and two perf_counter_ns reads, so two kinds of run alternate:
 
 - "breakdown": everything wrapped, for the split into stages (slightly inflated, see
@@ -118,12 +118,7 @@ def _timing_scheduler(meter: _Meter) -> type[Scheduler]:
     acc = meter.acc
 
     class TimedScheduler(Scheduler):
-        """Marks the start of a cycle (the wake-up) and its end (after the monitor)."""
-
-        def wait(self) -> float:
-            lateness = super().wait()
-            meter.start = _pc()
-            return lateness
+        """Marks the end of a cycle (after the monitor); `_mark_start` marks its start."""
 
         def finish(self, *args) -> str | None:
             t = _pc()
@@ -134,6 +129,19 @@ def _timing_scheduler(meter: _Meter) -> type[Scheduler]:
             return result
 
     return TimedScheduler
+
+
+def _mark_start(stack: Stack, meter: _Meter) -> None:
+    """The cycle starts when the pacing's wait returns (the wake-up; at once in lockstep)."""
+    pacing = stack.cycle.pacing
+    wait = pacing.wait
+
+    def marked() -> float:
+        lateness = wait()
+        meter.start = _pc()
+        return lateness
+
+    pacing.wait = marked
 
 
 def _wrap_all(meter: _Meter):
@@ -169,6 +177,7 @@ def _one(kind: str, seconds: float) -> dict[str, Any]:
     wrap = _wrap_all(meter) if kind == "breakdown" else _wrap_pump(meter)
     stack = build(seconds, _timing_scheduler(meter), wrap)
     try:
+        _mark_start(stack, meter)
         if kind == "breakdown":
             _retime(stack.reference, {"sample": (STAGES.index("reference"), -1)}, meter)
         meter.reset()
@@ -176,8 +185,8 @@ def _one(kind: str, seconds: float) -> dict[str, Any]:
         result, wall = stack.run_cycles()
     finally:
         stack.close()
-    if result.stop_reason is not None:
-        raise RuntimeError(f"bench cycle: the run stopped: {result.stop_reason}")
+    if result.stop is not None:
+        raise RuntimeError(f"bench cycle: the run stopped: {result.stop}")
     rows = [np.frombuffer(r, dtype=np.int64, count=meter.n) for r in meter.rows]
     return {"rows": rows, "cycles": meter.n, "wall_s": wall}
 

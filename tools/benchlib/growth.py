@@ -30,8 +30,8 @@ def _one(seconds: float) -> dict[str, Any]:
                  + stack.frames_ring.capacity * stack.frames_ring.record_size)
     finally:
         stack.close()
-    if result.stop_reason is not None:
-        raise RuntimeError(f"bench growth: the run stopped: {result.stop_reason}")
+    if result.stop is not None:
+        raise RuntimeError(f"bench growth: the run stopped: {result.stop}")
     return {
         "seconds": seconds,
         "cycles": result.cycles,

@@ -27,8 +27,8 @@ def full_stack_us(seconds: float) -> float:
         result, wall = stack.run_cycles()
     finally:
         stack.close()
-    if result.stop_reason is not None or result.cycles == 0:
-        raise RuntimeError(f"bench lockstep: the run stopped: {result.stop_reason}")
+    if result.stop is not None or result.cycles == 0:
+        raise RuntimeError(f"bench lockstep: the run stopped: {result.stop}")
     return wall / result.cycles * 1e6
 
 

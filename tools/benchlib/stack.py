@@ -20,6 +20,7 @@ from rig.config import load_experiment, load_rig
 from rig.host.bus import Link, open_bus
 from rig.host.client import ConditionerClient
 from rig.host.cycle import Cycle, CycleResult, RampedReference, Trace
+from rig.host.pacing import pacing_for
 from rig.host.run import RAMP_S, Run, RunRequest, create_rings, frame_tap
 from rig.host.safety import Interlocks
 from rig.host.scheduler import Scheduler
@@ -37,7 +38,6 @@ class Stack:
     reference: RampedReference
     cycles_ring: Ring
     frames_ring: Ring
-    command_deadline: float
     n_cycles: int
     stack: ExitStack
 
@@ -45,7 +45,7 @@ class Stack:
         """The enabled cycles, the only thing the benchmarks time, and their wall time [s]."""
         t0 = time.perf_counter()
         result = self.cycle.run(self.reference, self.scheduler.cycle, self.n_cycles,
-                                self.trace, self.command_deadline)
+                                self.trace)
         return result, time.perf_counter() - t0
 
     def close(self) -> None:
@@ -79,12 +79,14 @@ def build(duration_s: float, scheduler_class: type[Scheduler] = Scheduler,
         )
         interlocks = Interlocks(rig.limits, rig.cycle.period_s,
                                 rig.conditioner.heartbeat_timeout_s)
-        cycle = Cycle(driver, scheduler, run.controller, run.estimator, interlocks,
-                      cycles_ring.publish, lambda: False, rig.cycle.feedback_deadline_s,
-                      0.0, rig.limits.u_max_v, run.calibration.apply)
+        pacing = pacing_for(scheduler, True, True, rig.cycle.feedback_deadline_s,
+                            rig.cycle.command_deadline_s, rig.cycle.lockstep_timeout_s)
+        cycle = Cycle(driver, pacing, run.controller, run.estimator, interlocks,
+                      publish=cycles_ring.publish, stop_requested=lambda: False,
+                      calibrate=run.calibration.apply)
         trace = Trace(run.n_cycles + 1)
         built = Stack(run, driver, scheduler, cycle, trace, None, cycles_ring, frames_ring,
-                      rig.cycle.command_deadline_s, run.n_cycles, stack)
+                      run.n_cycles, stack)
         if wrap is not None:
             wrap(built)
         scheduler.start()

@@ -16,8 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from rig.host.client import ConditionerClient
+from rig.host.outcome import StopKind, StopReason
+from rig.host.pacing import Pacing
 from rig.host.safety import Interlocks
-from rig.host.scheduler import Scheduler
 from rig.record.layout import CycleFlag
 from rig.trajectory.base import Reference, product, smoothstep7
 
@@ -27,6 +28,10 @@ SATURATED = int(CycleFlag.SATURATED)
 INTERLOCK = int(CycleFlag.INTERLOCK)
 CRC_ERROR = int(CycleFlag.CRC_ERROR)
 COUNTER_ERROR = int(CycleFlag.COUNTER_ERROR)
+NAN = float("nan")
+# The one stop the cycle sees as a flag, not a trip: the operator's (or a signal's, which the
+# run names from its own record of it).
+REQUESTED = StopReason(StopKind.REQUEST, "stop requested")
 
 
 class RampedReference:
@@ -53,7 +58,9 @@ class RampedReference:
 
 @dataclass
 class CycleResult:
-    stop_reason: str | None
+    """How the enabled cycles ended: `stop` is None when they ran their duration."""
+
+    stop: StopReason | None
     cycles: int
 
 
@@ -89,10 +96,25 @@ class Trace:
         return tuple(np.frombuffer(a, count=n)
                      for a in (self.t, self.xd, self.y, self.xd2, self.x3, self.sat))
 
+    def add(self, t: float, xd: float, xd2: float, y: float, x3: float, u: float,
+            sat: bool) -> None:
+        """One cycle's values; a full block is handed to the sink first."""
+        i = self.n
+        if i == self.capacity:
+            i = self.fold()
+        self.t[i] = t
+        self.xd[i] = xd
+        self.xd2[i] = xd2
+        self.y[i] = y
+        self.x3[i] = x3
+        self.u[i] = u
+        self.sat[i] = 1.0 if sat else 0.0
+        self.n = i + 1
+
     def fold(self) -> int:
         """Hand the full block to the sink and empty it; returns the next index (0).
 
-        Called by the cycle once per `capacity` cycles, after the cycle's command is sent.
+        Called once per `capacity` cycles, by `add` (after the cycle's command is sent).
         """
         if self.sink is not None:
             self.sink(self)
@@ -102,150 +124,120 @@ class Trace:
 
 
 class Cycle:
-    """Runs enabled cycles until the duration is reached or something asks to stop."""
+    """Runs enabled cycles until the duration is reached or something asks to stop.
 
-    def __init__(self, driver: ConditionerClient, scheduler: Scheduler, controller, estimator,
-                 interlocks: Interlocks, publish: Callable[..., None] | None,
-                 stop_requested: Callable[[], bool], feedback_deadline: float,
-                 lockstep_timeout: float | None, u_max: float,
-                 calibrate: Callable[[float, float, float], tuple[float, float, float]],
-                 idle: Callable[[float], None] | None = None) -> None:
+    What differs between real time and lockstep (the waits, the FEEDBACK deadline, what is
+    late, the idle work) is the Pacing's: the cycle asks it and reads no mode flag.
+    """
+
+    def __init__(self, driver: ConditionerClient, pacing: Pacing, controller, estimator,
+                 interlocks: Interlocks, *, publish: Callable[..., None] | None,
+                 stop_requested: Callable[[], bool],
+                 calibrate: Callable[[float, float, float], tuple[float, float, float]]) -> None:
         self.driver = driver
-        self.scheduler = scheduler
+        self.pacing = pacing
         self.controller = controller
         self.estimator = estimator
         self.interlocks = interlocks
         self.publish = publish
         self.stop_requested = stop_requested
-        self.feedback_deadline = feedback_deadline
-        # None: real time (deadline t_k + D_fb); 0: served in-process; > 0: lockstep on a bus.
-        self.lockstep_timeout = lockstep_timeout
-        self.u_max = u_max
         self.calibrate = calibrate
-        # Real time: called after each cycle with the next tick. The embedded emulator is
-        # served there, outside the part of the cycle that must end before its deadline: it
-        # takes the COMMAND (sent without serving it) and integrates its plant up to the tick.
-        self.idle = idle
         self.feedback_missing = 0
         self.saturated_cycles = 0
         self.late_commands = 0
         self.heartbeat_cycle = 0
         self.last_u = 0.0
 
-    def run(self, reference: RampedReference, first_cycle: int, n_cycles: int, trace: Trace,
-            command_deadline: float) -> CycleResult:
-        drv = self.driver
-        sch = self.scheduler
-        ctl = self.controller
-        est = self.estimator
-        ilk = self.interlocks
-        publish = self.publish
-        stop_requested = self.stop_requested
-        clock = time.monotonic
-        period = sch.period
-        fb_deadline = self.feedback_deadline
-        lockstep_timeout = self.lockstep_timeout
-        sample = reference.sample
-        link = drv.link
-        fault_name = drv.fault_name_now
-        last_hb = drv.heartbeats
-        idle = self.idle if lockstep_timeout is None else None
-        u = self.last_u
-        end_cycle = first_cycle + n_cycles
-        k = sch.cycle
-        stop_reason: str | None = None
+    def run(self, reference: RampedReference, first_cycle: int, n_cycles: int,
+            trace: Trace) -> CycleResult:
+        """Cycles from the scheduler's current one to first_cycle + n_cycles, or to a stop."""
+        drv, ctl, est, ilk, pacing = (self.driver, self.controller, self.estimator,
+                                      self.interlocks, self.pacing)
+        wait, tick_of, feedback_by = pacing.wait, pacing.tick, pacing.feedback_by
+        late, overran, finish, idle = pacing.late, pacing.overran, pacing.finish, pacing.idle
+        serve = pacing.serve_on_send
+        sample, calibrate, stop_requested = reference.sample, self.calibrate, self.stop_requested
+        scheduler, link, clock = pacing.scheduler, drv.link, time.monotonic
+        period, publish = scheduler.period, self.publish
+        fault_name, last_hb = drv.fault_name_now, drv.heartbeats
+        k, end_cycle, u, stop = scheduler.cycle, first_cycle + n_cycles, self.last_u, None
         while k < end_cycle:
-            lateness = sch.wait()
-            tick = sch.tick_time(k) if lockstep_timeout is None else clock()
-            crc0 = drv.crc_errors
-            cnt0 = drv.counter_errors
+            lateness = wait()
+            tick = tick_of(k)
+            crc0, cnt0 = drv.crc_errors, drv.counter_errors
+            # read: the SYNC, its FEEDBACK by the pacing's deadline, calibrated
             drv.send_sync()
             sent = drv.sync_sent_at
-            if lockstep_timeout is None:
-                got = drv.wait_feedback(tick + fb_deadline)
-            else:
-                got = drv.wait_feedback(sent + lockstep_timeout)
-            t_fb = clock()
-            t0 = t_fb
-            flags = 0
+            got = drv.wait_feedback(feedback_by(tick, sent))
+            t0 = clock()
             if drv.heartbeats != last_hb:
                 last_hb = drv.heartbeats
                 self.heartbeat_cycle = k
-            y, pa, pb = self.calibrate(drv.position, drv.pressure_a, drv.pressure_b)
+            y, pa, pb = calibrate(drv.position, drv.pressure_a, drv.pressure_b)
             pl = pa - pb
+            # update: estimate, reference, control, interlocks
+            flags = 0
             if got:
                 est.update(y, pl)
-                fb_latency = t_fb - sent
+                fb_latency = t0 - sent
             else:
                 est.predict(pl)
                 self.feedback_missing += 1
-                flags |= FEEDBACK_MISSING
+                flags = FEEDBACK_MISSING
                 fb_latency = -1.0
             t = (k - first_cycle) * period
             xd, xd1, xd2, xd3 = sample(t)
-            x1 = est.x1
             x3 = est.x3
-            u = ctl.step(x1, est.x2, x3, xd, xd1, xd2, xd3, pl, period)
+            u = ctl.step(est.x1, est.x2, x3, xd, xd1, xd2, xd3, pl, period)
             sat = ctl.saturated
             if sat:
                 self.saturated_cycles += 1
                 flags |= SATURATED
-            reason = ilk.check(
+            stop = ilk.check(
                 k, t, y, pa, pb, xd - y, xd, got, sat, drv.supply_pressure,
                 (k - self.heartbeat_cycle) * period, drv.fault, drv.estop, fault_name,
                 drv.foreign_host_frames,
             )
-            if reason is not None or stop_requested():
+            if stop is None and stop_requested():
+                stop = REQUESTED
+            if stop is not None:
                 u = 0.0
                 flags |= INTERLOCK
-                stop_reason = reason or "stop requested"
-            drv.send_command(u, stop_reason is None, serve=idle is None)
+            # write: the COMMAND, then the cycle's records
+            drv.send_command(u, stop is None, serve=serve)
             t_cmd = drv.command_sent_at
             cmd_offset = t_cmd - tick
-            if cmd_offset > command_deadline and lockstep_timeout is None:
+            if late(cmd_offset):
                 self.late_commands += 1
             compute = t_cmd - t0
             if drv.crc_errors != crc0:
                 flags |= CRC_ERROR
             if drv.counter_errors != cnt0:
                 flags |= COUNTER_ERROR
-            i = trace.n
-            if i == trace.capacity:
-                i = trace.fold()
-            trace.t[i] = t
-            trace.xd[i] = xd
-            trace.xd2[i] = xd2
-            trace.y[i] = y
-            trace.x3[i] = x3
-            trace.u[i] = u
-            trace.sat[i] = 1.0 if sat else 0.0
-            trace.n = i + 1
-            if lockstep_timeout is None and clock() > tick + period:
+            trace.add(t, xd, xd2, y, x3, u, sat)
+            if overran(tick):
                 flags |= DEADLINE_MISS
-            mon = sch.monitor
             if publish is not None:
+                mon = scheduler.monitor
                 publish(
-                    k, t, xd, xd1, y, x1, est.x2, x3, pa, pb, pl, u, ctl.u_raw, 1 if sat else 0,
+                    k, t, xd, xd1, y, est.x1, est.x2, x3, pa, pb, pl, u, ctl.u_raw, 1 if sat else 0,
                     ctl.sigma, ctl.F_hat, drv.load_force, lateness,
-                    fb_latency if fb_latency >= 0.0 else float("nan"), compute, cmd_offset,
+                    fb_latency if fb_latency >= 0.0 else NAN, compute, cmd_offset,
                     flags, drv.state & 0xFF, drv.fault_code & 0xFF,
                     link.tx_frames & 0xFFFFFFFF, link.rx_frames & 0xFFFFFFFF,
                     drv.crc_errors, drv.counter_errors, link.error_frames, link.tx_errors,
-                    mon.misses,
-                    mon.longest_streak, self.feedback_missing, len(ilk.trips),
+                    mon.misses, mon.longest_streak, self.feedback_missing, len(ilk.trips),
                 )
-            if stop_reason is not None:
-                sch.finish(lateness, fb_latency, compute, cmd_offset)
+            overrun = finish(lateness, fb_latency, compute, cmd_offset)
+            if stop is not None:
                 break
-            overrun = sch.finish(lateness, fb_latency, compute, cmd_offset)
             if overrun is not None:
-                stop_reason = overrun
+                stop = StopReason(StopKind.OVERRUN, overrun)
                 break
             if link.bus_down:
-                stop_reason = f"bus down: {link.last_error}"
+                stop = StopReason(StopKind.BUS, f"bus down: {link.last_error}")
                 break
-            k = sch.cycle
-            if idle is not None:
-                idle(sch.tick_time(k))
+            k = scheduler.cycle
+            idle(scheduler.tick_time(k))
         self.last_u = u
-        return CycleResult(stop_reason, sch.cycle - first_cycle)
+        return CycleResult(stop, scheduler.cycle - first_cycle)

@@ -9,6 +9,10 @@ and nothing is late. Every caller that paces cycles (the run's pre-roll and enab
 safe stop's wait for STATUS, the bench sessions) asks its Pacing instead of reading flags, so a
 new mode is a new class here and nowhere else (as ros2_control keeps one sleeping policy per
 mode around one read → update → write).
+
+The answers are asked every millisecond: where one is a scheduler's method as it stands
+(`wait`, `tick`, `finish` in real time) it is bound once as an attribute, so the cycle pays one
+call for it, not two.
 """
 
 from __future__ import annotations
@@ -28,11 +32,17 @@ class Pacing:
     serve_on_send = True
 
     def __init__(self, scheduler: Scheduler) -> None:
+        if scheduler.lockstep != self.lockstep:
+            raise ValueError(f"{type(self).__name__} pacing needs a scheduler with "
+                             f"lockstep={self.lockstep}")
         self.scheduler = scheduler
+        # The scheduler's monitor and overrun policy close every cycle, in both modes: the
+        # deadline figures are the same numbers whoever paces.
+        self.finish: Callable[[float, float, float, float], str | None] = scheduler.finish
 
     def wait(self) -> float:
         """Wait for the current cycle's tick; returns how late the wake-up was (s)."""
-        return self.scheduler.wait()
+        raise NotImplementedError
 
     def tick(self, cycle: int) -> float:
         """The time the cycle is reckoned from (its tick, or now in lockstep)."""
@@ -65,11 +75,11 @@ class RealTime(Pacing):
         self.command_deadline_s = command_deadline_s
         self.period = scheduler.period
         self.clock = scheduler.clock
-        self._idle = idle
+        self.wait = scheduler.wait
+        self.tick = scheduler.tick_time
+        if idle is not None:
+            self.idle = idle
         self.serve_on_send = idle is None
-
-    def tick(self, cycle: int) -> float:
-        return self.scheduler.tick_time(cycle)
 
     def feedback_by(self, tick: float, sync_sent: float) -> float:
         return tick + self.feedback_deadline_s
@@ -80,13 +90,9 @@ class RealTime(Pacing):
     def overran(self, tick: float) -> bool:
         return self.clock() > tick + self.period
 
-    def idle(self, next_tick: float) -> None:
-        if self._idle is not None:
-            self._idle(next_tick)
-
 
 class Lockstep(Pacing):
-    """Time is the cycle count: each SYNC is answered before the next is sent.
+    """Time is the cycle count: each SYNC is answered before the next is sent; never sleeps.
 
     timeout_s is how long a FEEDBACK may take over a bus (the emulator's process must be
     scheduled); 0 for the emulator served in this process, whose FEEDBACK is queued by the

@@ -46,6 +46,7 @@ from rig.host.calibration import Calibration, load_calibration
 from rig.host.client import ConditionerClient
 from rig.host.cycle import Cycle, RampedReference, Trace
 from rig.host.embedded import EmbeddedRig
+from rig.host.pacing import pacing_for
 from rig.host.safety import Interlocks
 from rig.host.scheduler import Scheduler, apply_realtime, restore_realtime
 from rig.host.stopstate import last_frames
@@ -385,17 +386,17 @@ class Run:
             )
             interlocks = Interlocks(rig.limits, rig.cycle.period_s,
                                     rig.conditioner.heartbeat_timeout_s)
-            lockstep_timeout = None
-            if self.lockstep:
-                lockstep_timeout = 0.0 if pump is not None else rig.cycle.lockstep_timeout_s
+            pacing = pacing_for(scheduler, self.lockstep, pump is not None,
+                                rig.cycle.feedback_deadline_s, rig.cycle.command_deadline_s,
+                                rig.cycle.lockstep_timeout_s,
+                                idle=self.embedded.idle if pump is not None else None)
 
             def stop_requested() -> bool:
                 return self._signal is not None or control.stop_requested
 
-            cycle = Cycle(driver, scheduler, self.controller, self.estimator, interlocks,
-                          cycles_ring.publish, stop_requested, rig.cycle.feedback_deadline_s,
-                          lockstep_timeout, rig.limits.u_max_v, self.calibration.apply,
-                          idle=self.embedded.idle if pump is not None else None)
+            cycle = Cycle(driver, pacing, self.controller, self.estimator, interlocks,
+                          publish=cycles_ring.publish, stop_requested=stop_requested,
+                          calibrate=self.calibration.apply)
             self.trace = trace = self._new_trace()
             rt_report = None
             try:
@@ -420,9 +421,8 @@ class Run:
                     ramped = RampedReference(self.reference, y0[0], RAMP_S)
                     if self.embedded is not None:
                         self.embedded.on_enable()
-                    result = cycle.run(ramped, scheduler.cycle, self.n_cycles, trace,
-                                       rig.cycle.command_deadline_s)
-                    reason = result.stop_reason
+                    result = cycle.run(ramped, scheduler.cycle, self.n_cycles, trace)
+                    reason = None if result.stop is None else result.stop.text
                 if reason is None:
                     state["exit"] = "completed"
                 else:

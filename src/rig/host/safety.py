@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 from rig.config import LimitSettings
 from rig.host.oscillation import OscillationDetector
+from rig.host.outcome import StopKind, StopReason
 
 OSCILLATION = "oscillation (m rms)"
 
@@ -37,7 +38,7 @@ class Trip:
 
 
 class Interlocks:
-    """Per-cycle checks against the profile's limits; `check` returns a stop reason or None.
+    """Per-cycle checks against the profile's limits; `check` returns a StopReason or None.
 
     The limits are read once into plain float attributes: `check` runs every millisecond and
     each `limits.x.value` it saves is two attribute loads.
@@ -69,17 +70,19 @@ class Interlocks:
         self._oscillating = self.oscillation.update
 
     def _trip(self, name: str, cycle: int, t: float, value: float, limit: float,
-              action: str, detail: str = "") -> str | None:
+              action: str, detail: str = "",
+              kind: StopKind = StopKind.INTERLOCK) -> StopReason | None:
+        """Record the trip (once per run); the stop it asks for, if its action is "stop"."""
         if name not in self.tripped:
             self.tripped.add(name)
             self.trips.append(Trip(name, cycle, t, value, limit, action, detail))
-        return self.trips[-1].describe() if action == "stop" else None
+        return StopReason(kind, self.trips[-1].describe()) if action == "stop" else None
 
     def check(self, cycle: int, t: float, position: float, pressure_a: float,
               pressure_b: float, error: float, reference: float, feedback_ok: bool,
               saturated: bool, supply: float, heartbeat_age: float, cond_fault: bool,
               estop: bool, fault_name: Callable[[], str] = str,
-              foreign_frames: int = 0) -> str | None:
+              foreign_frames: int = 0) -> StopReason | None:
         """All interlocks for one cycle; each indicates once per run, stops at once.
 
         `fault_name` names the conditioner's latched fault; it is called only on a trip.
@@ -143,22 +146,27 @@ class Interlocks:
 
     def _conditioner_trips(self, cycle: int, t: float, heartbeat_age: float, cond_fault: bool,
                            estop: bool, fault_name: Callable[[], str],
-                           foreign_frames: int) -> str | None:
-        """What the conditioner (or another node) reports: each of these stops the run."""
+                           foreign_frames: int) -> StopReason | None:
+        """What the conditioner (or another node) reports: each of these stops the run.
+
+        Another host's frames on the bus are the host's own interlock (INTERLOCK); the
+        conditioner's e-stop, latched fault and silence are the conditioner's (CONDITIONER).
+        """
         nan = math.nan
         if foreign_frames:
             return self._trip("another host on the bus", cycle, t, nan, nan, "stop",
                               f"({foreign_frames} SYNC/COMMAND/CONFIG_REQ frames not ours)")
+        cond = StopKind.CONDITIONER
         if estop:
-            return self._trip("conditioner e-stop", cycle, t, nan, nan, "stop", "open")
+            return self._trip("conditioner e-stop", cycle, t, nan, nan, "stop", "open", cond)
         if cond_fault:
             return self._trip("conditioner fault", cycle, t, nan, nan, "stop",
-                              f"{fault_name()} latched")
+                              f"{fault_name()} latched", cond)
         return self._trip("conditioner heartbeat lost", cycle, t, heartbeat_age,
-                          self.heartbeat_timeout_s, "stop")
+                          self.heartbeat_timeout_s, "stop", "", cond)
 
     def _measured_trips(self, cycle: int, t: float, position: float, pressure_a: float,
-                        pressure_b: float, error: float) -> str | None:
+                        pressure_b: float, error: float) -> StopReason | None:
         lim = self.limits
         for name, value, limit, below in (
             ("position below soft limit (m)", position, lim.position_min_m, True),
@@ -173,7 +181,7 @@ class Interlocks:
                     return reason
         return None
 
-    def _frozen(self, cycle: int, t: float) -> str | None:
+    def _frozen(self, cycle: int, t: float) -> StopReason | None:
         """A channel that repeated its exact value for more than `sensor_frozen_s` is frozen."""
         limit = self.limits.sensor_frozen_s
         reason = None

@@ -19,7 +19,8 @@ from collections.abc import Iterable, Mapping
 
 import numpy as np
 
-#: Cycle record fields in order: (name, numpy type). ``Ring.publish`` takes values in this order.
+#: Cycle record fields in order: (name, numpy type). ``Ring.publish`` takes values in this order
+#: (the cycle places them by name, through CYCLE_SLOTS).
 CYCLE_FIELDS: tuple[tuple[str, str], ...] = (
     ("seq", "<u8"),  # cycle counter k
     ("t", "<f8"),  # s since run start (t_k - t_0)
@@ -140,6 +141,9 @@ CYCLE_DTYPE = np.dtype(list(CYCLE_FIELDS))
 CYCLE_FORMAT = struct_format(CYCLE_FIELDS)
 CYCLE_STRUCT = struct_for(CYCLE_DTYPE)
 CYCLE_NAMES: tuple[str, ...] = CYCLE_DTYPE.names
+#: Index of each cycle field in a record's values: the cycle fills a preallocated row by these,
+#: so its published values are named, never placed by hand in CYCLE_FIELDS' order.
+CYCLE_SLOTS: dict[str, int] = {name: i for i, name in enumerate(CYCLE_NAMES)}
 
 FRAME_DTYPE = np.dtype(list(FRAME_FIELDS))
 FRAME_FORMAT = struct_format(FRAME_FIELDS)
