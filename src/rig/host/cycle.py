@@ -19,7 +19,7 @@ from rig.host.client import ConditionerClient
 from rig.host.outcome import StopKind, StopReason
 from rig.host.pacing import Pacing
 from rig.host.safety import Interlocks
-from rig.record.layout import CycleFlag
+from rig.record.layout import CYCLE_SLOTS, CycleFlag, empty_cycle_row
 from rig.trajectory.base import Reference, product, smoothstep7
 
 FEEDBACK_MISSING = int(CycleFlag.FEEDBACK_MISSING)
@@ -29,6 +29,20 @@ INTERLOCK = int(CycleFlag.INTERLOCK)
 CRC_ERROR = int(CycleFlag.CRC_ERROR)
 COUNTER_ERROR = int(CycleFlag.COUNTER_ERROR)
 NAN = float("nan")
+# The cycle record's slots, by field name (CYCLE_FIELDS): the row's indices, loaded as globals.
+_slots = CYCLE_SLOTS.__getitem__
+SEQ, T, XD, XD1, Y, PA, PB, PL, U, SAT = map(
+    _slots, ("seq", "t", "xd", "xd1", "y", "pA", "pB", "PL", "u", "sat"))
+X1, X2, X3, U_RAW, SIGMA, F_HAT, F_LOAD = map(
+    _slots, ("x1", "x2", "x3", "u_raw", "sigma", "F_hat", "f_load"))
+LATENESS, FB_LATENCY, COMPUTE, CMD_OFFSET, FLAGS, COND_STATE, COND_FAULT = map(
+    _slots, ("lateness", "fb_latency", "compute", "cmd_offset", "flags", "cond_state",
+             "cond_fault"))
+TX_FRAMES, RX_FRAMES, CRC_ERRORS, COUNTER_ERRORS, ERROR_FRAMES, TX_ERRORS = map(
+    _slots, ("tx_frames", "rx_frames", "crc_errors", "counter_errors", "error_frames",
+             "tx_errors"))
+DEADLINE_MISSES, LONGEST_STREAK, MISSING_COUNT, TRIPS = map(
+    _slots, ("deadline_misses", "longest_miss_streak", "feedback_missing", "trips"))
 # The one stop the cycle sees as a flag, not a trip: the operator's (or a signal's, which the
 # run names from its own record of it).
 REQUESTED = StopReason(StopKind.REQUEST, "stop requested")
@@ -127,7 +141,9 @@ class Cycle:
     """Runs enabled cycles until the duration is reached or something asks to stop.
 
     What differs between real time and lockstep (the waits, the FEEDBACK deadline, what is
-    late, the idle work) is the Pacing's: the cycle asks it and reads no mode flag.
+    late, the idle work) is the Pacing's: the cycle asks it and reads no mode flag. The cycle
+    record is a preallocated row whose slots are named by CYCLE_SLOTS: a field added to or
+    moved in CYCLE_FIELDS moves its slot with it.
     """
 
     def __init__(self, driver: ConditionerClient, pacing: Pacing, controller, estimator,
@@ -142,92 +158,61 @@ class Cycle:
         self.publish = publish
         self.stop_requested = stop_requested
         self.calibrate = calibrate
+        self.row = empty_cycle_row()
         self.feedback_missing = 0
         self.saturated_cycles = 0
         self.late_commands = 0
-        self.heartbeat_cycle = 0
         self.last_u = 0.0
+        # The driver's CRC and counter error counts at the last record: a change is this
+        # cycle's (the host receives only in the cycle's wait for FEEDBACK).
+        self._crc_seen = self._counter_seen = 0
 
     def run(self, reference: RampedReference, first_cycle: int, n_cycles: int,
             trace: Trace) -> CycleResult:
         """Cycles from the scheduler's current one to first_cycle + n_cycles, or to a stop."""
-        drv, ctl, est, ilk, pacing = (self.driver, self.controller, self.estimator,
-                                      self.interlocks, self.pacing)
-        wait, tick_of, feedback_by = pacing.wait, pacing.tick, pacing.feedback_by
-        late, overran, finish, idle = pacing.late, pacing.overran, pacing.finish, pacing.idle
-        serve = pacing.serve_on_send
+        drv, ctl, est, ilk, pacing, row = (self.driver, self.controller, self.estimator,
+                                           self.interlocks, self.pacing, self.row)
+        wait, tick_of, feedback_by, late = pacing.wait, pacing.tick, pacing.feedback_by, pacing.late
+        finish, idle, serve, scheduler = (pacing.finish, pacing.idle, pacing.serve_on_send,
+                                          pacing.scheduler)
         sample, calibrate, stop_requested = reference.sample, self.calibrate, self.stop_requested
-        scheduler, link, clock = pacing.scheduler, drv.link, time.monotonic
-        period, publish = scheduler.period, self.publish
-        fault_name, last_hb = drv.fault_name_now, drv.heartbeats
+        link, record, clock, period = drv.link, self._record, time.monotonic, scheduler.period
+        self._crc_seen, self._counter_seen = drv.crc_errors, drv.counter_errors
         k, end_cycle, u, stop = scheduler.cycle, first_cycle + n_cycles, self.last_u, None
         while k < end_cycle:
-            lateness = wait()
+            row[LATENESS] = lateness = wait()
             tick = tick_of(k)
-            crc0, cnt0 = drv.crc_errors, drv.counter_errors
             # read: the SYNC, its FEEDBACK by the pacing's deadline, calibrated
             drv.send_sync()
             sent = drv.sync_sent_at
             got = drv.wait_feedback(feedback_by(tick, sent))
             t0 = clock()
-            if drv.heartbeats != last_hb:
-                last_hb = drv.heartbeats
-                self.heartbeat_cycle = k
             y, pa, pb = calibrate(drv.position, drv.pressure_a, drv.pressure_b)
-            pl = pa - pb
+            row[PL] = pl = pa - pb
             # update: estimate, reference, control, interlocks
-            flags = 0
             if got:
                 est.update(y, pl)
-                fb_latency = t0 - sent
+                flags, fb_latency = 0, t0 - sent
             else:
                 est.predict(pl)
-                self.feedback_missing += 1
-                flags = FEEDBACK_MISSING
-                fb_latency = -1.0
-            t = (k - first_cycle) * period
+                flags, fb_latency = FEEDBACK_MISSING, -1.0
+            row[T] = t = (k - first_cycle) * period
             xd, xd1, xd2, xd3 = sample(t)
-            x3 = est.x3
-            u = ctl.step(est.x1, est.x2, x3, xd, xd1, xd2, xd3, pl, period)
-            sat = ctl.saturated
-            if sat:
-                self.saturated_cycles += 1
-                flags |= SATURATED
-            stop = ilk.check(
-                k, t, y, pa, pb, xd - y, xd, got, sat, drv.supply_pressure,
-                (k - self.heartbeat_cycle) * period, drv.fault, drv.estop, fault_name,
-                drv.foreign_host_frames,
-            )
-            if stop is None and stop_requested():
-                stop = REQUESTED
-            if stop is not None:
-                u = 0.0
-                flags |= INTERLOCK
+            u = ctl.step(est.x1, est.x2, est.x3, xd, xd1, xd2, xd3, pl, period)
+            stop = ilk.check(k, t, y, pa, pb, xd, got, ctl.saturated, drv)
+            if stop is not None or stop_requested():
+                stop = stop or REQUESTED
+                u, flags = 0.0, flags | INTERLOCK
             # write: the COMMAND, then the cycle's records
             drv.send_command(u, stop is None, serve=serve)
-            t_cmd = drv.command_sent_at
-            cmd_offset = t_cmd - tick
+            row[CMD_OFFSET] = cmd_offset = drv.command_sent_at - tick
+            row[COMPUTE] = compute = drv.command_sent_at - t0
             if late(cmd_offset):
                 self.late_commands += 1
-            compute = t_cmd - t0
-            if drv.crc_errors != crc0:
-                flags |= CRC_ERROR
-            if drv.counter_errors != cnt0:
-                flags |= COUNTER_ERROR
-            trace.add(t, xd, xd2, y, x3, u, sat)
-            if overran(tick):
-                flags |= DEADLINE_MISS
-            if publish is not None:
-                mon = scheduler.monitor
-                publish(
-                    k, t, xd, xd1, y, est.x1, est.x2, x3, pa, pb, pl, u, ctl.u_raw, 1 if sat else 0,
-                    ctl.sigma, ctl.F_hat, drv.load_force, lateness,
-                    fb_latency if fb_latency >= 0.0 else NAN, compute, cmd_offset,
-                    flags, drv.state & 0xFF, drv.fault_code & 0xFF,
-                    link.tx_frames & 0xFFFFFFFF, link.rx_frames & 0xFFFFFFFF,
-                    drv.crc_errors, drv.counter_errors, link.error_frames, link.tx_errors,
-                    mon.misses, mon.longest_streak, self.feedback_missing, len(ilk.trips),
-                )
+            trace.add(t, xd, xd2, y, est.x3, u, ctl.saturated)
+            row[SEQ], row[XD], row[XD1], row[Y], row[PA], row[PB], row[U] = k, xd, xd1, y, pa, pb, u
+            row[FB_LATENCY] = fb_latency if got else NAN
+            record(flags, tick)
             overrun = finish(lateness, fb_latency, compute, cmd_offset)
             if stop is not None:
                 break
@@ -241,3 +226,32 @@ class Cycle:
             idle(scheduler.tick_time(k))
         self.last_u = u
         return CycleResult(stop, scheduler.cycle - first_cycle)
+
+    def _record(self, flags: int, tick: float) -> None:
+        """The cycle's flags counted and completed, and its record published: the values the
+        loop did not hold itself are read here from the objects that keep them."""
+        row, drv, est, ctl = self.row, self.driver, self.estimator, self.controller
+        link, monitor = drv.link, self.pacing.scheduler.monitor
+        if flags & FEEDBACK_MISSING:
+            self.feedback_missing += 1
+        if ctl.saturated:
+            self.saturated_cycles += 1
+            flags |= SATURATED
+        if drv.crc_errors != self._crc_seen:
+            self._crc_seen, flags = drv.crc_errors, flags | CRC_ERROR
+        if drv.counter_errors != self._counter_seen:
+            self._counter_seen, flags = drv.counter_errors, flags | COUNTER_ERROR
+        if self.pacing.overran(tick):
+            flags |= DEADLINE_MISS
+        row[FLAGS], row[SAT], row[X1], row[X2], row[X3] = (flags, 1 if ctl.saturated else 0,
+                                                            est.x1, est.x2, est.x3)
+        row[U_RAW], row[SIGMA], row[F_HAT], row[F_LOAD] = (ctl.u_raw, ctl.sigma, ctl.F_hat,
+                                                           drv.load_force)
+        row[COND_STATE], row[COND_FAULT] = drv.state & 0xFF, drv.fault_code & 0xFF
+        row[TX_FRAMES], row[RX_FRAMES] = link.tx_frames & 0xFFFFFFFF, link.rx_frames & 0xFFFFFFFF
+        row[CRC_ERRORS], row[COUNTER_ERRORS] = drv.crc_errors, drv.counter_errors
+        row[ERROR_FRAMES], row[TX_ERRORS] = link.error_frames, link.tx_errors
+        row[DEADLINE_MISSES], row[LONGEST_STREAK] = monitor.misses, monitor.longest_streak
+        row[MISSING_COUNT], row[TRIPS] = self.feedback_missing, len(self.interlocks.trips)
+        if self.publish is not None:
+            self.publish(*row)

@@ -548,7 +548,7 @@ class Run:
                 scheduler.tick_time(k) + rig.cycle.feedback_deadline_s)
             got = driver.wait_feedback(deadline)
             if got and driver.heartbeats:
-                cycle.heartbeat_cycle = k
+                cycle.interlocks.heard(k, driver.heartbeats)
             if (lockstep and driver.pump is None and driver.link.rx_frames == 0
                     and k + 1 >= PREROLL_SILENT_SYNCS):
                 driver.send_command(0.0, False)

@@ -9,12 +9,15 @@ an operator can act on (position beyond a soft limit, a tracking error, pressure
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from rig.config import LimitSettings
 from rig.host.oscillation import OscillationDetector
 from rig.host.outcome import StopKind, StopReason
+
+if TYPE_CHECKING:
+    from rig.host.client import ConditionerClient
 
 OSCILLATION = "oscillation (m rms)"
 
@@ -52,6 +55,10 @@ class Interlocks:
         self.tripped: set[str] = set()
         self.missing_run = 0
         self.saturated_run = 0
+        # The cycle of the last new STATUS (or of the pre-roll's last word from the
+        # conditioner) and how many STATUS frames had come by then.
+        self.heartbeat_cycle = 0
+        self._heartbeats = 0
         self._missing_max = limits.feedback_missing_max.value
         self._saturated_max = limits.saturation_max_s.value
         self._y_min = limits.position_min_m.value
@@ -78,40 +85,41 @@ class Interlocks:
             self.trips.append(Trip(name, cycle, t, value, limit, action, detail))
         return StopReason(kind, self.trips[-1].describe()) if action == "stop" else None
 
-    def check(self, cycle: int, t: float, position: float, pressure_a: float,
-              pressure_b: float, error: float, reference: float, feedback_ok: bool,
-              saturated: bool, supply: float, heartbeat_age: float, cond_fault: bool,
-              estop: bool, fault_name: Callable[[], str] = str,
-              foreign_frames: int = 0) -> StopReason | None:
-        """All interlocks for one cycle; each indicates once per run, stops at once.
+    def heard(self, cycle: int, heartbeats: int) -> None:
+        """The conditioner was heard at `cycle` (its `heartbeats`-th STATUS): the heartbeat's
+        age counts from here. The pre-roll says so; `check` then sees each new STATUS itself."""
+        self.heartbeat_cycle = cycle
+        self._heartbeats = heartbeats
 
-        `fault_name` names the conditioner's latched fault; it is called only on a trip.
-        `foreign_frames` counts SYNC/COMMAND/CONFIG_REQ frames sent by another node.
-        `reference` is the cycle's xd (error = xd − position), for the oscillation detector.
-        """
-        if foreign_frames or estop or cond_fault or heartbeat_age > self.heartbeat_timeout_s:
-            return self._conditioner_trips(cycle, t, heartbeat_age, cond_fault, estop,
-                                           fault_name, foreign_frames)
+    def check(self, cycle: int, t: float, position: float, pressure_a: float, pressure_b: float,
+              reference: float, feedback_ok: bool, saturated: bool,
+              conditioner: ConditionerClient) -> StopReason | None:
+        """All interlocks for one cycle; each indicates once per run, stops at once. What the
+        conditioner reports and another host's frames are read from its client."""
+        c = conditioner
+        if c.heartbeats != self._heartbeats:
+            self.heard(cycle, c.heartbeats)
+        age = (cycle - self.heartbeat_cycle) * self.period
+        if c.foreign_host_frames or c.estop or c.fault or age > self.heartbeat_timeout_s:
+            return self._conditioner_trips(cycle, t, age, c)
         lim = self.limits
         if feedback_ok:
             self.missing_run = 0
         else:
             self.missing_run += 1
-            if self.missing_run > self._missing_max:
-                reason = self._trip("feedback missing (periods)", cycle, t, self.missing_run,
-                                    self._missing_max, lim.feedback_missing_max.action)
-                if reason:
-                    return reason
-        if saturated:
+            if self.missing_run > self._missing_max and (stop := self._trip(
+                    "feedback missing (periods)", cycle, t, self.missing_run, self._missing_max,
+                    lim.feedback_missing_max.action)):
+                return stop
+        if not saturated:
+            self.saturated_run = 0
+        else:
             self.saturated_run += 1
             held = self.saturated_run * self.period
-            if held > self._saturated_max:
-                reason = self._trip("saturation held (s)", cycle, t, held,
-                                    self._saturated_max, lim.saturation_max_s.action)
-                if reason:
-                    return reason
-        else:
-            self.saturated_run = 0
+            if held > self._saturated_max and (stop := self._trip(
+                    "saturation held (s)", cycle, t, held, self._saturated_max,
+                    lim.saturation_max_s.action)):
+                return stop
         if not feedback_ok:
             return None
         # Frozen sensors: a live 16-bit channel with noise does not repeat its exact value.
@@ -120,48 +128,44 @@ class Interlocks:
         self._run_b = self._run_b + 1 if pressure_b == self._last_b else 0
         self._last_y, self._last_a, self._last_b = position, pressure_a, pressure_b
         frozen = self._frozen_cycles
-        if self._run_y > frozen or self._run_a > frozen or self._run_b > frozen:
-            reason = self._frozen(cycle, t)
-            if reason:
-                return reason
-        # The measured limits in plain comparisons; the table of them is built only when one
-        # is exceeded.
+        if (self._run_y > frozen or self._run_a > frozen or self._run_b > frozen) and (
+                stop := self._frozen(cycle, t)):
+            return stop
+        # The measured limits in plain comparisons; their table is built only on a trip.
+        error = reference - position
         p_max = self._p_max
-        if (position < self._y_min or position > self._y_max
-                or pressure_a > p_max or pressure_b > p_max
-                or abs(error) > self._e_max):
-            reason = self._measured_trips(cycle, t, position, pressure_a, pressure_b, error)
-            if reason:
-                return reason
-        if supply < self._supply_min:  # False for NaN: no AUX frame yet
-            reason = self._trip("supply pressure low (Pa)", cycle, t, supply,
-                                self._supply_min, lim.supply_min_pa.action)
-            if reason:
-                return reason
+        if (position < self._y_min or position > self._y_max or pressure_a > p_max
+                or pressure_b > p_max or abs(error) > self._e_max) and (
+                stop := self._measured_trips(cycle, t, position, pressure_a, pressure_b, error)):
+            return stop
+        supply = c.supply_pressure
+        if supply < self._supply_min and (stop := self._trip(  # False for NaN: no AUX yet
+                "supply pressure low (Pa)", cycle, t, supply, self._supply_min,
+                lim.supply_min_pa.action)):
+            return stop
         if self._oscillating(error, reference) and OSCILLATION not in self.tripped:
             osc = self.oscillation
             return self._trip(OSCILLATION, cycle, t, osc.statistic(), osc.params.threshold_m,
                               lim.oscillation.action)
         return None
 
-    def _conditioner_trips(self, cycle: int, t: float, heartbeat_age: float, cond_fault: bool,
-                           estop: bool, fault_name: Callable[[], str],
-                           foreign_frames: int) -> StopReason | None:
+    def _conditioner_trips(self, cycle: int, t: float, heartbeat_age: float,
+                           c: ConditionerClient) -> StopReason | None:
         """What the conditioner (or another node) reports: each of these stops the run.
 
         Another host's frames on the bus are the host's own interlock (INTERLOCK); the
         conditioner's e-stop, latched fault and silence are the conditioner's (CONDITIONER).
         """
         nan = math.nan
-        if foreign_frames:
+        if c.foreign_host_frames:
             return self._trip("another host on the bus", cycle, t, nan, nan, "stop",
-                              f"({foreign_frames} SYNC/COMMAND/CONFIG_REQ frames not ours)")
+                              f"({c.foreign_host_frames} SYNC/COMMAND/CONFIG_REQ frames not ours)")
         cond = StopKind.CONDITIONER
-        if estop:
+        if c.estop:
             return self._trip("conditioner e-stop", cycle, t, nan, nan, "stop", "open", cond)
-        if cond_fault:
+        if c.fault:
             return self._trip("conditioner fault", cycle, t, nan, nan, "stop",
-                              f"{fault_name()} latched", cond)
+                              f"{c.fault_name_now()} latched", cond)
         return self._trip("conditioner heartbeat lost", cycle, t, heartbeat_age,
                           self.heartbeat_timeout_s, "stop", "", cond)
 

@@ -145,6 +145,12 @@ CYCLE_NAMES: tuple[str, ...] = CYCLE_DTYPE.names
 #: so its published values are named, never placed by hand in CYCLE_FIELDS' order.
 CYCLE_SLOTS: dict[str, int] = {name: i for i, name in enumerate(CYCLE_NAMES)}
 
+
+def empty_cycle_row() -> list[float | int]:
+    """One record's values, each field's zero (0.0 or 0): the row the cycle fills by slot."""
+    return [0.0 if CYCLE_DTYPE.fields[name][0].kind == "f" else 0 for name in CYCLE_NAMES]
+
+
 FRAME_DTYPE = np.dtype(list(FRAME_FIELDS))
 FRAME_FORMAT = struct_format(FRAME_FIELDS)
 FRAME_STRUCT = struct_for(FRAME_DTYPE)
