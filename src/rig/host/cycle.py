@@ -16,9 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from rig.host.client import ConditionerClient
+from rig.host.outcome import StopKind, StopReason
+from rig.host.pacing import Pacing
 from rig.host.safety import Interlocks
-from rig.host.scheduler import Scheduler
-from rig.record.layout import CycleFlag
+from rig.record.layout import CYCLE_SLOTS, CycleFlag, empty_cycle_row
 from rig.trajectory.base import Reference, product, smoothstep7
 
 FEEDBACK_MISSING = int(CycleFlag.FEEDBACK_MISSING)
@@ -27,6 +28,24 @@ SATURATED = int(CycleFlag.SATURATED)
 INTERLOCK = int(CycleFlag.INTERLOCK)
 CRC_ERROR = int(CycleFlag.CRC_ERROR)
 COUNTER_ERROR = int(CycleFlag.COUNTER_ERROR)
+NAN = float("nan")
+# The cycle record's slots, by field name (CYCLE_FIELDS): the row's indices, loaded as globals.
+_slots = CYCLE_SLOTS.__getitem__
+SEQ, T, XD, XD1, Y, PA, PB, PL, U, SAT = map(
+    _slots, ("seq", "t", "xd", "xd1", "y", "pA", "pB", "PL", "u", "sat"))
+X1, X2, X3, U_RAW, SIGMA, F_HAT, F_LOAD = map(
+    _slots, ("x1", "x2", "x3", "u_raw", "sigma", "F_hat", "f_load"))
+LATENESS, FB_LATENCY, COMPUTE, CMD_OFFSET, FLAGS, COND_STATE, COND_FAULT = map(
+    _slots, ("lateness", "fb_latency", "compute", "cmd_offset", "flags", "cond_state",
+             "cond_fault"))
+TX_FRAMES, RX_FRAMES, CRC_ERRORS, COUNTER_ERRORS, ERROR_FRAMES, TX_ERRORS = map(
+    _slots, ("tx_frames", "rx_frames", "crc_errors", "counter_errors", "error_frames",
+             "tx_errors"))
+DEADLINE_MISSES, LONGEST_STREAK, MISSING_COUNT, TRIPS = map(
+    _slots, ("deadline_misses", "longest_miss_streak", "feedback_missing", "trips"))
+# The one stop the cycle sees as a flag, not a trip: the operator's (or a signal's, which the
+# run names from its own record of it).
+REQUESTED = StopReason(StopKind.REQUEST, "stop requested")
 
 
 class RampedReference:
@@ -53,7 +72,9 @@ class RampedReference:
 
 @dataclass
 class CycleResult:
-    stop_reason: str | None
+    """How the enabled cycles ended: `stop` is None when they ran their duration."""
+
+    stop: StopReason | None
     cycles: int
 
 
@@ -89,10 +110,25 @@ class Trace:
         return tuple(np.frombuffer(a, count=n)
                      for a in (self.t, self.xd, self.y, self.xd2, self.x3, self.sat))
 
+    def add(self, t: float, xd: float, xd2: float, y: float, x3: float, u: float,
+            sat: bool) -> None:
+        """One cycle's values; a full block is handed to the sink first."""
+        i = self.n
+        if i == self.capacity:
+            i = self.fold()
+        self.t[i] = t
+        self.xd[i] = xd
+        self.xd2[i] = xd2
+        self.y[i] = y
+        self.x3[i] = x3
+        self.u[i] = u
+        self.sat[i] = 1.0 if sat else 0.0
+        self.n = i + 1
+
     def fold(self) -> int:
         """Hand the full block to the sink and empty it; returns the next index (0).
 
-        Called by the cycle once per `capacity` cycles, after the cycle's command is sent.
+        Called once per `capacity` cycles, by `add` (after the cycle's command is sent).
         """
         if self.sink is not None:
             self.sink(self)
@@ -102,150 +138,120 @@ class Trace:
 
 
 class Cycle:
-    """Runs enabled cycles until the duration is reached or something asks to stop."""
+    """Runs enabled cycles until the duration is reached or something asks to stop.
 
-    def __init__(self, driver: ConditionerClient, scheduler: Scheduler, controller, estimator,
-                 interlocks: Interlocks, publish: Callable[..., None] | None,
-                 stop_requested: Callable[[], bool], feedback_deadline: float,
-                 lockstep_timeout: float | None, u_max: float,
-                 calibrate: Callable[[float, float, float], tuple[float, float, float]],
-                 idle: Callable[[float], None] | None = None) -> None:
+    What differs between real time and lockstep (the waits, the FEEDBACK deadline, what is
+    late, the idle work) is the Pacing's: the cycle asks it and reads no mode flag. The cycle
+    record is a preallocated row whose slots are named by CYCLE_SLOTS: a field added to or
+    moved in CYCLE_FIELDS moves its slot with it.
+    """
+
+    def __init__(self, driver: ConditionerClient, pacing: Pacing, controller, estimator,
+                 interlocks: Interlocks, *, publish: Callable[..., None] | None,
+                 stop_requested: Callable[[], bool],
+                 calibrate: Callable[[float, float, float], tuple[float, float, float]]) -> None:
         self.driver = driver
-        self.scheduler = scheduler
+        self.pacing = pacing
         self.controller = controller
         self.estimator = estimator
         self.interlocks = interlocks
         self.publish = publish
         self.stop_requested = stop_requested
-        self.feedback_deadline = feedback_deadline
-        # None: real time (deadline t_k + D_fb); 0: served in-process; > 0: lockstep on a bus.
-        self.lockstep_timeout = lockstep_timeout
-        self.u_max = u_max
         self.calibrate = calibrate
-        # Real time: called after each cycle with the next tick. The embedded emulator is
-        # served there, outside the part of the cycle that must end before its deadline: it
-        # takes the COMMAND (sent without serving it) and integrates its plant up to the tick.
-        self.idle = idle
+        self.row = empty_cycle_row()
         self.feedback_missing = 0
         self.saturated_cycles = 0
         self.late_commands = 0
-        self.heartbeat_cycle = 0
         self.last_u = 0.0
+        # The driver's CRC and counter error counts at the last record: a change is this
+        # cycle's (the host receives only in the cycle's wait for FEEDBACK).
+        self._crc_seen = self._counter_seen = 0
 
-    def run(self, reference: RampedReference, first_cycle: int, n_cycles: int, trace: Trace,
-            command_deadline: float) -> CycleResult:
-        drv = self.driver
-        sch = self.scheduler
-        ctl = self.controller
-        est = self.estimator
-        ilk = self.interlocks
-        publish = self.publish
-        stop_requested = self.stop_requested
-        clock = time.monotonic
-        period = sch.period
-        fb_deadline = self.feedback_deadline
-        lockstep_timeout = self.lockstep_timeout
-        sample = reference.sample
-        link = drv.link
-        fault_name = drv.fault_name_now
-        last_hb = drv.heartbeats
-        idle = self.idle if lockstep_timeout is None else None
-        u = self.last_u
-        end_cycle = first_cycle + n_cycles
-        k = sch.cycle
-        stop_reason: str | None = None
+    def run(self, reference: RampedReference, first_cycle: int, n_cycles: int,
+            trace: Trace) -> CycleResult:
+        """Cycles from the scheduler's current one to first_cycle + n_cycles, or to a stop."""
+        drv, ctl, est, ilk, pacing, row = (self.driver, self.controller, self.estimator,
+                                           self.interlocks, self.pacing, self.row)
+        wait, tick_of, feedback_by, late = pacing.wait, pacing.tick, pacing.feedback_by, pacing.late
+        finish, idle, serve, scheduler = (pacing.finish, pacing.idle, pacing.serve_on_send,
+                                          pacing.scheduler)
+        sample, calibrate, stop_requested = reference.sample, self.calibrate, self.stop_requested
+        link, record, clock, period = drv.link, self._record, time.monotonic, scheduler.period
+        self._crc_seen, self._counter_seen = drv.crc_errors, drv.counter_errors
+        k, end_cycle, u, stop = scheduler.cycle, first_cycle + n_cycles, self.last_u, None
         while k < end_cycle:
-            lateness = sch.wait()
-            tick = sch.tick_time(k) if lockstep_timeout is None else clock()
-            crc0 = drv.crc_errors
-            cnt0 = drv.counter_errors
+            row[LATENESS] = lateness = wait()
+            tick = tick_of(k)
+            # read: the SYNC, its FEEDBACK by the pacing's deadline, calibrated
             drv.send_sync()
             sent = drv.sync_sent_at
-            if lockstep_timeout is None:
-                got = drv.wait_feedback(tick + fb_deadline)
-            else:
-                got = drv.wait_feedback(sent + lockstep_timeout)
-            t_fb = clock()
-            t0 = t_fb
-            flags = 0
-            if drv.heartbeats != last_hb:
-                last_hb = drv.heartbeats
-                self.heartbeat_cycle = k
-            y, pa, pb = self.calibrate(drv.position, drv.pressure_a, drv.pressure_b)
-            pl = pa - pb
+            got = drv.wait_feedback(feedback_by(tick, sent))
+            t0 = clock()
+            y, pa, pb = calibrate(drv.position, drv.pressure_a, drv.pressure_b)
+            row[PL] = pl = pa - pb
+            # update: estimate, reference, control, interlocks
             if got:
                 est.update(y, pl)
-                fb_latency = t_fb - sent
+                flags, fb_latency = 0, t0 - sent
             else:
                 est.predict(pl)
-                self.feedback_missing += 1
-                flags |= FEEDBACK_MISSING
-                fb_latency = -1.0
-            t = (k - first_cycle) * period
+                flags, fb_latency = FEEDBACK_MISSING, -1.0
+            row[T] = t = (k - first_cycle) * period
             xd, xd1, xd2, xd3 = sample(t)
-            x1 = est.x1
-            x3 = est.x3
-            u = ctl.step(x1, est.x2, x3, xd, xd1, xd2, xd3, pl, period)
-            sat = ctl.saturated
-            if sat:
-                self.saturated_cycles += 1
-                flags |= SATURATED
-            reason = ilk.check(
-                k, t, y, pa, pb, xd - y, xd, got, sat, drv.supply_pressure,
-                (k - self.heartbeat_cycle) * period, drv.fault, drv.estop, fault_name,
-                drv.foreign_host_frames,
-            )
-            if reason is not None or stop_requested():
-                u = 0.0
-                flags |= INTERLOCK
-                stop_reason = reason or "stop requested"
-            drv.send_command(u, stop_reason is None, serve=idle is None)
-            t_cmd = drv.command_sent_at
-            cmd_offset = t_cmd - tick
-            if cmd_offset > command_deadline and lockstep_timeout is None:
+            u = ctl.step(est.x1, est.x2, est.x3, xd, xd1, xd2, xd3, pl, period)
+            stop = ilk.check(k, t, y, pa, pb, xd, got, ctl.saturated, drv)
+            if stop is not None or stop_requested():
+                stop = stop or REQUESTED
+                u, flags = 0.0, flags | INTERLOCK
+            # write: the COMMAND, then the cycle's records
+            drv.send_command(u, stop is None, serve=serve)
+            row[CMD_OFFSET] = cmd_offset = drv.command_sent_at - tick
+            row[COMPUTE] = compute = drv.command_sent_at - t0
+            if late(cmd_offset):
                 self.late_commands += 1
-            compute = t_cmd - t0
-            if drv.crc_errors != crc0:
-                flags |= CRC_ERROR
-            if drv.counter_errors != cnt0:
-                flags |= COUNTER_ERROR
-            i = trace.n
-            if i == trace.capacity:
-                i = trace.fold()
-            trace.t[i] = t
-            trace.xd[i] = xd
-            trace.xd2[i] = xd2
-            trace.y[i] = y
-            trace.x3[i] = x3
-            trace.u[i] = u
-            trace.sat[i] = 1.0 if sat else 0.0
-            trace.n = i + 1
-            if lockstep_timeout is None and clock() > tick + period:
-                flags |= DEADLINE_MISS
-            mon = sch.monitor
-            if publish is not None:
-                publish(
-                    k, t, xd, xd1, y, x1, est.x2, x3, pa, pb, pl, u, ctl.u_raw, 1 if sat else 0,
-                    ctl.sigma, ctl.F_hat, drv.load_force, lateness,
-                    fb_latency if fb_latency >= 0.0 else float("nan"), compute, cmd_offset,
-                    flags, drv.state & 0xFF, drv.fault_code & 0xFF,
-                    link.tx_frames & 0xFFFFFFFF, link.rx_frames & 0xFFFFFFFF,
-                    drv.crc_errors, drv.counter_errors, link.error_frames, link.tx_errors,
-                    mon.misses,
-                    mon.longest_streak, self.feedback_missing, len(ilk.trips),
-                )
-            if stop_reason is not None:
-                sch.finish(lateness, fb_latency, compute, cmd_offset)
+            trace.add(t, xd, xd2, y, est.x3, u, ctl.saturated)
+            row[SEQ], row[XD], row[XD1], row[Y], row[PA], row[PB], row[U] = k, xd, xd1, y, pa, pb, u
+            row[FB_LATENCY] = fb_latency if got else NAN
+            record(flags, tick)
+            overrun = finish(lateness, fb_latency, compute, cmd_offset)
+            if stop is not None:
                 break
-            overrun = sch.finish(lateness, fb_latency, compute, cmd_offset)
             if overrun is not None:
-                stop_reason = overrun
+                stop = StopReason(StopKind.OVERRUN, overrun)
                 break
             if link.bus_down:
-                stop_reason = f"bus down: {link.last_error}"
+                stop = StopReason(StopKind.BUS, f"bus down: {link.last_error}")
                 break
-            k = sch.cycle
-            if idle is not None:
-                idle(sch.tick_time(k))
+            k = scheduler.cycle
+            idle(scheduler.tick_time(k))
         self.last_u = u
-        return CycleResult(stop_reason, sch.cycle - first_cycle)
+        return CycleResult(stop, scheduler.cycle - first_cycle)
+
+    def _record(self, flags: int, tick: float) -> None:
+        """The cycle's flags counted and completed, and its record published: the values the
+        loop did not hold itself are read here from the objects that keep them."""
+        row, drv, est, ctl = self.row, self.driver, self.estimator, self.controller
+        link, monitor = drv.link, self.pacing.scheduler.monitor
+        if flags & FEEDBACK_MISSING:
+            self.feedback_missing += 1
+        if ctl.saturated:
+            self.saturated_cycles += 1
+            flags |= SATURATED
+        if drv.crc_errors != self._crc_seen:
+            self._crc_seen, flags = drv.crc_errors, flags | CRC_ERROR
+        if drv.counter_errors != self._counter_seen:
+            self._counter_seen, flags = drv.counter_errors, flags | COUNTER_ERROR
+        if self.pacing.overran(tick):
+            flags |= DEADLINE_MISS
+        row[FLAGS], row[SAT], row[X1], row[X2], row[X3] = (flags, 1 if ctl.saturated else 0,
+                                                            est.x1, est.x2, est.x3)
+        row[U_RAW], row[SIGMA], row[F_HAT], row[F_LOAD] = (ctl.u_raw, ctl.sigma, ctl.F_hat,
+                                                           drv.load_force)
+        row[COND_STATE], row[COND_FAULT] = drv.state & 0xFF, drv.fault_code & 0xFF
+        row[TX_FRAMES], row[RX_FRAMES] = link.tx_frames & 0xFFFFFFFF, link.rx_frames & 0xFFFFFFFF
+        row[CRC_ERRORS], row[COUNTER_ERRORS] = drv.crc_errors, drv.counter_errors
+        row[ERROR_FRAMES], row[TX_ERRORS] = link.error_frames, link.tx_errors
+        row[DEADLINE_MISSES], row[LONGEST_STREAK] = monitor.misses, monitor.longest_streak
+        row[MISSING_COUNT], row[TRIPS] = self.feedback_missing, len(self.interlocks.trips)
+        if self.publish is not None:
+            self.publish(*row)

@@ -9,11 +9,15 @@ an operator can act on (position beyond a soft limit, a tracking error, pressure
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from rig.config import LimitSettings
 from rig.host.oscillation import OscillationDetector
+from rig.host.outcome import StopKind, StopReason
+
+if TYPE_CHECKING:
+    from rig.host.client import ConditionerClient
 
 OSCILLATION = "oscillation (m rms)"
 
@@ -37,7 +41,7 @@ class Trip:
 
 
 class Interlocks:
-    """Per-cycle checks against the profile's limits; `check` returns a stop reason or None.
+    """Per-cycle checks against the profile's limits; `check` returns a StopReason or None.
 
     The limits are read once into plain float attributes: `check` runs every millisecond and
     each `limits.x.value` it saves is two attribute loads.
@@ -51,6 +55,10 @@ class Interlocks:
         self.tripped: set[str] = set()
         self.missing_run = 0
         self.saturated_run = 0
+        # The cycle of the last new STATUS (or of the pre-roll's last word from the
+        # conditioner) and how many STATUS frames had come by then.
+        self.heartbeat_cycle = 0
+        self._heartbeats = 0
         self._missing_max = limits.feedback_missing_max.value
         self._saturated_max = limits.saturation_max_s.value
         self._y_min = limits.position_min_m.value
@@ -69,46 +77,49 @@ class Interlocks:
         self._oscillating = self.oscillation.update
 
     def _trip(self, name: str, cycle: int, t: float, value: float, limit: float,
-              action: str, detail: str = "") -> str | None:
+              action: str, detail: str = "",
+              kind: StopKind = StopKind.INTERLOCK) -> StopReason | None:
+        """Record the trip (once per run); the stop it asks for, if its action is "stop"."""
         if name not in self.tripped:
             self.tripped.add(name)
             self.trips.append(Trip(name, cycle, t, value, limit, action, detail))
-        return self.trips[-1].describe() if action == "stop" else None
+        return StopReason(kind, self.trips[-1].describe()) if action == "stop" else None
 
-    def check(self, cycle: int, t: float, position: float, pressure_a: float,
-              pressure_b: float, error: float, reference: float, feedback_ok: bool,
-              saturated: bool, supply: float, heartbeat_age: float, cond_fault: bool,
-              estop: bool, fault_name: Callable[[], str] = str,
-              foreign_frames: int = 0) -> str | None:
-        """All interlocks for one cycle; each indicates once per run, stops at once.
+    def heard(self, cycle: int, heartbeats: int) -> None:
+        """The conditioner was heard at `cycle` (its `heartbeats`-th STATUS): the heartbeat's
+        age counts from here. The pre-roll says so; `check` then sees each new STATUS itself."""
+        self.heartbeat_cycle = cycle
+        self._heartbeats = heartbeats
 
-        `fault_name` names the conditioner's latched fault; it is called only on a trip.
-        `foreign_frames` counts SYNC/COMMAND/CONFIG_REQ frames sent by another node.
-        `reference` is the cycle's xd (error = xd − position), for the oscillation detector.
-        """
-        if foreign_frames or estop or cond_fault or heartbeat_age > self.heartbeat_timeout_s:
-            return self._conditioner_trips(cycle, t, heartbeat_age, cond_fault, estop,
-                                           fault_name, foreign_frames)
+    def check(self, cycle: int, t: float, position: float, pressure_a: float, pressure_b: float,
+              reference: float, feedback_ok: bool, saturated: bool,
+              conditioner: ConditionerClient) -> StopReason | None:
+        """All interlocks for one cycle; each indicates once per run, stops at once. What the
+        conditioner reports and another host's frames are read from its client."""
+        c = conditioner
+        if c.heartbeats != self._heartbeats:
+            self.heard(cycle, c.heartbeats)
+        age = (cycle - self.heartbeat_cycle) * self.period
+        if c.foreign_host_frames or c.estop or c.fault or age > self.heartbeat_timeout_s:
+            return self._conditioner_trips(cycle, t, age, c)
         lim = self.limits
         if feedback_ok:
             self.missing_run = 0
         else:
             self.missing_run += 1
-            if self.missing_run > self._missing_max:
-                reason = self._trip("feedback missing (periods)", cycle, t, self.missing_run,
-                                    self._missing_max, lim.feedback_missing_max.action)
-                if reason:
-                    return reason
-        if saturated:
+            if self.missing_run > self._missing_max and (stop := self._trip(
+                    "feedback missing (periods)", cycle, t, self.missing_run, self._missing_max,
+                    lim.feedback_missing_max.action)):
+                return stop
+        if not saturated:
+            self.saturated_run = 0
+        else:
             self.saturated_run += 1
             held = self.saturated_run * self.period
-            if held > self._saturated_max:
-                reason = self._trip("saturation held (s)", cycle, t, held,
-                                    self._saturated_max, lim.saturation_max_s.action)
-                if reason:
-                    return reason
-        else:
-            self.saturated_run = 0
+            if held > self._saturated_max and (stop := self._trip(
+                    "saturation held (s)", cycle, t, held, self._saturated_max,
+                    lim.saturation_max_s.action)):
+                return stop
         if not feedback_ok:
             return None
         # Frozen sensors: a live 16-bit channel with noise does not repeat its exact value.
@@ -117,48 +128,49 @@ class Interlocks:
         self._run_b = self._run_b + 1 if pressure_b == self._last_b else 0
         self._last_y, self._last_a, self._last_b = position, pressure_a, pressure_b
         frozen = self._frozen_cycles
-        if self._run_y > frozen or self._run_a > frozen or self._run_b > frozen:
-            reason = self._frozen(cycle, t)
-            if reason:
-                return reason
-        # The measured limits in plain comparisons; the table of them is built only when one
-        # is exceeded.
+        if (self._run_y > frozen or self._run_a > frozen or self._run_b > frozen) and (
+                stop := self._frozen(cycle, t)):
+            return stop
+        # The measured limits in plain comparisons; their table is built only on a trip.
+        error = reference - position
         p_max = self._p_max
-        if (position < self._y_min or position > self._y_max
-                or pressure_a > p_max or pressure_b > p_max
-                or abs(error) > self._e_max):
-            reason = self._measured_trips(cycle, t, position, pressure_a, pressure_b, error)
-            if reason:
-                return reason
-        if supply < self._supply_min:  # False for NaN: no AUX frame yet
-            reason = self._trip("supply pressure low (Pa)", cycle, t, supply,
-                                self._supply_min, lim.supply_min_pa.action)
-            if reason:
-                return reason
+        if (position < self._y_min or position > self._y_max or pressure_a > p_max
+                or pressure_b > p_max or abs(error) > self._e_max) and (
+                stop := self._measured_trips(cycle, t, position, pressure_a, pressure_b, error)):
+            return stop
+        supply = c.supply_pressure
+        if supply < self._supply_min and (stop := self._trip(  # False for NaN: no AUX yet
+                "supply pressure low (Pa)", cycle, t, supply, self._supply_min,
+                lim.supply_min_pa.action)):
+            return stop
         if self._oscillating(error, reference) and OSCILLATION not in self.tripped:
             osc = self.oscillation
             return self._trip(OSCILLATION, cycle, t, osc.statistic(), osc.params.threshold_m,
                               lim.oscillation.action)
         return None
 
-    def _conditioner_trips(self, cycle: int, t: float, heartbeat_age: float, cond_fault: bool,
-                           estop: bool, fault_name: Callable[[], str],
-                           foreign_frames: int) -> str | None:
-        """What the conditioner (or another node) reports: each of these stops the run."""
+    def _conditioner_trips(self, cycle: int, t: float, heartbeat_age: float,
+                           c: ConditionerClient) -> StopReason | None:
+        """What the conditioner (or another node) reports: each of these stops the run.
+
+        Another host's frames on the bus are the host's own interlock (INTERLOCK); the
+        conditioner's e-stop, latched fault and silence are the conditioner's (CONDITIONER).
+        """
         nan = math.nan
-        if foreign_frames:
+        if c.foreign_host_frames:
             return self._trip("another host on the bus", cycle, t, nan, nan, "stop",
-                              f"({foreign_frames} SYNC/COMMAND/CONFIG_REQ frames not ours)")
-        if estop:
-            return self._trip("conditioner e-stop", cycle, t, nan, nan, "stop", "open")
-        if cond_fault:
+                              f"({c.foreign_host_frames} SYNC/COMMAND/CONFIG_REQ frames not ours)")
+        cond = StopKind.CONDITIONER
+        if c.estop:
+            return self._trip("conditioner e-stop", cycle, t, nan, nan, "stop", "open", cond)
+        if c.fault:
             return self._trip("conditioner fault", cycle, t, nan, nan, "stop",
-                              f"{fault_name()} latched")
+                              f"{c.fault_name_now()} latched", cond)
         return self._trip("conditioner heartbeat lost", cycle, t, heartbeat_age,
-                          self.heartbeat_timeout_s, "stop")
+                          self.heartbeat_timeout_s, "stop", "", cond)
 
     def _measured_trips(self, cycle: int, t: float, position: float, pressure_a: float,
-                        pressure_b: float, error: float) -> str | None:
+                        pressure_b: float, error: float) -> StopReason | None:
         lim = self.limits
         for name, value, limit, below in (
             ("position below soft limit (m)", position, lim.position_min_m, True),
@@ -173,7 +185,7 @@ class Interlocks:
                     return reason
         return None
 
-    def _frozen(self, cycle: int, t: float) -> str | None:
+    def _frozen(self, cycle: int, t: float) -> StopReason | None:
         """A channel that repeated its exact value for more than `sensor_frozen_s` is frozen."""
         limit = self.limits.sensor_frozen_s
         reason = None
