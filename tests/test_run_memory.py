@@ -10,7 +10,8 @@ from __future__ import annotations
 from contextlib import ExitStack
 
 from rig.config import parse_experiment, parse_rig
-from rig.host.run import Run, RunRequest, create_rings
+from rig.host.run import Run, RunRequest
+from rig.host.stack import create_rings
 
 
 class StopAfter:

@@ -30,7 +30,6 @@ from rig.host import rundir
 from rig.host.calibration import load_calibration
 from rig.host.run import Run, RunRequest
 from rig.trajectory.base import Sample, smoothstep7
-from rig.trajectory.feasibility import check_feasibility
 
 S1_MAX = 35.0 / 16.0  # peak of S'(τ) for the C3 smoothstep, at τ = 1/2
 DEFAULT_SPEED = 0.020  # m/s
@@ -187,7 +186,7 @@ def goto(rig: RigProfile, target_m: float, *, speed: float = DEFAULT_SPEED,
         "name": "goto",
         "duration_s": duration,
         "controller": {"name": controller, "gain_set": MOVE_GAINS},
-        # Run builds the experiment's reference before it is swapped for the move below.
+        # What the run holds at the end, for config.json; the run's reference is the move.
         "trajectory": {"kind": "sine", "amplitude_m": 0.0, "offset_m": target_m},
         "metrics": {"start_s": 0.0},
     }, "<goto>")
@@ -195,9 +194,8 @@ def goto(rig: RigProfile, target_m: float, *, speed: float = DEFAULT_SPEED,
                          out_label=f"goto-{target_m * 1e3:+.1f}mm", overwrite=overwrite,
                          record=record, clear_fault=clear_fault, quiet=quiet,
                          extra_meta={"move": {"start_m": start, "target_m": target_m,
-                                              "speed_m_s": speed, "accel_m_s2": accel}}))
-    run.reference = move
-    run.warnings = check_feasibility(move, run.model, duration, dt=rig.cycle.period_s)
+                                              "speed_m_s": speed, "accel_m_s2": accel}},
+                         reference=move))
     summary = run.execute()
     result = MoveResult(start, target_m, speed, accel, move.duration_s, str(summary.get("exit")),
                         (summary.get("safety") or {}).get("stop_reason"), str(run.out_dir),

@@ -1,4 +1,4 @@
-"""One connection to the conditioner for a bench command: bus, embedded emulator, driver, pacing.
+"""One connection to the conditioner for a bench command, on the host's stack (HostStack).
 
 `rig run` owns the bus for an experiment. The bench commands (check, calibrate, config, and the
 look at the piston before a move) need the same bus, the same in-process emulator on a simulated
@@ -12,16 +12,15 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Sequence
-from contextlib import ExitStack
 from typing import Any
 
 import can
 
 from rig.config import RigProfile, parse_experiment
-from rig.host.bus import Link, open_bus
 from rig.host.client import ConditionerClient
 from rig.host.embedded import EmbeddedRig
 from rig.host.scheduler import Scheduler
+from rig.host.stack import HostStack
 from rig.protocol import CounterCheck, CrcError, DlcError, load_protocol
 
 # A bench session never stops on missed deadlines: it measures them (the check reports latency).
@@ -65,36 +64,26 @@ class BenchSession:
         self.slow_counter_errors = 0
         self.cycles_run = 0
         self.last_latency = -1.0
-        self._stack: ExitStack | None = None
+        self._host: HostStack | None = None
         self.driver: ConditionerClient
         self.scheduler: Scheduler
 
     # ------------------------------------------------------------------ context
     def __enter__(self) -> BenchSession:
-        stack = ExitStack()
-        try:
-            bus = open_bus(self.rig.bus, source=self.rig.source)
-            stack.callback(bus.shutdown)
-            pump = self.embedded.start(stack) if self.embedded is not None else None
-            self.driver = ConditionerClient(Link(bus, tap=self._tap), self.protocol, pump=pump)
-            c = self.rig.cycle
-            self.scheduler = Scheduler(c.period_s, c.spin_s, "skip", _NO_LIMIT, _NO_LIMIT,
-                                       self.lockstep)
-            self.scheduler.start()
-        except BaseException:
-            stack.close()
-            raise
-        self._stack = stack
+        host = HostStack(self.rig, lockstep=self.lockstep, embedded=self.embedded,
+                         protocol=self.protocol, tap=self._tap,
+                         misses=("skip", _NO_LIMIT, _NO_LIMIT)).__enter__()
+        self._host = host
+        self.driver = host.driver
+        self.scheduler = host.scheduler
+        self.scheduler.start()
         return self
 
     def __exit__(self, *exc: object) -> None:
-        try:
-            self.driver.safe_stop()
-            self.driver.drain(0.0)
-        finally:
-            if self._stack is not None:
-                self._stack.close()
-                self._stack = None
+        """The safe stop as the last frames, then the stack closed (HostStack's exit)."""
+        host, self._host = self._host, None
+        if host is not None:
+            host.__exit__(*exc)
 
     @property
     def emulator(self):

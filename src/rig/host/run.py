@@ -3,8 +3,9 @@
 Order matters and is the point of this module:
 1. everything is built and validated (profile, experiment, controller, reference, model) before
    the bus is opened, so bad input sends nothing;
-2. the bus opens, the emulator starts when the rig is simulated, the recorder and dashboard
-   processes attach to the shared-memory rings;
+2. the host stack opens (rig.host.stack.HostStack: the shared-memory rings and control block
+   first, then the bus, the emulator when the rig is simulated, the client and the pacing);
+   the recorder and dashboard processes attach to the rings;
 3. pre-roll: cycles with the output disabled until the conditioner is seen (heartbeat, protocol
    and firmware versions, no latched fault, feedback answering syncs);
 4. enable: controller and estimator reset, reference ramped in from the current position;
@@ -16,7 +17,6 @@ Order matters and is the point of this module:
 from __future__ import annotations
 
 import contextlib
-import errno
 import json
 import math
 import os
@@ -41,19 +41,19 @@ from rig.control import IdealState, Observer, make_controller
 from rig.control.gains import ControlConfigError
 from rig.errors import ConfigError, RigError
 from rig.host import rundir
-from rig.host.bus import Link, open_bus
 from rig.host.calibration import Calibration, load_calibration
 from rig.host.client import ConditionerClient
-from rig.host.cycle import Cycle, RampedReference, Trace
+from rig.host.cycle import Cycle, Trace
 from rig.host.embedded import EmbeddedRig
 from rig.host.safety import Interlocks
 from rig.host.scheduler import Scheduler, apply_realtime, restore_realtime
+from rig.host.stack import STATUS_LISTEN_S, HostStack
 from rig.host.stopstate import last_frames
 from rig.metrics import MetricsError, RunMetrics
 from rig.plant import PlantConfigError, load_plant
-from rig.protocol import Protocol, default_dbc_path, load_protocol
+from rig.protocol import Protocol, load_protocol
 from rig.protocol.fingerprint import describe
-from rig.record import CYCLE_DTYPE, FRAME_DTYPE, Ring, RunControl, RunState
+from rig.record import Ring, RunControl, RunState
 from rig.trajectory import (
     Envelope,
     TrajectoryConfigError,
@@ -61,20 +61,12 @@ from rig.trajectory import (
     make_reference,
     reference_envelope,
 )
+from rig.trajectory.base import Reference
 
-RING_SECONDS = 8.0
 # Cycles per block of the host's own trace (rig.host.cycle.Trace): the fixed memory its metrics use
 # whatever the duration (7 arrays of 8-byte floats: 0.46 MB). Each full block is folded into
 # the running metrics after its last cycle's command, in well under a period.
 TRACE_BLOCK = 8192
-FRAME_RING_FACTOR = 8
-RAMP_S = 0.5
-# Lockstep: how long (conditioner time, i.e. cycles) to keep cycling disabled after the safe
-# stop for the STATUS that names a latched fault (STATUS comes every 100 ms).
-STATUS_WAIT_S = 0.15
-# Lockstep over a bus: SYNCs in a row answered by nothing at all before the pre-roll gives up
-# (each waits lockstep_timeout_s; a conditioner sends STATUS every 100 ms whatever it does).
-PREROLL_SILENT_SYNCS = 3
 # Space kept free in the run folder for summary.json and config.json (released, and the files
 # written into it, when the disk is full at the end of the run).
 RESERVE_BYTES = 64 * 1024
@@ -105,40 +97,10 @@ class RunRequest:
     # e.g. a can.BusABC whose send raises ENOBUFS or whose recv returns error frames, which
     # python-can's virtual bus cannot produce. None on every real run.
     bus_wrapper: Callable[[can.BusABC], can.BusABC] | None = None
-
-
-def create_rings(stack: ExitStack, period_s: float) -> tuple[Ring, Ring]:
-    """The run's cycle ring (RING_SECONDS of records) and raw-frame ring, both closed and
-    unlinked when `stack` closes."""
-    cycles = max(1024, int(RING_SECONDS / period_s))
-    rings = []
-    for dtype, capacity in ((CYCLE_DTYPE, cycles), (FRAME_DTYPE, cycles * FRAME_RING_FACTOR)):
-        try:
-            ring = Ring.create(dtype, capacity)
-        except OSError as exc:
-            raise _shm_error(exc, capacity * np.dtype(dtype).itemsize) from None
-        stack.callback(ring.unlink)
-        stack.callback(ring.close)
-        rings.append(ring)
-    return rings[0], rings[1]
-
-
-def _create_control(stack: ExitStack) -> RunControl:
-    """The run's control block, closed and unlinked when `stack` closes."""
-    try:
-        control = RunControl.create(host_pid=os.getpid())
-    except OSError as exc:
-        raise _shm_error(exc, 4096) from None
-    stack.callback(control.unlink)
-    stack.callback(control.close)
-    return control
-
-
-def _shm_error(exc: OSError, size: int) -> RigError:
-    hint = {errno.EFBIG: " (the file size limit, ulimit -f, is below it)",
-            errno.ENOSPC: " (/dev/shm is full)", errno.ENOMEM: " (out of memory)"}
-    return RigError(f"shared memory: cannot create a {size / 1e6:.1f} MB segment in /dev/shm: "
-                    f"{exc.strerror or exc}{hint.get(exc.errno, '')}")
+    # A programmatic reference (rig goto's move) in place of the experiment's [trajectory],
+    # which is then not built. Its feasibility warnings are the run's as for any reference;
+    # its soft limits are its maker's to check (a move starts wherever the piston is).
+    reference: Reference | None = None
 
 
 @contextlib.contextmanager
@@ -174,23 +136,6 @@ def _end_processes(helpers: dict[str, Any]) -> None:
                 break
             end()
             proc.join(timeout=5.0)
-
-
-def frame_tap(publish_frame: Callable[..., None]) -> Callable[[can.Message, bool], None]:
-    """The Link tap that publishes every frame sent and received to the frame ring (raw log).
-
-    A received frame keeps the time python-can stamped on it; a sent one gets the wall time
-    now. The payload (bytes or bytearray) and the two flags (bools are the ints 1 and 0) go to
-    struct.pack_into as they are: no copy per frame. A module-level factory, so tools/bench
-    times the very tap `rig run` uses.
-    """
-    now = time.time
-
-    def tap(message: can.Message, is_rx: bool) -> None:
-        publish_frame(message.timestamp if is_rx else now(), message.arbitration_id,
-                      message.dlc, is_rx, message.is_error_frame, message.data)
-
-    return tap
 
 
 # What a builder fed values its own checks let through raises (1e308 Hz, a 300-character
@@ -241,61 +186,101 @@ class Run:
         self.duration_s = request.duration_s if request.duration_s is not None else exp.duration_s
         if not self.duration_s > 0:
             raise ConfigError(f"--duration: must be > 0 s, got {self.duration_s}")
-        lockstep = request.lockstep if request.lockstep is not None else exp.lockstep
+        self.lockstep = self._mode()
+        self.model = self._load_model()
+        self.controller = self._make_controller()
+        self.reference, self.warnings = self._make_reference()
+        self.estimator = self._make_estimator()
+        self.calibration: Calibration = self._load_calibration()
+        self.protocol = self._load_protocol()
+        self.embedded = EmbeddedRig.from_profile(rig, exp, self.lockstep) if rig.emulated else None
+        if request.out_dir is not None:
+            rundir.check(request.out_dir, request.overwrite)
+        self.out_dir = request.out_dir or rundir.default_run_dir(
+            request.out_label or f"{exp.name}-{self.controller_name}")
+        self.n_cycles = round(self.duration_s / rig.cycle.period_s)
+        self.summary: dict[str, Any] = {}
+        self._signal: str | None = None
+        self._exception: Exception | None = None
+        self.realtime_report: dict[str, list[str]] | None = None
+
+    # ------------------------------------------------------------------ build (validates)
+    @property
+    def _where(self) -> str:
+        return str(self.request.experiment.source or "<experiment>")
+
+    def _mode(self) -> bool:
+        """Lockstep or real time: the request's, else the experiment's, else the emulator's."""
+        rig, exp = self.request.rig, self.request.experiment
+        lockstep = self.request.lockstep if self.request.lockstep is not None else exp.lockstep
         if lockstep is None and rig.emulated:
             lockstep = rig.emulator.get("mode", "realtime") == "lockstep"
-        self.lockstep = bool(lockstep)
-        where = str(exp.source or "<experiment>")
+        return bool(lockstep)
+
+    def _load_model(self):
+        rig = self.request.rig
         try:
-            self.model = load_plant(rig.model_plant)
+            return load_plant(rig.model_plant)
         except PlantConfigError as exc:
             raise ConfigError(f"{rig.source or '<rig>'}: model.plant: {exc}") from None
+
+    def _make_controller(self):
+        exp = self.request.experiment
         try:
-            self.controller = make_controller(self.controller_name, self.model, exp.gains,
-                                              exp.gain_set)
+            return make_controller(self.controller_name, self.model, exp.gains, exp.gain_set)
         except ControlConfigError as exc:
-            raise ConfigError(f"{where}: controller: {exc}") from None
+            raise ConfigError(f"{self._where}: controller: {exc}") from None
         except UNCHECKED as exc:
-            raise _unchecked(f"{where}: controller", exc) from None
-        traj = dict(exp.trajectory)
-        kind = traj.pop("kind")
+            raise _unchecked(f"{self._where}: controller", exc) from None
+
+    def _make_reference(self) -> tuple[Reference, list[str]]:
+        """The request's programmatic reference, or the experiment's built and kept inside the
+        soft limits; checked against the cycle rate; with its feasibility warnings."""
+        request, where = self.request, self._where
+        period = request.rig.cycle.period_s
+        reference = request.reference or self._experiment_reference()
+        _check_rates(request.experiment, period, where)
         try:
-            self.reference = make_reference(kind, **traj)
-        except TrajectoryConfigError as exc:
-            raise ConfigError(f"{where}: trajectory.{exc}") from None
+            envelope = reference_envelope(reference, self.model, self.duration_s, dt=period)
         except UNCHECKED as exc:
             raise _unchecked(f"{where}: trajectory", exc) from None
-        period = rig.cycle.period_s
-        _check_rates(exp, period, where)
-        if exp.observer == "ideal" and not rig.emulated:
-            raise ConfigError(f"{where}: observer.kind: 'ideal' needs the embedded emulator "
-                              "(the true plant state exists only in simulation)")
-        self.estimator = Observer(self.model, exp.observer_bandwidth_hz, period)
+        if request.reference is None:
+            _check_soft_limits(envelope, request.rig, where)
+        # Force, velocity and voltage stay warnings: the paper's printed quasi-sine needs more
+        # than the cylinder has, and running it is the point of that experiment.
+        return reference, feasibility_warnings(envelope, self.model)
+
+    def _experiment_reference(self) -> Reference:
+        traj = dict(self.request.experiment.trajectory)
+        kind = traj.pop("kind")
         try:
-            self.calibration: Calibration = load_calibration(rig.calibration_file)
+            return make_reference(kind, **traj)
+        except TrajectoryConfigError as exc:
+            raise ConfigError(f"{self._where}: trajectory.{exc}") from None
+        except UNCHECKED as exc:
+            raise _unchecked(f"{self._where}: trajectory", exc) from None
+
+    def _make_estimator(self) -> Observer:
+        rig, exp = self.request.rig, self.request.experiment
+        if exp.observer == "ideal" and not rig.emulated:
+            raise ConfigError(f"{self._where}: observer.kind: 'ideal' needs the embedded "
+                              "emulator (the true plant state exists only in simulation)")
+        return Observer(self.model, exp.observer_bandwidth_hz, rig.cycle.period_s)
+
+    def _load_calibration(self) -> Calibration:
+        rig = self.request.rig
+        try:
+            return load_calibration(rig.calibration_file)
         except ConfigError as exc:
             raise ConfigError(f"{rig.source or '<rig>'}: calibration.file: {exc}") from None
         except OSError as exc:  # e.g. a name too long: not a file that can exist
             raise ConfigError(f"{rig.source or '<rig>'}: calibration.file: cannot read "
                               f"{rig.calibration_file}: {exc.strerror or exc}") from None
-        self.protocol = self._load_protocol()
-        self.embedded = EmbeddedRig.from_profile(rig, exp, self.lockstep) if rig.emulated else None
-        try:
-            envelope = reference_envelope(self.reference, self.model, self.duration_s, dt=period)
-        except UNCHECKED as exc:
-            raise _unchecked(f"{where}: trajectory", exc) from None
-        _check_soft_limits(envelope, rig, where)
-        # Force, velocity and voltage stay warnings: the paper's printed quasi-sine needs more
-        # than the cylinder has, and running it is the point of that experiment.
-        self.warnings = feasibility_warnings(envelope, self.model)
-        if request.out_dir is not None:
-            rundir.check(request.out_dir, request.overwrite)
-        self.out_dir = request.out_dir or rundir.default_run_dir(
-            request.out_label or f"{exp.name}-{self.controller_name}")
-        self.n_cycles = round(self.duration_s / period)
-        self.summary: dict[str, Any] = {}
-        self._signal: str | None = None
-        self.realtime_report: dict[str, list[str]] | None = None
+
+    @property
+    def exception(self) -> Exception | None:
+        """The exception that stopped the run or failed a step of its stop, if any."""
+        return getattr(self, "_exception", None)
 
     # ------------------------------------------------------------------ helpers
     def _load_protocol(self) -> Protocol:
@@ -351,81 +336,28 @@ class Run:
                 signal.signal(s, handler)
 
     def _execute(self) -> dict[str, Any]:
-        rig = self.request.rig
         if self.request.out_dir is None:
             self.out_dir = rundir.claim_default(self.out_dir)
         else:
             self.out_dir = rundir.prepare(self.out_dir, self.request.overwrite)
         self._reserve_space()
-        protocol = self.protocol
         started = datetime.now(timezone.utc)
         state: dict[str, Any] = {"phase": "open", "stop_reason": None, "exit": None}
-        with ExitStack() as stack:
-            # Shared memory before the bus: a machine that cannot hold the rings (/dev/shm
-            # full, `ulimit -f` below their size) is refused before anything is sent.
-            cycles_ring, frames_ring = create_rings(stack, rig.cycle.period_s)
-            control = _create_control(stack)
-            control.write_meta(self._meta())
-            bus = open_bus(rig.bus, source=rig.source)
-            stack.callback(bus.shutdown)
-            if self.request.bus_wrapper is not None:
-                bus = self.request.bus_wrapper(bus)
-                stack.callback(bus.shutdown)
-            link = Link(bus, tap=frame_tap(frames_ring.publish))
-            pump = None
-            if self.embedded is not None:
-                pump = self.embedded.start(stack)
-            driver = ConditionerClient(link, protocol, pump=pump)
+        with self.open_stack() as host:
             if self.request.experiment.observer == "ideal" and self.embedded is not None:
                 self.estimator = IdealState(self.embedded.emulator.plant)
-            helpers = self._start_helpers(stack, cycles_ring, frames_ring, control)
-            scheduler = Scheduler(
-                rig.cycle.period_s, rig.cycle.spin_s, rig.cycle.policy,
-                rig.cycle.max_consecutive_misses, rig.cycle.max_misses_per_s, self.lockstep,
-            )
-            interlocks = Interlocks(rig.limits, rig.cycle.period_s,
-                                    rig.conditioner.heartbeat_timeout_s)
-            lockstep_timeout = None
-            if self.lockstep:
-                lockstep_timeout = 0.0 if pump is not None else rig.cycle.lockstep_timeout_s
-
-            def stop_requested() -> bool:
-                return self._signal is not None or control.stop_requested
-
-            cycle = Cycle(driver, scheduler, self.controller, self.estimator, interlocks,
-                          cycles_ring.publish, stop_requested, rig.cycle.feedback_deadline_s,
-                          lockstep_timeout, rig.limits.u_max_v, self.calibration.apply,
-                          idle=self.embedded.idle if pump is not None else None)
-            self.trace = trace = self._new_trace()
+            helpers = self._start_helpers(host.exits, host.cycles_ring, host.frames_ring,
+                                          host.control)
+            cycle = host.make_cycle(self.controller, self.estimator, self.calibration.apply)
+            self.trace = self._new_trace()
             rt_report = None
             try:
-                # Lockstep never sleeps: under SCHED_FIFO it would be a busy loop the kernel
-                # throttles, holding a core from everything else (rig compare runs several).
-                if rig.realtime.enabled and not self.lockstep:
-                    rt = rig.realtime
-                    rt_report = apply_realtime(rt.priority, rt.cpu, rt.lock_memory, rt.freeze_gc)
-                    for item in rt_report.refused:
-                        self._say(f"rig: real-time set-up refused: {item}")
-                scheduler.start()
-                control.state = RunState.STARTING
-                state["phase"] = "preroll"
-                reason = self._preroll(driver, scheduler, cycle, stop_requested)
-                if reason is None:
-                    state["phase"] = "enabled"
-                    control.state = RunState.RUNNING
-                    self.controller.reset()
-                    y0 = self.calibration.apply(driver.position, driver.pressure_a,
-                                                driver.pressure_b)
-                    self.estimator.reset(y0[0], y0[1] - y0[2])
-                    ramped = RampedReference(self.reference, y0[0], RAMP_S)
-                    if self.embedded is not None:
-                        self.embedded.on_enable()
-                    result = cycle.run(ramped, scheduler.cycle, self.n_cycles, trace,
-                                       rig.cycle.command_deadline_s)
-                    reason = result.stop_reason
+                rt_report = self._apply_realtime()
+                reason = self._cycles(host, cycle, state)
                 if reason is None:
                     state["exit"] = "completed"
                 else:
+                    control = host.control
                     if self._signal is not None and reason == "stop requested":
                         reason = f"{self._signal} received"
                     elif control.stop_requested and reason == "stop requested":
@@ -440,13 +372,46 @@ class Run:
                     raise
                 self._exception = exc
             finally:
-                self._stop(state, started, scheduler, cycle, interlocks, driver, helpers,
-                           control, frames_ring, protocol, rt_report)
+                self._stop(state, started, host, cycle, helpers, rt_report)
         return self.summary
 
-    def _stop(self, state: dict, started: datetime, scheduler: Scheduler, cycle: Cycle,
-              interlocks: Interlocks, driver: ConditionerClient, helpers: dict[str, Any],
-              control: RunControl, frames: Ring, protocol, rt_report) -> None:
+    def open_stack(self, scheduler_class: type[Scheduler] = Scheduler) -> HostStack:
+        """The run's stack (not yet entered): rings and control block, with the run's
+        metadata, before the bus. tools/bench enters the same one (a timing scheduler class)."""
+        return HostStack(self.request.rig, lockstep=self.lockstep, embedded=self.embedded,
+                         protocol=self.protocol, rings=True, meta=self._meta(),
+                         bus_wrapper=self.request.bus_wrapper,
+                         interrupted=lambda: self._signal is not None,
+                         scheduler_class=scheduler_class)
+
+    def _apply_realtime(self):
+        """The profile's real-time set-up, or None. Lockstep never sleeps: under SCHED_FIFO it
+        would be a busy loop the kernel throttles, holding a core from everything else (rig
+        compare runs several)."""
+        rt = self.request.rig.realtime
+        if not rt.enabled or self.lockstep:
+            return None
+        report = apply_realtime(rt.priority, rt.cpu, rt.lock_memory, rt.freeze_gc)
+        for item in report.refused:
+            self._say(f"rig: real-time set-up refused: {item}")
+        return report
+
+    def _cycles(self, host: HostStack, cycle: Cycle, state: dict) -> str | None:
+        """Pre-roll, enable, the enabled cycles; why they stopped early, or None."""
+        control = host.control
+        host.scheduler.start()
+        control.state = RunState.STARTING
+        state["phase"] = "preroll"
+        stop = host.preroll(cycle, self.request.clear_fault)
+        if stop is None:
+            state["phase"] = "enabled"
+            control.state = RunState.RUNNING
+            ramped = host.enable(cycle, self.reference)
+            stop = host.stop_of(host.run_cycles(cycle, ramped, self.n_cycles, self.trace))
+        return None if stop is None else stop.text
+
+    def _stop(self, state: dict, started: datetime, host: HostStack, cycle: Cycle,
+              helpers: dict[str, Any], rt_report) -> None:
         """The end of every run: safe stop, helpers ended, summary written.
 
         Each step runs whatever the one before it raised (a driver that cannot encode, a
@@ -454,9 +419,10 @@ class Run:
         happen, and the process always gets to exit.
         """
         problems: list[str] = []
+        control, interlocks, driver = host.control, host.interlocks, host.driver
         control.state = RunState.STOPPING
-        mark = frames.write_seq  # frames from here on came after the safe stop began
-        self._attempt("safe stop", problems, self._safe_stop, driver, interlocks, state)
+        mark = host.frames_ring.write_seq  # frames from here on came after the safe stop began
+        self._attempt("safe stop", problems, self._safe_stop, host, state)
         if rt_report is not None:
             self._attempt("restoring the scheduling policy", problems, restore_realtime,
                           rt_report)
@@ -467,10 +433,11 @@ class Run:
         lost = {name: proc.exitcode for name, proc in helpers.items() if not proc.is_alive()}
         control.state = RunState.DONE
         recording = self._finish_helpers(helpers, control)
-        last = self._attempt("reading back the last frames", problems, last_frames, frames,
-                             mark, protocol)
-        summary = self._attempt("summary", problems, self._summary, state, started, scheduler,
-                                cycle, interlocks, driver, self.trace, recording, last or {})
+        last = self._attempt("reading back the last frames", problems, last_frames,
+                             host.frames_ring, mark, self.protocol)
+        summary = self._attempt("summary", problems, self._summary, state, started,
+                                host.scheduler, cycle, interlocks, driver, self.trace,
+                                recording, last or {})
         self.summary = summary or {"experiment": self.request.experiment.name,
                                    "controller": self.controller_name, "exit": state["exit"],
                                    "run_dir": str(self.out_dir), "recording": recording}
@@ -515,104 +482,18 @@ class Run:
             self._say(f"rig: {problems[-1]}")
             return None
 
-    def _safe_stop(self, driver: ConditionerClient, interlocks: Interlocks, state: dict) -> None:
+    def _safe_stop(self, host: HostStack, state: dict) -> None:
         """0 V, disabled, as the last frames; then the STATUS that names a latched fault."""
-        driver.safe_stop()
-        # Real time: listen a little longer, for the STATUS that names a fault's cause.
-        driver.drain(0.0 if self.lockstep else 0.15)
-        if self.lockstep and driver.fault and not driver.fault_code:
-            self._await_status(driver)
+        host.safe_stop(STATUS_LISTEN_S, name_fault=True)
+        driver = host.driver
         if driver.fault_code:
-            for trip in interlocks.trips:
+            for trip in host.interlocks.trips:
                 if trip.name == "conditioner fault":
                     old = trip.describe()
                     trip.detail = f"{driver.fault_name} latched"
                     if state["stop_reason"] == old:
                         state["stop_reason"] = trip.describe()
                         state["exit"] = f"stopped: {trip.describe()}"
-
-    def _preroll(self, driver: ConditionerClient, scheduler: Scheduler, cycle: Cycle,
-                 stop_requested) -> str | None:
-        """Disabled cycles until the conditioner is seen, checked and fault-free."""
-        rig = self.request.rig
-        period = rig.cycle.period_s
-        n = max(int(rig.cycle.preroll_s / period), int(0.25 / period))
-        lockstep = self.lockstep
-        timeout = (0.0 if driver.pump is not None else rig.cycle.lockstep_timeout_s)
-        cleared = False
-        for _ in range(3 * n):
-            scheduler.wait()
-            k = scheduler.cycle
-            driver.send_sync()
-            deadline = (time.monotonic() + timeout) if lockstep else (
-                scheduler.tick_time(k) + rig.cycle.feedback_deadline_s)
-            got = driver.wait_feedback(deadline)
-            if got and driver.heartbeats:
-                cycle.heartbeat_cycle = k
-            if (lockstep and driver.pump is None and driver.link.rx_frames == 0
-                    and k + 1 >= PREROLL_SILENT_SYNCS):
-                driver.send_command(0.0, False)
-                break  # nothing answers at all: say so now, not after 3·n lockstep timeouts
-            clear = (self.request.clear_fault and driver.fault and driver.heartbeats > 0
-                     and not cleared)
-            driver.send_command(0.0, False, fault_clear=clear)
-            cleared = cleared or clear
-            if driver.heartbeats:
-                driver.ask_fingerprint()
-            scheduler.cycle = k + 1
-            if stop_requested():
-                return "stop requested"
-            if driver.link.bus_down:
-                return f"bus down: {driver.link.last_error}"
-            if k + 1 >= n and driver.heartbeats > 0 and driver.feedback_count > 0 and (
-                    driver.contract_fingerprint is not None or driver.contract_refusal) and (
-                    not driver.fault or not self.request.clear_fault or cleared) and (
-                    not driver.fault or k + 1 >= 2 * n):
-                break
-        return self._conditioner_problem(driver)
-
-    def _await_status(self, driver: ConditionerClient) -> None:
-        """Lockstep: cycle on, disabled at 0 V, until a STATUS names the latched fault.
-
-        In real time the host listens 150 ms after the safe stop for it; in lockstep the
-        conditioner's time passes only with cycles, so the same wait is STATUS_WAIT_S of them.
-        """
-        rig = self.request.rig
-        timeout = 0.0 if driver.pump is not None else rig.cycle.lockstep_timeout_s
-        seen = driver.heartbeats
-        for _ in range(math.ceil(STATUS_WAIT_S / rig.cycle.period_s)):
-            driver.send_sync()
-            got = driver.wait_feedback(time.monotonic() + timeout)
-            driver.send_command(0.0, False)
-            if driver.heartbeats != seen or not got or driver.link.bus_down:
-                break
-        driver.drain(0.0)
-
-    def _conditioner_problem(self, driver: ConditionerClient) -> str | None:
-        rig = self.request.rig
-        bus = rig.bus.describe()
-        if driver.heartbeats == 0:
-            return f"no conditioner heartbeat (STATUS) on {bus}"
-        if driver.feedback_count == 0:
-            return f"no FEEDBACK answering SYNC on {bus}"
-        want = driver.protocol.version  # the host's DBC's
-        if driver.protocol_version != want:
-            return (f"conditioner speaks protocol {driver.protocol_version}, rig needs {want} "
-                    f"(host DBC {driver.protocol.path})")
-        contract = driver.contract_problem(self.embedded.config.dbc or default_dbc_path()
-                                           if self.embedded is not None else None)
-        if contract is not None:
-            return contract
-        if driver.firmware < rig.conditioner.firmware_min:
-            fw = ".".join(map(str, driver.firmware))
-            need = ".".join(map(str, rig.conditioner.firmware_min))
-            return f"conditioner firmware {fw} is older than {need}"
-        if driver.estop:
-            return "conditioner e-stop is open"
-        if driver.fault or driver.state == 3:
-            hint = "" if self.request.clear_fault else " (check the bench, then --clear-fault)"
-            return f"conditioner fault {driver.fault_name} latched{hint}"
-        return None
 
     # ------------------------------------------------------------------ helpers
     def _start_helpers(self, stack: ExitStack, cycles: Ring, frames: Ring,

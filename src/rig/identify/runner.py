@@ -1,9 +1,9 @@
 """The excitation run (an ordinary `rig run` with a perturbed loop) and its recording.
 
 The run is rig.host.run.Run, unchanged: pre-roll, interlocks, recorder, dashboard, safe stop and
-summary are those of every run. Two things are set on it before it executes, as rig goto sets
-its reference: the controller becomes an ExcitedController around the experiment's own, and
-the position interlocks are narrowed to the operator's window (never widened).
+summary are those of every run, on the same host stack (rig.host.stack.HostStack). The request's
+rig has its position interlocks narrowed to the operator's window (never widened), and the
+run's controller becomes an ExcitedController around the experiment's own before it executes.
 """
 
 from __future__ import annotations

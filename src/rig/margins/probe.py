@@ -168,6 +168,6 @@ def probe(loop: Loop, gain: float = 1.0, extra_delay_s: float = 0.0,
     e = xd - np.frombuffer(trace.y, count=n)
     period = rig.cycle.period_s
     reason = summary.get("safety", {}).get("stop_reason")
-    if getattr(run, "_exception", None) is not None:
-        reason = reason or f"{type(run._exception).__name__}: {run._exception}"
+    if run.exception is not None:
+        reason = reason or f"{type(run.exception).__name__}: {run.exception}"
     return Probe(u, e, xd, period, reason, min(n, math.ceil(PROBE_START_S / period)))
