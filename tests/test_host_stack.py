@@ -9,6 +9,8 @@ benchmark times the very Cycle and Pacing that `rig run` runs.
 from __future__ import annotations
 
 import errno
+import os
+import signal
 import sys
 from pathlib import Path
 
@@ -17,7 +19,6 @@ import pytest
 
 from rig.config import load_experiment, load_rig, parse_experiment, parse_rig
 from rig.errors import ConfigError, RigError
-from rig.host import stack as stack_mod
 from rig.host.embedded import EmbeddedRig
 from rig.host.outcome import StopKind
 from rig.host.pacing import Lockstep, RealTime
@@ -25,6 +26,7 @@ from rig.host.run import Run, RunRequest
 from rig.host.stack import HostStack
 from rig.protocol import load_protocol
 from rig.record import Ring
+from test_faults_support import execute, fault
 
 TOOLS = Path(__file__).resolve().parents[1] / "tools"
 
@@ -55,13 +57,12 @@ class Sent:
 def test_the_safe_stop_is_the_last_frame_sent_even_when_the_body_raises(channel, lockstep):
     rig = _rig(channel)
     sent = Sent()
-    with pytest.raises(RuntimeError, match="the body failed"):
-        with HostStack(rig, lockstep=lockstep, embedded=_embedded(rig, lockstep),
-                       tap=sent) as host:
-            host.scheduler.start()
-            host.driver.send_sync()
-            host.driver.send_command(5.0, True)  # energised when the body fails
-            raise RuntimeError("the body failed")
+    with (pytest.raises(RuntimeError, match="the body failed"),
+          HostStack(rig, lockstep=lockstep, embedded=_embedded(rig, lockstep), tap=sent) as host):
+        host.scheduler.start()
+        host.driver.send_sync()
+        host.driver.send_command(5.0, True)  # energised when the body fails
+        raise RuntimeError("the body failed")
     names = [name for name, _ in sent.frames]
     assert names[-1] == "COMMAND"
     last = sent.frames[-1][1]
@@ -98,9 +99,9 @@ def test_rings_that_cannot_be_created_open_no_bus(channel, bus_spy, monkeypatch)
 
     monkeypatch.setattr(Ring, "create", full)
     rig = _rig(channel)
-    with pytest.raises(RigError, match=r"/dev/shm is full"):
-        with HostStack(rig, lockstep=True, embedded=_embedded(rig), rings=True):
-            pass
+    with (pytest.raises(RigError, match=r"/dev/shm is full"),
+          HostStack(rig, lockstep=True, embedded=_embedded(rig), rings=True)):
+        pass
     assert bus_spy == []
 
 
@@ -154,3 +155,51 @@ def test_the_preroll_on_a_silent_bus_names_what_it_missed(channel):
     assert stop is not None and stop.kind is StopKind.PREROLL
     assert stop.text.startswith("no conditioner heartbeat")
     assert host.scheduler.cycle < 10  # cut short: nothing answered at all
+
+
+def _sigint_after(run: Run, at: int):
+    """The run's controller, asking the run to stop (as SIGINT would) in its step `at`."""
+    inner, calls = run.controller, []
+
+    class Interrupting:
+        def __getattr__(self, name):
+            return getattr(inner, name)
+
+        def reset(self) -> None:
+            inner.reset()
+
+        def step(self, *args):
+            calls.append(1)
+            if len(calls) == at:
+                os.kill(os.getpid(), signal.SIGINT)  # the run's handler is installed
+            return inner.step(*args)
+
+    return Interrupting()
+
+
+def test_the_outcome_is_typed_and_the_summary_keeps_its_words(channel, tmp_path):
+    rig = _rig(channel)
+    experiment = parse_experiment({"name": "sine", "duration_s": 0.5}, "<sine>")
+    run = Run(RunRequest(rig=rig, experiment=experiment, lockstep=True, record=False,
+                         quiet=True, out_dir=tmp_path / "signal"))
+    run.controller = _sigint_after(run, 20)
+    summary = run.execute()
+    assert run.outcome.reason.kind is StopKind.SIGNAL
+    assert summary["exit"] == "stopped: SIGINT received" == run.outcome.exit
+    assert summary["safety"]["stop_reason"] == "SIGINT received"
+    assert summary["safety"]["stop_kind"] == "signal"
+    done = Run(RunRequest(rig=rig, experiment=experiment, lockstep=True, duration_s=0.1,
+                          record=False, quiet=True, out_dir=tmp_path / "done"))
+    summary = done.execute()
+    assert done.outcome.completed and summary["exit"] == "completed"
+    assert summary["safety"]["stop_reason"] is None and summary["safety"]["stop_kind"] is None
+
+
+def test_a_latched_fault_is_named_on_the_trip_that_stopped_the_run(tmp_path, channel):
+    summary, run = execute(tmp_path, channel, [fault("supply_loss", duration_s=1.0)])
+    reason = run.outcome.reason
+    assert reason.kind is StopKind.CONDITIONER
+    trip = summary["safety"]["trips"][-1]
+    assert trip["name"] == "conditioner fault" and "SUPPLY_LOW latched" in trip["cause"]
+    assert summary["safety"]["stop_reason"] == trip["cause"] == reason.text
+    assert summary["safety"]["stop_kind"] == "conditioner"

@@ -58,7 +58,7 @@ class Stack:
 
     def close(self) -> None:
         """The safe stop as the last frames, then the stack closed (HostStack's exit)."""
-        self.host.__exit__(None, None, None)
+        self.host.close()
 
 
 def build(duration_s: float, scheduler_class: type[Scheduler] = Scheduler,
@@ -84,5 +84,5 @@ def build(duration_s: float, scheduler_class: type[Scheduler] = Scheduler,
         built.reference = host.enable(cycle, run.reference)
         return built
     except BaseException:
-        host.__exit__(None, None, None)
+        host.close()
         raise

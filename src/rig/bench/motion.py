@@ -197,8 +197,9 @@ def goto(rig: RigProfile, target_m: float, *, speed: float = DEFAULT_SPEED,
                                               "speed_m_s": speed, "accel_m_s2": accel}},
                          reference=move))
     summary = run.execute()
-    result = MoveResult(start, target_m, speed, accel, move.duration_s, str(summary.get("exit")),
-                        (summary.get("safety") or {}).get("stop_reason"), str(run.out_dir),
+    stop = run.outcome.reason
+    result = MoveResult(start, target_m, speed, accel, move.duration_s, run.outcome.exit,
+                        None if stop is None else stop.text, str(run.out_dir),
                         cycles=int(summary.get("cycles") or 0))
     if record:
         _measure(result, run.out_dir / "cycles.npy")

@@ -83,7 +83,7 @@ class BenchSession:
         """The safe stop as the last frames, then the stack closed (HostStack's exit)."""
         host, self._host = self._host, None
         if host is not None:
-            host.__exit__(*exc)
+            host.close()
 
     @property
     def emulator(self):

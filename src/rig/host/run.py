@@ -45,9 +45,10 @@ from rig.host.calibration import Calibration, load_calibration
 from rig.host.client import ConditionerClient
 from rig.host.cycle import Cycle, Trace
 from rig.host.embedded import EmbeddedRig
+from rig.host.outcome import RunOutcome, StopKind, StopReason
 from rig.host.safety import Interlocks
 from rig.host.scheduler import Scheduler, apply_realtime, restore_realtime
-from rig.host.stack import STATUS_LISTEN_S, HostStack
+from rig.host.stack import FAULT_TRIP, STATUS_LISTEN_S, HostStack
 from rig.host.stopstate import last_frames
 from rig.metrics import MetricsError, RunMetrics
 from rig.plant import PlantConfigError, load_plant
@@ -202,6 +203,7 @@ class Run:
         self.summary: dict[str, Any] = {}
         self._signal: str | None = None
         self._exception: Exception | None = None
+        self.outcome = RunOutcome()  # until execute() ends: completed, or why it stopped
         self.realtime_report: dict[str, list[str]] | None = None
 
     # ------------------------------------------------------------------ build (validates)
@@ -342,7 +344,6 @@ class Run:
             self.out_dir = rundir.prepare(self.out_dir, self.request.overwrite)
         self._reserve_space()
         started = datetime.now(timezone.utc)
-        state: dict[str, Any] = {"phase": "open", "stop_reason": None, "exit": None}
         with self.open_stack() as host:
             if self.request.experiment.observer == "ideal" and self.embedded is not None:
                 self.estimator = IdealState(self.embedded.emulator.plant)
@@ -353,26 +354,15 @@ class Run:
             rt_report = None
             try:
                 rt_report = self._apply_realtime()
-                reason = self._cycles(host, cycle, state)
-                if reason is None:
-                    state["exit"] = "completed"
-                else:
-                    control = host.control
-                    if self._signal is not None and reason == "stop requested":
-                        reason = f"{self._signal} received"
-                    elif control.stop_requested and reason == "stop requested":
-                        reason = f"stop requested ({control.stop_source.name.lower()})"
-                    state["stop_reason"] = reason
-                    state["exit"] = f"stopped: {reason}"
+                self.outcome = RunOutcome(self._named(self._cycles(host, cycle), host.control))
             except BaseException as exc:  # the safe stop below must happen whatever this was
-                reason = f"{type(exc).__name__} in the cycle: {exc}"
-                state["stop_reason"] = reason
-                state["exit"] = f"stopped: {reason}"
+                self.outcome = RunOutcome(StopReason(
+                    StopKind.EXCEPTION, f"{type(exc).__name__} in the cycle: {exc}"))
                 if not isinstance(exc, Exception):
                     raise
                 self._exception = exc
             finally:
-                self._stop(state, started, host, cycle, helpers, rt_report)
+                self._stop(started, host, cycle, helpers, rt_report)
         return self.summary
 
     def open_stack(self, scheduler_class: type[Scheduler] = Scheduler) -> HostStack:
@@ -396,21 +386,37 @@ class Run:
             self._say(f"rig: real-time set-up refused: {item}")
         return report
 
-    def _cycles(self, host: HostStack, cycle: Cycle, state: dict) -> str | None:
+    def _cycles(self, host: HostStack, cycle: Cycle) -> StopReason | None:
         """Pre-roll, enable, the enabled cycles; why they stopped early, or None."""
         control = host.control
         host.scheduler.start()
         control.state = RunState.STARTING
-        state["phase"] = "preroll"
         stop = host.preroll(cycle, self.request.clear_fault)
         if stop is None:
-            state["phase"] = "enabled"
             control.state = RunState.RUNNING
             ramped = host.enable(cycle, self.reference)
             stop = host.stop_of(host.run_cycles(cycle, ramped, self.n_cycles, self.trace))
-        return None if stop is None else stop.text
+        return stop
 
-    def _stop(self, state: dict, started: datetime, host: HostStack, cycle: Cycle,
+    def _named(self, stop: StopReason | None, control: RunControl) -> StopReason | None:
+        """A stop request named for where it came from: a signal, or the control block's
+        source (the dashboard's key, `rig stop`)."""
+        if stop is None or stop.kind is not StopKind.REQUEST:
+            return stop
+        if self._signal is not None:
+            return StopReason(StopKind.SIGNAL, f"{self._signal} received")
+        if control.stop_requested:
+            return StopReason(StopKind.REQUEST,
+                              f"stop requested ({control.stop_source.name.lower()})")
+        return stop
+
+    def _stop_words(self) -> dict[str, Any]:
+        """The outcome as the summary's words: `safety.stop_reason` and `exit`."""
+        reason = self.outcome.reason
+        return {"stop_reason": None if reason is None else reason.text,
+                "exit": self.outcome.exit}
+
+    def _stop(self, started: datetime, host: HostStack, cycle: Cycle,
               helpers: dict[str, Any], rt_report) -> None:
         """The end of every run: safe stop, helpers ended, summary written.
 
@@ -422,25 +428,29 @@ class Run:
         control, interlocks, driver = host.control, host.interlocks, host.driver
         control.state = RunState.STOPPING
         mark = host.frames_ring.write_seq  # frames from here on came after the safe stop began
-        self._attempt("safe stop", problems, self._safe_stop, host, state)
+        self._attempt("safe stop", problems, self._safe_stop, host)
         if rt_report is not None:
             self._attempt("restoring the scheduling policy", problems, restore_realtime,
                           rt_report)
             self.realtime_report = rt_report.as_dict()
         self._attempt("control block", problems, lambda: control.update_meta(
-            stop_reason=state["stop_reason"], exit=state["exit"],
+            **self._stop_words(),
             last_trip=interlocks.trips[-1].describe() if interlocks.trips else None))
         lost = {name: proc.exitcode for name, proc in helpers.items() if not proc.is_alive()}
         control.state = RunState.DONE
         recording = self._finish_helpers(helpers, control)
         last = self._attempt("reading back the last frames", problems, last_frames,
                              host.frames_ring, mark, self.protocol)
-        summary = self._attempt("summary", problems, self._summary, state, started,
+        summary = self._attempt("summary", problems, self._summary, self._stop_words(), started,
                                 host.scheduler, cycle, interlocks, driver, self.trace,
                                 recording, last or {})
         self.summary = summary or {"experiment": self.request.experiment.name,
-                                   "controller": self.controller_name, "exit": state["exit"],
+                                   "controller": self.controller_name,
+                                   "exit": self.outcome.exit,
                                    "run_dir": str(self.out_dir), "recording": recording}
+        if summary is not None:  # the kind beside its words, for the code that decides on it
+            reason = self.outcome.reason
+            summary["safety"]["stop_kind"] = None if reason is None else reason.kind.value
         self._attempt("helpers report", problems, self._report_helpers, lost)
         if self.embedded is not None and self.embedded.failure is not None:
             failure = f"the in-process emulator failed: {self.embedded.failure}"
@@ -482,18 +492,21 @@ class Run:
             self._say(f"rig: {problems[-1]}")
             return None
 
-    def _safe_stop(self, host: HostStack, state: dict) -> None:
-        """0 V, disabled, as the last frames; then the STATUS that names a latched fault."""
+    def _safe_stop(self, host: HostStack) -> None:
+        """0 V, disabled, as the last frames; then the STATUS that names a latched fault, and
+        the conditioner-fault trip renamed for it (the run's stop too, when that trip is what
+        stopped the run)."""
         host.safe_stop(STATUS_LISTEN_S, name_fault=True)
         driver = host.driver
-        if driver.fault_code:
-            for trip in host.interlocks.trips:
-                if trip.name == "conditioner fault":
-                    old = trip.describe()
-                    trip.detail = f"{driver.fault_name} latched"
-                    if state["stop_reason"] == old:
-                        state["stop_reason"] = trip.describe()
-                        state["exit"] = f"stopped: {trip.describe()}"
+        if not driver.fault_code:
+            return
+        trips = host.interlocks.trips
+        stop = self.outcome.reason
+        for trip in trips:
+            if trip.name == FAULT_TRIP:
+                trip.detail = f"{driver.fault_name} latched"
+                if stop is not None and stop.kind is StopKind.CONDITIONER and trip is trips[-1]:
+                    self.outcome = RunOutcome(StopReason(StopKind.CONDITIONER, trip.describe()))
 
     # ------------------------------------------------------------------ helpers
     def _start_helpers(self, stack: ExitStack, cycles: Ring, frames: Ring,

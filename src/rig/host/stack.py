@@ -44,8 +44,9 @@ RAMP_S = 0.5  # the reference's ramp-in from where the piston is (RampedReferenc
 STATUS_LISTEN_S = 0.15
 # The trips the conditioner (or another node) causes, as the interlocks name them: their stop
 # is the conditioner's, not a limit of the host's. Only until the cycle types its own stops.
-_CONDITIONER_TRIPS = frozenset({"another host on the bus", "conditioner e-stop",
-                                "conditioner fault", "conditioner heartbeat lost"})
+FAULT_TRIP = "conditioner fault"
+_CONDITIONER_TRIPS = frozenset({"another host on the bus", "conditioner e-stop", FAULT_TRIP,
+                                "conditioner heartbeat lost"})
 
 
 def create_rings(stack: ExitStack, period_s: float) -> tuple[Ring, Ring]:
@@ -151,6 +152,11 @@ class HostStack:
                 self.safe_stop()
         finally:
             self.exits.close()
+
+    def close(self) -> None:
+        """Leave the stack as `with` does (for owners that open it in one method and close it
+        in another: a bench session, a benchmark)."""
+        self.__exit__(None, None, None)
 
     def _open(self) -> None:
         rig, opts, exits = self.rig, self.options, self.exits

@@ -160,14 +160,14 @@ def probe(loop: Loop, gain: float = 1.0, extra_delay_s: float = 0.0,
                              quiet=True, out_dir=Path(tmp) / "run"))
         if gain != 1.0:
             run.controller = GainScaled(run.controller, gain, rig.limits.u_max_v)
-        summary = run.execute()
+        run.execute()
     trace = run.trace
     n = trace.n
     u = np.array(np.frombuffer(trace.u, count=n))
     xd = np.array(np.frombuffer(trace.xd, count=n))
     e = xd - np.frombuffer(trace.y, count=n)
     period = rig.cycle.period_s
-    reason = summary.get("safety", {}).get("stop_reason")
+    reason = None if run.outcome.completed else run.outcome.reason.text
     if run.exception is not None:
         reason = reason or f"{type(run.exception).__name__}: {run.exception}"
     return Probe(u, e, xd, period, reason, min(n, math.ceil(PROBE_START_S / period)))
