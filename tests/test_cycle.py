@@ -18,12 +18,10 @@ import numpy as np
 import pytest
 
 from rig.config import parse_experiment, parse_rig
-from rig.host.bus import Link, open_bus
-from rig.host.client import ConditionerClient
-from rig.host.cycle import Cycle, RampedReference, Trace
+from rig.host.cycle import RampedReference, Trace
 from rig.host.pacing import Lockstep, RealTime, pacing_for
-from rig.host.run import Run, RunRequest, create_rings
-from rig.host.safety import Interlocks, Trip
+from rig.host.run import Run, RunRequest
+from rig.host.safety import Trip
 from rig.host.scheduler import Scheduler
 from rig.record.layout import CYCLE_NAMES
 
@@ -99,8 +97,8 @@ def test_a_pacing_refuses_a_scheduler_of_the_other_mode():
 
 
 class Stack:
-    """The host stack `rig run --lockstep` builds on the embedded emulator, by hand: the
-    cycle's collaborators, each at hand to the test."""
+    """The host stack `rig run --lockstep` builds on the embedded emulator (its HostStack):
+    the cycle's collaborators, each at hand to the test."""
 
     def __init__(self, stack: ExitStack, channel: str, tmp: Path) -> None:
         rig = parse_rig({"name": "cycle", "bus": {"interface": "virtual", "channel": channel},
@@ -108,21 +106,10 @@ class Stack:
         exp = parse_experiment({"name": "sine", "duration_s": 1.0}, "<sine>")
         self.run = run = Run(RunRequest(rig=rig, experiment=exp, lockstep=True,
                                         out_dir=tmp / "run", record=False, quiet=True))
-        bus = open_bus(rig.bus)
-        stack.callback(bus.shutdown)
-        self.ring, _frames = create_rings(stack, PERIOD)
-        self.link = Link(bus)
-        pump = run.embedded.start(stack)
-        self.driver = ConditionerClient(self.link, run.protocol, pump=pump)
-        c = rig.cycle
-        self.scheduler = Scheduler(c.period_s, c.spin_s, c.policy, c.max_consecutive_misses,
-                                   c.max_misses_per_s, True)
-        self.pacing = pacing_for(self.scheduler, True, True, c.feedback_deadline_s,
-                                 c.command_deadline_s, c.lockstep_timeout_s)
-        self.interlocks = Interlocks(rig.limits, c.period_s, rig.conditioner.heartbeat_timeout_s)
-        self.cycle = Cycle(self.driver, self.pacing, run.controller, run.estimator,
-                           self.interlocks, publish=self.ring.publish,
-                           stop_requested=lambda: False, calibrate=run.calibration.apply)
+        self.host = host = stack.enter_context(run.open_stack())
+        self.ring, self.driver, self.link = host.cycles_ring, host.driver, host.driver.link
+        self.scheduler, self.pacing, self.interlocks = host.scheduler, host.pacing, host.interlocks
+        self.cycle = host.make_cycle(run.controller, run.estimator, run.calibration.apply)
         self.trace = Trace(1000)
 
     def enable(self, n: int):

@@ -11,7 +11,8 @@ from contextlib import ExitStack
 from functools import partial
 
 from rig.config import parse_experiment, parse_rig
-from rig.host.run import Run, RunRequest, create_rings
+from rig.host.run import Run, RunRequest
+from rig.host.stack import create_rings
 from test_faults_support import At
 
 

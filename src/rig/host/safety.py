@@ -20,6 +20,8 @@ if TYPE_CHECKING:
     from rig.host.client import ConditionerClient
 
 OSCILLATION = "oscillation (m rms)"
+# The trip of a fault the conditioner latched: the safe stop names its cause once STATUS says.
+FAULT_TRIP = "conditioner fault"
 
 
 @dataclass
@@ -164,7 +166,7 @@ class Interlocks:
         if c.estop:
             return self._trip("conditioner e-stop", cycle, t, nan, nan, "stop", "open", cond)
         if c.fault:
-            return self._trip("conditioner fault", cycle, t, nan, nan, "stop",
+            return self._trip(FAULT_TRIP, cycle, t, nan, nan, "stop",
                               f"{c.fault_name_now()} latched", cond)
         return self._trip("conditioner heartbeat lost", cycle, t, heartbeat_age,
                           self.heartbeat_timeout_s, "stop", "", cond)
