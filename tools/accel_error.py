@@ -62,8 +62,8 @@ def case(args, plant=None, model: str | None = None, ideal: bool = False) -> dic
         if ideal:
             exp = dataclasses.replace(exp, observer="ideal")
         run = Run(RunRequest(rig=run_rig, experiment=exp, lockstep=True, record=False,
-                             quiet=True, out_dir=Path(tmp) / "run"))
-        run.controller = tap = Tap(run.controller, run)
+                             quiet=True, out_dir=Path(tmp) / "run", controller_wrapper=Tap))
+        tap = run.controller
         summary = run.execute()
     t, xd2, x3, acc = np.array(tap.rows).T
     m = t >= args.start

@@ -96,6 +96,9 @@ class RunRequest:
     # which is then not built. Its feasibility warnings are the run's as for any reference;
     # its soft limits are its maker's to check (a move starts wherever the piston is).
     reference: Reference | None = None
+    # Wraps the controller once the run is built (margins' gain factor, identify's excitation,
+    # a tool's recording tap), called with the controller and the run; None on a plain run.
+    controller_wrapper: Callable[[Any, Run], Any] | None = None
 
 
 @contextlib.contextmanager
@@ -198,6 +201,8 @@ class Run:
         self._signal: str | None = None
         self._exception: Exception | None = None
         self.outcome = RunOutcome()  # until execute() ends: completed, or why it stopped
+        if request.controller_wrapper is not None:
+            self.controller = request.controller_wrapper(self.controller, self)
         self.realtime_report: dict[str, list[str]] | None = None
 
     # ------------------------------------------------------------------ build (validates)

@@ -48,18 +48,17 @@ def build_run(rig: RigProfile, experiment: Experiment, settings: IdentifySetting
               lockstep: bool | None, out_dir: Path | None, dashboard: bool,
               quiet: bool) -> Run:
     """The excitation run, validated (nothing is sent until execute())."""
-    request = RunRequest(rig=windowed(rig, settings, str(experiment.source)),
-                         experiment=experiment, lockstep=lockstep,
-                         out_dir=out_dir, dashboard=dashboard, quiet=quiet,
-                         extra_meta={"identify": settings.signal})
-    run = Run(request)
-    period = rig.cycle.period_s
-    buffer = excitation_buffer(settings.signal, run.n_cycles + 1, period, settings.start_s,
-                               settings.f_min_hz, settings.f_max_hz, settings.amplitude_v,
-                               settings.period_s)
-    u_max = min(float(run.model.u_max), rig.limits.u_max_v)
-    run.controller = ExcitedController(run.controller, buffer, u_max)
-    return run
+    def excited(controller, run: Run) -> ExcitedController:
+        buffer = excitation_buffer(settings.signal, run.n_cycles + 1, rig.cycle.period_s,
+                                   settings.start_s, settings.f_min_hz, settings.f_max_hz,
+                                   settings.amplitude_v, settings.period_s)
+        u_max = min(float(run.model.u_max), rig.limits.u_max_v)
+        return ExcitedController(controller, buffer, u_max)
+
+    return Run(RunRequest(rig=windowed(rig, settings, str(experiment.source)),
+                          experiment=experiment, lockstep=lockstep,
+                          out_dir=out_dir, dashboard=dashboard, quiet=quiet,
+                          extra_meta={"identify": settings.signal}, controller_wrapper=excited))
 
 
 def prior_plant(rig: RigProfile, experiment: Experiment, settings: IdentifySettings,

@@ -156,10 +156,12 @@ def probe(loop: Loop, gain: float = 1.0, extra_delay_s: float = 0.0,
         experiment = lockstep_experiment("margin-probe", loop.controller, loop.gain_set,
                                          loop.gains, PROBE_TRAJECTORY, loop.duration_s,
                                          PROBE_START_S, loop.observer_hz)
+        def scaled(controller, _run: Run) -> GainScaled:
+            return GainScaled(controller, gain, rig.limits.u_max_v)
+
         run = Run(RunRequest(rig=rig, experiment=experiment, lockstep=True, record=False,
-                             quiet=True, out_dir=Path(tmp) / "run"))
-        if gain != 1.0:
-            run.controller = GainScaled(run.controller, gain, rig.limits.u_max_v)
+                             quiet=True, out_dir=Path(tmp) / "run",
+                             controller_wrapper=scaled if gain != 1.0 else None))
         run.execute()
     trace = run.trace
     n = trace.n
