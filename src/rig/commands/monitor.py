@@ -9,6 +9,9 @@ kind, never a crash.
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
 import time
 from collections import Counter
 from contextlib import ExitStack
@@ -155,24 +158,43 @@ def monitor(rig: RigProfile, duration_s: float | None = None, once: bool = False
         live = None if once else stack.enter_context(
             Live(render(state), console=console, auto_refresh=False))
         next_draw = 0.0
-        try:
-            while end is None or time.monotonic() < end:
+        with _signals_end_the_watch() as ended:
+            while not ended and (end is None or time.monotonic() < end):
                 for _ in range(BATCH):
                     msg = link.recv(0.05)
-                    if msg is None:
+                    if msg is None or ended:
                         break
                     view.take(msg)
                 view.publish(state, time.time())
                 if live is not None and time.monotonic() >= next_draw:
                     live.update(render(state), refresh=True)
                     next_draw = time.monotonic() + 0.25
-        except KeyboardInterrupt:
-            pass
     view.publish(state, time.time())
     if once:
         console.print(render(state))
     console.print(view.table())
     return 0 if sum(view.counts.values()) else 1
+
+
+@contextlib.contextmanager
+def _signals_end_the_watch():
+    """SIGINT and SIGTERM end the watch by a flag (a non-empty list), checked between frames.
+
+    Raised from a handler, the interrupt could land inside python-can's or rich's lock code
+    and leave a lock held, so that the exit hangs; a flag lets the loop end where it chooses,
+    and the table of what was seen is still printed. (Only the main thread may set handlers:
+    a program that watches from another thread keeps its own.)
+    """
+    ended: list[int] = []
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {s: signal.signal(s, lambda signum, _frame: ended.append(signum))
+                    for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield ended
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 def _idle_experiment():
