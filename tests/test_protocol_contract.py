@@ -262,3 +262,20 @@ def test_per_cycle_frames_have_the_highest_priority() -> None:
     assert per_cycle == sorted(per_cycle)
     others = [c.frame_id for c in protocol.codecs.values() if c.frame_id not in per_cycle]
     assert max(per_cycle) < min(others)
+
+
+def test_a_dbc_is_read_every_time_and_compiled_once_per_text(tmp_path) -> None:
+    """A file that changes between two loads is loaded as it is now; one that does not is
+    not parsed again, and a file broken after a good load is still refused."""
+    path = tmp_path / "c.dbc"
+    path.write_text(TEXT)
+    first = load_protocol(path)
+    assert load_protocol(path) is first
+    path.write_text(_edit(" SG_ FaultClear : 17|1@1+", " SG_ FaultClear : 19|1@1+"))
+    second = load_protocol(path)
+    assert second is not first and second.fingerprint != first.fingerprint
+    assert second.command.encode(0.0, 0, 1, 0)[2] == 0x08
+    assert first.command.encode(0.0, 0, 1, 0)[2] == 0x02
+    path.write_text(BROKEN["missing message"][0])
+    with pytest.raises(DbcError, match="CONFIG_REQ: message missing"):
+        load_protocol(path)

@@ -19,6 +19,7 @@ stateful and checked by `CounterCheck`.
 
 from __future__ import annotations
 
+import functools
 import struct
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -28,7 +29,7 @@ from typing import Any
 from cantools.database.can import Database, Message, Signal
 
 from rig.protocol import crc as _crc
-from rig.protocol.contract import bus_bitrate, load_database, protocol_version
+from rig.protocol.contract import bus_bitrate, parse_database, protocol_version, read_dbc
 from rig.protocol.errors import (
     CounterError,
     CrcError,
@@ -274,9 +275,20 @@ class Protocol:
 
 def load_protocol(path: str | Path | None = None) -> Protocol:
     """Load the DBC (the packaged one by default), check it is exactly the contract
-    (DbcError, one line, if not) and compile its codecs."""
-    db, dbc_path = load_database(path)
-    return Protocol(db, dbc_path)
+    (DbcError, one line, if not) and compile its codecs.
+
+    The file is read every time, but a text already compiled in this process is not parsed
+    again: a tune or margins probe builds a run (host and emulator, each with its protocol)
+    hundreds of times, and cantools' parse was a sixth of a short run. A Protocol holds no
+    state that changes after it is built, so the host and the emulator can share one.
+    """
+    dbc_path, text = read_dbc(path)
+    return _compiled(dbc_path, text)
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled(dbc_path: Path, text: str) -> Protocol:
+    return Protocol(parse_database(dbc_path, text), dbc_path)
 
 
 def counter_jump(got: int, expected: int) -> int:

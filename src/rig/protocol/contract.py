@@ -62,10 +62,20 @@ def _read(path: Path) -> str:
     return text
 
 
+def read_dbc(path: str | Path | None = None) -> tuple[Path, str]:
+    """The DBC's path (the packaged one by default) and its text; DbcError if unreadable."""
+    dbc_path = Path(path) if path is not None else default_dbc_path()
+    return dbc_path, _read(dbc_path)
+
+
 def load_database(path: str | Path | None = None) -> tuple[Database, Path]:
     """Load and check the DBC (the packaged one by default); every failure is a DbcError."""
-    dbc_path = Path(path) if path is not None else default_dbc_path()
-    text = _read(dbc_path)
+    dbc_path, text = read_dbc(path)
+    return parse_database(dbc_path, text), dbc_path
+
+
+def parse_database(dbc_path: Path, text: str) -> Database:
+    """Parse a DBC's text and check it is exactly the contract (DbcError naming dbc_path)."""
     logger = logging.getLogger("cantools")
     collect = _Collect()
     logger.addHandler(collect)
@@ -83,7 +93,7 @@ def load_database(path: str | Path | None = None) -> tuple[Database, Path]:
     if collect.messages:
         raise DbcError(dbc_path, f"not a valid DBC: {' '.join(collect.messages[0].split())}")
     check_contract(db, dbc_path)
-    return db, dbc_path
+    return db
 
 
 def check_contract(db: Database, path: Path) -> None:
