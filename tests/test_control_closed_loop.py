@@ -319,6 +319,31 @@ def test_observer_converges_from_a_wrong_start_and_rides_through_missing_feedbac
     assert abs(obs.x2 - plant.v) < 0.02 * max(abs(plant.v), 0.05)
 
 
+def _x3_error(model, cycles: int = 2000) -> float:
+    """rms of x3 − the plant's acceleration, the bench plant (100 N Coulomb) driven open loop
+    by a 4 Hz sine on the valve: a velocity reversal every 125 ms."""
+    plant = Plant(BENCH, dt=1e-4)
+    obs = Observer(model, 40.0, DT)
+    obs.reset(0.0, 0.0)
+    q = BENCH.stroke / 65536.0
+    errors = []
+    for k in range(cycles):
+        obs.update(round(plant.y / q) * q, plant.PL)
+        if k >= 500:
+            errors.append(obs.x3 - plant.acc())
+        plant.advance(1.0 * math.sin(2.0 * math.pi * 4.0 * k * DT), DT)
+    return float(np.sqrt(np.mean(np.square(errors))))
+
+
+def test_observer_that_knows_the_coulomb_friction_follows_the_reversals():
+    # The same observer without the friction term (coulomb = 0: the paper model's form) has
+    # only its disturbance state to follow each 2·Fc/m step of the acceleration.
+    knows = _x3_error(BENCH)
+    blind = _x3_error(dataclasses.replace(BENCH, coulomb=0.0))
+    assert blind > 0.1  # m/s²: the steps are there to follow (2·100 N / 220 kg = 0.9 m/s²)
+    assert knows < 0.5 * blind
+
+
 def test_missing_feedback_every_tenth_cycle_keeps_the_loop_on_track():
     run = simulate(absmc("bench"), BENCH, observer_hz=50.0, drop_every=10)
     assert indices(run)["M_e_mm"] < 0.5

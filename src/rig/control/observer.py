@@ -10,7 +10,14 @@ known input,
 and reports x3 = (A·PL − B·x2 − K·x1)/m + d.  It is the exact zero-order-hold discretisation of
 that model at the control period with a current-estimator correction (the estimate after update()
 already uses this period's measurement, no extra sample of lag), its three error poles placed at
-e^(−ωo·dt) with ωo = 2π·bandwidth_hz.  d absorbs friction, load force and model error.
+e^(−ωo·dt) with ωo = 2π·bandwidth_hz.  d absorbs load force and model error.
+
+A model with Coulomb friction (an identified plant.toml has it) puts −Fc·s(x2) into x2' and
+x3, s a sign with a linear zone of ±V_ZONE: each velocity reversal steps the acceleration by
+2·Fc/m, which d (a constant to the observer) would follow only at the observer's bandwidth —
+half of the x3 error on Fig. 16's stochastic record with the bench plant's 100 N. The friction
+is an input like PL (Fc·s/A of pressure), so Φ and the gains are unchanged; a model without
+Coulomb friction (the paper's) gives the same estimates as before.
 """
 
 from __future__ import annotations
@@ -19,6 +26,15 @@ import math
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+
+# The friction's linear zone [m/s]: the estimated velocity is noisy about a reversal, and a
+# hard sign there would chatter x3 by ±Fc/m; 2 mm/s is crossed in a few ms on the references.
+V_ZONE = 2e-3
+
+
+def _sign(v: float) -> float:
+    """The friction's sign of a velocity, linear within ±V_ZONE."""
+    return 1.0 if v >= V_ZONE else (-1.0 if v <= -V_ZONE else v / V_ZONE)
 
 
 @runtime_checkable
@@ -60,8 +76,8 @@ def _expm(a: np.ndarray) -> np.ndarray:
 class Observer:
     """Discrete observer on [x1, x2, d] driven by quantised position and measured PL."""
 
-    __slots__ = ("_PL", "_am", "_bm", "_g", "_km", "_l", "_phi", "bandwidth_hz", "d", "dt",
-                 "x1", "x2", "x3")  # fmt: skip
+    __slots__ = ("_PL", "_am", "_bm", "_fa", "_fm", "_g", "_km", "_l", "_phi", "bandwidth_hz",
+                 "d", "dt", "x1", "x2", "x3")  # fmt: skip
 
     def __init__(self, params: object, bandwidth_hz: float, dt: float) -> None:
         if not (bandwidth_hz > 0.0 and dt > 0.0):
@@ -72,6 +88,9 @@ class Observer:
         self._am = params.A / m
         self._bm = params.B / m
         self._km = params.K / m
+        coulomb = getattr(params, "coulomb", 0.0)
+        self._fa = coulomb / params.A  # the friction as a load pressure [Pa]
+        self._fm = coulomb / m  # the friction as an acceleration [m/s²]
         aug = np.zeros((4, 4))
         aug[0, 1] = 1.0
         aug[1, 0] = -self._km
@@ -108,14 +127,17 @@ class Observer:
     def _propagate(self) -> None:
         p = self._phi
         g = self._g
-        x1, x2, d, u = self.x1, self.x2, self.d, self._PL
+        x1, x2, d = self.x1, self.x2, self.d
+        u = self._PL - self._fa * _sign(x2)
         self.x1 = p[0] * x1 + p[1] * x2 + p[2] * d + g[0] * u
         self.x2 = p[3] * x1 + p[4] * x2 + p[5] * d + g[1] * u
         self.d = p[6] * x1 + p[7] * x2 + p[8] * d + g[2] * u
 
     def _output(self, PL: float) -> None:
         self._PL = PL
-        self.x3 = self._am * PL - self._bm * self.x2 - self._km * self.x1 + self.d
+        x2 = self.x2
+        self.x3 = self._am * PL - self._fm * _sign(x2) - self._bm * x2 - self._km * self.x1 \
+            + self.d
 
     def update(self, y_meas: float, PL: float) -> None:
         self._propagate()
