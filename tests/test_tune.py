@@ -6,6 +6,7 @@ Deterministic with a seed, resumable (the study in the out folder's SQLite goes 
 
 from __future__ import annotations
 
+import dataclasses
 import signal
 
 import optuna
@@ -14,8 +15,11 @@ import pytest
 from rig.cli import main
 from rig.config import load_rig, parse_experiment
 from rig.errors import Interrupted
-from rig.host.run import RunRequest, run_experiment
+from rig.host.run import Run, RunRequest, run_experiment
+from rig.margins.probe import plant_toml
+from rig.plant import load_plant
 from rig.tune.objective import RunScore, Scoring, raise_if_interrupted
+from rig.tune.study import Objective, TuneSpec, open_study
 
 QUICK = ["tune", "--quick", "--draws", "1", "--seed", "7", "--no-margins"]
 
@@ -70,6 +74,21 @@ def test_a_stopped_trial_could_not_have_been_the_best(resumed):
             assert before and t.intermediate_values[t.last_step] >= min(before)
         elif t.user_attrs.get("feasible"):
             assert t.value == pytest.approx(max(t.intermediate_values.values()))
+
+
+def test_the_report_says_how_every_trial_ended(resumed):
+    """One row per outcome (a trip's cause, saturation, margins, pruned, feasible), counting
+    every trial once: what an operator reads when no candidate was feasible."""
+    out, *_ = resumed
+    trials = _trials(out)
+    text = (out / "tune.md").read_text()
+    table = text.split("## How the trials ended")[1].split("##")[0]
+    rows = [line.split("|")[1:3] for line in table.splitlines() if line.startswith("| ")][1:]
+    assert sum(int(n) for n, _ in rows) == len(trials)
+    outcomes = {t.user_attrs["outcome"] for t in trials}
+    assert 1 <= len(rows) <= len(outcomes)  # trips differing only in numbers share a row
+    assert any(t.user_attrs.get("feasible") for t in trials) == any(
+        "feasible: the best so far" in o for _, o in rows)
 
 
 def test_the_lower_bound_rises_to_the_score_and_saturation_stops_early():
@@ -142,3 +161,25 @@ def test_a_signal_that_stopped_a_run_ends_the_tune_and_is_no_trip():
         raise_if_interrupted({"exit": "stopped: SIGINT received"})
     raise_if_interrupted({"exit": "stopped: tracking error (m): 0.03 beyond 0.03 at t=0.5 s"})
     raise_if_interrupted({"exit": "completed"})
+
+
+def test_with_a_model_the_controllers_believe_it_as_the_emulator_runs_it(tmp_path):
+    """--model is the bench as identified: the candidates' runs build their controllers on it
+    (what the bench's rig will have as its [model] plant), not on the rig's `paper`."""
+    model = dataclasses.replace(load_plant("bench"), name="identified", m=300.0, coulomb=150.0)
+    path = tmp_path / "plant.toml"
+    path.write_text(plant_toml(model))
+    out = tmp_path / "t"
+    spec = TuneSpec(rig=None, model=str(path), controller="absmc", trials=1, draws=2,
+                    spread=0.2, seed=3, max_saturation=0.02, out=str(out),
+                    storage=f"sqlite:///{out / 'tune.db'}", quick=True)
+    out.mkdir()
+    study, rig = open_study(spec, create=True)
+    objective = Objective(spec, study, rig)
+    for run_rig in objective.rigs:
+        request = RunRequest(rig=run_rig, experiment=parse_experiment(
+            {"name": "t", "duration_s": 0.1}, "t"), lockstep=True, record=False, quiet=True,
+            out_dir=tmp_path / "run")
+        believed = Run(request).model
+        assert (believed.m, believed.coulomb) == (300.0, 150.0)
+    assert load_rig(None).model_plant == "paper"  # the embedded rig itself is unchanged

@@ -28,15 +28,15 @@ def finish(spec, wall_s: float, margins: bool = True) -> int:
         path.write_text(gains_toml(spec.controller, best.user_attrs["gains"], [
             f"rig tune {__version__}, {stamp}: trial {best.number} of study "
             f"{spec.study_name} ({len(trials)} trials), score {best.value:.4f}",
-            "(worst plant; mean of index / paper ABSMC). See tune.md next to this file."]))
+            "(worst plant; mean of index / paper ABSMC). See tune.md next to this file.",
+            *([f"Tuned for controllers whose model is {spec.model}: give it as the rig's "
+               "[model] plant wherever these gains run."] if spec.model else [])]))
         console.print(f"wrote {path}", highlight=False)
         if margins:
             docs = _margins(rig, spec, path, shipped)
     png = convergence_png(trials, out / "tune.png")
     (out / "tune.md").write_text(tune_md(spec, best, shipped, paper_figures(), docs, png,
-                                         len(trials), wall_s,
-                                         sum(t.state.name == "PRUNED" for t in trials),
-                                         _mean_trial_s(trials)))
+                                         trials, wall_s, _mean_trial_s(trials)))
     console.print(f"wrote {out / 'tune.md'}" + (f" and {png}" if png else ""), highlight=False)
     if best is None:
         console.print("rig tune: no candidate met the constraints", highlight=False)

@@ -67,10 +67,10 @@ INDICES = (
 )
 
 
-# The order a candidate meets the references in (each on every plant before the next): the
-# short, most telling ones first, so that the lower bound on its score (`Scoring.bound`)
-# passes the best one's soonest. The sine and the stochastic record separate candidates most
-# (the sine's three indices for PID, σ_e for the sliding-mode laws).
+# The order a candidate meets the references in on each plant (every reference on one plant
+# before the next plant): the short, most telling ones first, so that the lower bound on its
+# score (`Scoring.bound`) passes the best one's soonest. The sine and the stochastic record
+# separate candidates most (the sine's three indices for PID, σ_e for the sliding-mode laws).
 ORDER = ("sine", "stochastic", "step", "quasi-sine-1hz", "multisine", "el-centro")
 
 

@@ -8,6 +8,7 @@ bench set's), so `rig run`'s experiments (`[controller] gain_set = "…/gains.to
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -78,18 +79,26 @@ def _num(value: Any, digits: int = 4) -> str:
     return f"{value:.{digits}g}"
 
 
+def _model(spec) -> str:
+    if spec.model is None:
+        return "the rig's `[model] plant`"
+    return (f"`{spec.model}` (as the emulated plant: give it as the rig's `[model] plant` "
+            "wherever these gains run)")
+
+
 def tune_md(spec, best, shipped, paper: dict[str, float], margins: dict[str, dict],
-            png: Path | None, n_trials: int, wall_s: float, n_stopped: int = 0,
-            trial_s: float | None = None) -> str:
+            png: Path | None, trials: list, wall_s: float, trial_s: float | None = None) -> str:
     """The report: settings, gains and indices against the shipped set and the paper, margins."""
     from rig.margins import margin_cells
 
+    n_trials = len(trials)
+    n_stopped = sum(t.state.name == "PRUNED" for t in trials)
     lines = [f"# rig tune — {spec.controller.upper()}", "",
              f"{n_trials} trials in the study, {n_stopped} of them stopped early as unable to "
              f"become the best ({wall_s:.0f} s this run); plants: "
              f"{spec.draws} (the model and {spec.draws - 1} draws, ±{spec.spread:.0%} or ±2 "
-             f"standard errors per parameter; OUT/draws/); seed {spec.seed}; storage "
-             f"`{spec.storage}`.",
+             f"standard errors per parameter; OUT/draws/); the controllers' model: "
+             f"{_model(spec)}; seed {spec.seed}; storage `{spec.storage}`.",
              "Score: on each plant the mean over the indices below of ours / the paper's "
              "published ABSMC figure (capped at 20), worst over the plants; lower is better.",
              f"Constraints: no interlock trip, saturation <= {spec.max_saturation:.1%} of "
@@ -133,10 +142,25 @@ def tune_md(spec, best, shipped, paper: dict[str, float], margins: dict[str, dic
         lines += ["", "stack: bisection over lockstep probe runs (gain on the controller's "
                   "output; extra dead time in the emulator's plant delay); linear: the loop "
                   "linearised at mid-stroke, python-control (`rig margins`)."]
+    lines += outcome_lines(trials)
     lines += _goals(spec, best, paper, margins.get("tuned"), trial_s)
     if png is not None:
         lines += ["", "## Convergence", "", f"![convergence]({png.name})"]
     return "\n".join(lines) + "\n"
+
+
+def outcome_lines(trials: list) -> list[str]:
+    """How the trials ended, most frequent first: what kept candidates from being feasible
+    (a trip's text with its numbers taken out, so that one cause is one row)."""
+    counts: dict[str, int] = {}
+    for t in trials:
+        text = re.sub(r"[-+]?\d[\d.]*(e[-+]?\d+)?", "…", str(t.user_attrs.get("outcome",
+                                                                       "(not recorded)")))
+        counts[text] = counts.get(text, 0) + 1
+    lines = ["", "## How the trials ended", "", "| trials | outcome |", "|---:|---|"]
+    lines += [f"| {n} | {text.replace('|', '/')} |"
+              for text, n in sorted(counts.items(), key=lambda kv: -kv[1])]
+    return lines
 
 
 GOAL_TRIALS, GOAL_MINUTES = 200, 10.0  # issue 15: a 200-trial tune in <= 10 min on 2 cores

@@ -46,7 +46,13 @@ from rig.tune.objective import (
 from rig.tune.space import gains_from_params, shipped_params, suggest
 
 TUNE_EXTRA = "rig tune needs optuna: pip install -e '.[tune]'"
-
+# How a trial ended (its "outcome" user attribute; a trip's is the trip's own text), for the
+# report's account of what kept candidates from being feasible.
+OUTCOMES = {"feasible": "feasible: the best so far, margins held",
+            "margins": "better than the best so far, margins under the minimum",
+            "not best": "scored to the end, not better than the best so far",
+            "pruned": "stopped early: could no longer become the best",
+            "saturation": "stopped: saturated longer than --max-saturation"}
 
 
 @dataclass(frozen=True)
@@ -113,10 +119,24 @@ def _plants(spec: TuneSpec, rig) -> list[PlantParams]:
     return make_draws(plant, errors, spec.draws, spec.spread, spec.seed)
 
 
+def controllers_rig(rig, model: str | None):
+    """The rig whose controllers are tuned: with --model, they believe that plant too.
+
+    An identified plant.toml is what the bench's rig profile will give as its `[model] plant`,
+    so the candidates must be scored with the controllers (feed-forward, observer) built on
+    it; gains tuned for controllers that believe another plant would be run on ones they were
+    not made for. Without --model the rig's own `[model] plant` stays.
+    """
+    if model is None:
+        return rig
+    name = model if model in ("paper", "bench") else str(Path(model).resolve())
+    return dataclasses.replace(rig, model_plant=name)
+
+
 def open_study(spec: TuneSpec, create: bool):
     """Load (or, unless a worker, create) the study and check it was made with this spec."""
     optuna = require_optuna()
-    rig = load_rig(spec.rig)
+    rig = controllers_rig(load_rig(spec.rig), spec.model)
     plants = _plants(spec, rig) if create else None  # a bad --model: before any storage
     storage = storage_for(spec.storage)
     try:
@@ -151,7 +171,8 @@ def feasible_best(trials: list) -> Any | None:
 class Objective:
     """One process's view of the study: its rig, the plants on disk, the paper's figures.
 
-    A candidate meets the references in `ordered` order, each on every plant, and stops at the
+    A candidate meets the references in `ordered` order on one plant after the other (the best
+    candidate's worst plant first, `_plant_order`), and stops at the
     first sign that it is infeasible (an interlock trip or stop: value CAP; more saturated
     cycles than the limit allows: value CAP) or that it cannot become the best (the lower bound
     of `Scoring` at or above the best feasible score so far: pruned, its bound reported as the
@@ -176,7 +197,7 @@ class Objective:
         gains = gains_from_params(self.spec.controller, suggest(trial, self.spec.controller))
         trial.set_user_attr("gains", gains)
         scoring = Scoring(len(labels(self.references)), len(self.rigs), self.planned)
-        runs = [(ref, i) for ref in self.references for i in range(len(self.rigs))]
+        runs = [(ref, i) for i in self._plant_order() for ref in self.references]
         for step, (ref, i) in enumerate(runs):
             scoring.add(i, run_reference(self.rigs[i], self.spec.controller, gains, ref,
                                          self.paper))
@@ -188,6 +209,7 @@ class Objective:
             if scoring.bound() >= bound and step + 1 < len(runs):
                 self._record(trial, scoring, scoring.worst())
                 trial.set_user_attr("complete", False)
+                trial.set_user_attr("outcome", OUTCOMES["pruned"])
                 raise optuna.TrialPruned(f"lower bound {scoring.bound():.4f} >= best "
                                          f"{bound:.4f} after {step + 1} of {len(runs)} runs")
         score, bound = scoring.bound(), self._best()
@@ -198,7 +220,21 @@ class Objective:
         trial.set_constraint("saturation", scoring.saturation() - self.spec.max_saturation)
         trial.set_constraint("margins", (-1.0 if feasible else 1.0) if score < bound else 0.0)
         trial.set_user_attr("feasible", feasible)
+        trial.set_user_attr("outcome", OUTCOMES["feasible" if feasible else
+                                                "margins" if score < bound else "not best"])
         return score
+
+    def _plant_order(self) -> list[int]:
+        """The plants, the best candidate's worst first: a candidate runs every reference on
+        one plant before the next, so after the first plant its lower bound is its whole
+        score there, and a candidate no better than the best usually stops after a third of
+        its runs (run reference by reference, the bound rose only at the last plants)."""
+        optuna = require_optuna()
+        done = self.study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+        best = feasible_best(done)
+        scores = best.user_attrs.get("plant_scores") if best is not None else None
+        order = list(range(len(self.rigs)))
+        return sorted(order, key=lambda i: -scores[i]) if scores else order
 
     def _best(self) -> float:
         """The best feasible score in the study so far (inf when there is none)."""
@@ -209,6 +245,7 @@ class Objective:
 
     def _record(self, trial, scoring: Scoring, worst: int) -> None:
         trial.set_user_attr("worst_draw", worst)
+        trial.set_user_attr("plant_scores", [total / scoring.n for total in scoring.sums])
         trial.set_user_attr("indices", scoring.indices[worst])
         trial.set_user_attr("trip", scoring.trip)
         trial.set_user_attr("saturation", scoring.saturation())
@@ -221,6 +258,8 @@ class Objective:
         trial.set_constraint("interlock", 1.0 if scoring.trip is not None else -1.0)
         trial.set_constraint("saturation", 1.0 if scoring.trip is None else 0.0)
         trial.set_constraint("margins", 0.0)
+        trial.set_user_attr("outcome", OUTCOMES["saturation"] if scoring.trip is None
+                            else scoring.trip)
         return CAP
 
     def _margins_hold(self, gains: dict[str, float]) -> bool:
