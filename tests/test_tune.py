@@ -87,8 +87,11 @@ def test_the_report_says_how_every_trial_ended(resumed):
     assert sum(int(n) for n, _ in rows) == len(trials)
     outcomes = {t.user_attrs["outcome"] for t in trials}
     assert 1 <= len(rows) <= len(outcomes)  # trips differing only in numbers share a row
-    assert any(t.user_attrs.get("feasible") for t in trials) == any(
-        "feasible: the best so far" in o for _, o in rows)
+    complete = sum(bool(t.user_attrs.get("feasible")) for t in trials)
+    assert complete == sum(int(n) for n, o in rows if "every constraint met" in o)
+    for t in trials:  # the margins are probed first: a candidate that failed ran nothing else
+        if t.user_attrs["outcome"].startswith("stopped first: under the minimum"):
+            assert not t.intermediate_values and not t.user_attrs["indices"]
 
 
 def test_the_lower_bound_rises_to_the_score_and_saturation_stops_early():

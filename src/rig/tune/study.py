@@ -8,10 +8,12 @@ the study — controller, the plants it is scored on (stored in the study itself
 another machine scores on the very same draws), the constraints — are kept in the study's user
 attributes, and a run whose settings differ is refused in one line.
 
-Constraints (optuna's Trial.set_constraint, <= 0 is feasible): no interlock trip or stop, the
-saturated fraction of cycles below the limit, and — checked only for a candidate that would be
-the best feasible one so far, since each costs two probe runs — stable with +6 dB of gain and
-+1 ms of dead time (`rig.margins.measure.passes`).
+Constraints (optuna's Trial.set_constraint, <= 0 is feasible): stable with +6 dB of gain and
++1 ms of dead time (`rig.margins.measure.passes`), no interlock trip or stop, the saturated
+fraction of cycles below the limit. The margins are probed first, for every candidate: two
+short runs, against 18 for the references. The best candidates lie on the margin boundary, and
+checked last the probes failed for 66 of the 71 candidates of a 200-trial ABSMC study that
+beat the best so far, after all their runs (half of the study's time).
 
 Determinism: one worker with a seed gives the same trials every time (the sampler is seeded
 with the seed plus the number of trials already in the study, the plants are seeded and the
@@ -48,9 +50,8 @@ from rig.tune.space import gains_from_params, shipped_params, suggest
 TUNE_EXTRA = "rig tune needs optuna: pip install -e '.[tune]'"
 # How a trial ended (its "outcome" user attribute; a trip's is the trip's own text), for the
 # report's account of what kept candidates from being feasible.
-OUTCOMES = {"feasible": "feasible: the best so far, margins held",
-            "margins": "better than the best so far, margins under the minimum",
-            "not best": "scored to the end, not better than the best so far",
+OUTCOMES = {"complete": "scored to the end, every constraint met",
+            "margins": "stopped first: under the minimum gain or delay margin (probe runs)",
             "pruned": "stopped early: could no longer become the best",
             "saturation": "stopped: saturated longer than --max-saturation"}
 
@@ -197,13 +198,16 @@ class Objective:
         gains = gains_from_params(self.spec.controller, suggest(trial, self.spec.controller))
         trial.set_user_attr("gains", gains)
         scoring = Scoring(len(labels(self.references)), len(self.rigs), self.planned)
+        if not self._margins_hold(gains):
+            return self._infeasible(trial, scoring, 0, "margins")
         runs = [(ref, i) for i in self._plant_order() for ref in self.references]
         for step, (ref, i) in enumerate(runs):
             scoring.add(i, run_reference(self.rigs[i], self.spec.controller, gains, ref,
                                          self.paper))
-            if scoring.trip is not None or \
-                    scoring.saturation_exceeds(self.spec.max_saturation):
-                return self._infeasible(trial, scoring, i)
+            if scoring.trip is not None:
+                return self._infeasible(trial, scoring, i, "interlock")
+            if scoring.saturation_exceeds(self.spec.max_saturation):
+                return self._infeasible(trial, scoring, i, "saturation")
             trial.report(scoring.bound(), step)
             bound = self._best()  # again each run: another worker may have found a better one
             if scoring.bound() >= bound and step + 1 < len(runs):
@@ -212,17 +216,14 @@ class Objective:
                 trial.set_user_attr("outcome", OUTCOMES["pruned"])
                 raise optuna.TrialPruned(f"lower bound {scoring.bound():.4f} >= best "
                                          f"{bound:.4f} after {step + 1} of {len(runs)} runs")
-        score, bound = scoring.bound(), self._best()
-        feasible = score < bound and self._margins_hold(gains)
         self._record(trial, scoring, scoring.worst())
         trial.set_user_attr("complete", True)
         trial.set_constraint("interlock", -1.0)
         trial.set_constraint("saturation", scoring.saturation() - self.spec.max_saturation)
-        trial.set_constraint("margins", (-1.0 if feasible else 1.0) if score < bound else 0.0)
-        trial.set_user_attr("feasible", feasible)
-        trial.set_user_attr("outcome", OUTCOMES["feasible" if feasible else
-                                                "margins" if score < bound else "not best"])
-        return score
+        trial.set_constraint("margins", -1.0)
+        trial.set_user_attr("feasible", True)
+        trial.set_user_attr("outcome", OUTCOMES["complete"])
+        return scoring.bound()
 
     def _plant_order(self) -> list[int]:
         """The plants, the best candidate's worst first: a candidate runs every reference on
@@ -250,16 +251,17 @@ class Objective:
         trial.set_user_attr("trip", scoring.trip)
         trial.set_user_attr("saturation", scoring.saturation())
 
-    def _infeasible(self, trial, scoring: Scoring, plant: int) -> float:
-        """Stopped at a trip or at more saturation than allowed: no score, value CAP."""
+    def _infeasible(self, trial, scoring: Scoring, plant: int, failed: str) -> float:
+        """Stopped at the margins probe, a trip or more saturation than allowed: value CAP,
+        the failed constraint 1 (the margins, probed first, held for the other two)."""
         self._record(trial, scoring, plant)
         trial.set_user_attr("complete", False)
         trial.set_user_attr("feasible", False)
-        trial.set_constraint("interlock", 1.0 if scoring.trip is not None else -1.0)
-        trial.set_constraint("saturation", 1.0 if scoring.trip is None else 0.0)
-        trial.set_constraint("margins", 0.0)
-        trial.set_user_attr("outcome", OUTCOMES["saturation"] if scoring.trip is None
-                            else scoring.trip)
+        held = 0.0 if failed == "margins" else -1.0
+        for key in ("interlock", "saturation", "margins"):
+            trial.set_constraint(key, 1.0 if key == failed else held)
+        trial.set_user_attr("outcome", scoring.trip if failed == "interlock"
+                            else OUTCOMES[failed])
         return CAP
 
     def _margins_hold(self, gains: dict[str, float]) -> bool:
