@@ -15,7 +15,8 @@ from rig.config import load_rig
 from rig.margins import loop_margins
 from rig.margins.linear import loop_margins as linear_loop
 from rig.margins.linear import plant_model
-from rig.margins.measure import bisect
+from rig.margins.measure import bisect, measure
+from rig.margins.probe import Probe
 from rig.plant import load_plant
 
 T = 1e-3
@@ -60,6 +61,24 @@ def test_bisect_brackets_the_boundary_to_its_resolution():
     assert b.probes == len(calls) == 7
     assert not bisect(lambda x: False, 0.0, 10.0, 3).bounded
     assert bisect(lambda x: True, 0.0, 10.0, 3).unstable_at_zero
+
+
+def test_a_point_known_stable_starts_both_searches_there():
+    """The tuner's set passed +6 dB and +1 ms: its reported bracket must not straddle them."""
+    def run(_loop, gain=1.0, extra_delay_s=0.0):
+        db = 20.0 * math.log10(gain)
+        unstable = db > 6.05 or extra_delay_s > 1.02e-3
+        e = np.full(100, 1.0 if unstable else 0.0)
+        return Probe(np.zeros(100), e, np.zeros(100), T, None, 0)
+
+    def detector(e, _xd, _period):
+        return 0 if e.any() else None
+
+    plain = measure(None, detector, 6, run)
+    assert plain.gain.lo < plain.gain.value < 6.0 < plain.gain.hi  # 5.63 | 6.09: "5.9 dB"
+    known = measure(None, detector, 6, run, stable_at=(6.0, 1e-3))
+    assert 6.0 <= known.gain.lo <= 6.05 < known.gain.hi and known.gain.value > 6.0
+    assert 1e-3 <= known.delay.lo <= 1.02e-3 < known.delay.hi
 
 
 def test_linear_margins_of_a_sampled_integrator_with_delay_match_the_analytic_figures():

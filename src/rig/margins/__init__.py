@@ -43,8 +43,10 @@ def dead_time_s(rig) -> float:
 
 
 def loop_margins(rig, controller: str, gain_set: str, gains: dict | None = None,
-                 steps: int | None = None, observer_hz: float = 40.0) -> dict[str, Any]:
-    """Measured and linear margins of one loop, as the JSON-ready dict every report uses."""
+                 steps: int | None = None, observer_hz: float = 40.0,
+                 stable_at: tuple[float, float] = (0.0, 0.0)) -> dict[str, Any]:
+    """Measured and linear margins of one loop, as the JSON-ready dict every report uses
+    (`stable_at`: a gain [dB] and delay [s] known stable, rig.margins.measure.measure)."""
     from rig.margins.linear import linear_margins
     from rig.margins.measure import STEPS, limit_cycle_detector, measure
     from rig.margins.probe import Loop, emulator_plant
@@ -52,7 +54,7 @@ def loop_margins(rig, controller: str, gain_set: str, gains: dict | None = None,
 
     plant = emulator_plant(rig)
     loop = Loop(rig, plant, controller, gain_set, gains, observer_hz)
-    measured = measure(loop, limit_cycle_detector(rig), steps or STEPS)
+    measured = measure(loop, limit_cycle_detector(rig), steps or STEPS, stable_at=stable_at)
     linear = linear_margins(plant, load_plant(rig.model_plant), controller, gain_set,
                             dead_time_s(rig), rig.cycle.period_s, observer_hz, gains)
     lin = {k: (v if not isinstance(v, float) or math.isfinite(v) else None)

@@ -14,8 +14,9 @@ point (piston at rest at mid-stroke, PL balancing the spring, spool centred, ref
   delay states: exact for any D, no Padé approximation;
 - the host: the Observer (its Coulomb term removed too) and the controller stepped as the
   cycle steps them, differentiated in their own states (observer x1, x2, d, last PL; F̂ for
-  ABSMC, the integral for PID) and in the measured y and PL. For ABSMC and SMC this is the small-signal gain of the law from
-  the error states: b0 at the operating PL, sat(σ/φ) = σ/φ inside the boundary layer.
+  ABSMC, the integral for PID) and in the measured y and PL. For ABSMC and SMC this is the
+  small-signal gain of the law from the error states: b0 at the operating PL, sat(σ/φ) = σ/φ
+  inside the boundary layer.
 
 The open loop broken at the valve input is L = −H·P; `control.stability_margins` gives its
 gain, phase and delay margins (discrete time, the 1 ms period).

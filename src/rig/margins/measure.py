@@ -94,16 +94,22 @@ class Margins:
 
 
 def measure(loop: Loop, detector: Detector, steps: int = STEPS,
-            run: Callable[..., Probe] = probe) -> Margins:
-    """Both margins of `loop`; the nominal loop is probed once and shared by both searches."""
+            run: Callable[..., Probe] = probe,
+            stable_at: tuple[float, float] = (0.0, 0.0)) -> Margins:
+    """Both margins of `loop`; the nominal loop is probed once and shared by both searches.
+
+    `stable_at` (gain dB, delay s): a point each search may start from, known stable (the
+    tuner probed its candidates there), so the bracket cannot straddle a constraint the set
+    was checked to meet, and its steps resolve the rest of the range more finely."""
     nominal = is_unstable(run(loop), detector)
     if nominal:
         zero = Bracket(0.0, 0.0, True, unstable_at_zero=True, probes=1)
         return Margins(zero, zero)
+    gain_lo, delay_lo = stable_at
     gain = bisect(lambda db: is_unstable(run(loop, gain=10.0 ** (db / 20.0)), detector),
-                  0.0, GAIN_HI_DB, steps, check_lo=False)
+                  gain_lo, GAIN_HI_DB, steps, check_lo=False)
     delay = bisect(lambda d: is_unstable(run(loop, extra_delay_s=d), detector),
-                   0.0, DELAY_HI_S, steps, check_lo=False)
+                   delay_lo, DELAY_HI_S, steps, check_lo=False)
     # the shared nominal probe counted in each
     return Margins(replace(gain, probes=gain.probes + 1), replace(delay, probes=delay.probes + 1))
 

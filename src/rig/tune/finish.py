@@ -62,7 +62,10 @@ def _margins(rig, spec, gains_path: Path, shipped) -> dict[str, dict]:
     model_rig = dataclasses.replace(rig, emulator={**rig.emulator,
                                                    "plant": str(plant_path.resolve())})
     steps = COARSE_STEPS if spec.quick else STEPS
-    docs = {"tuned": loop_margins(model_rig, spec.controller, str(gains_path), steps=steps)}
+    # the tuned set passed its constraint probes on this very loop: start the searches there
+    checked = (spec.min_gain_db, spec.min_delay_ms * 1e-3)
+    docs = {"tuned": loop_margins(model_rig, spec.controller, str(gains_path), steps=steps,
+                                  stable_at=checked)}
     if shipped is not None:
         docs["shipped (bench)"] = loop_margins(model_rig, spec.controller, "bench", steps=steps)
     return docs
