@@ -90,7 +90,7 @@ def test_the_report_says_how_every_trial_ended(resumed):
     complete = sum(bool(t.user_attrs.get("feasible")) for t in trials)
     assert complete == sum(int(n) for n, o in rows if "every constraint met" in o)
     for t in trials:  # the margins are probed first: a candidate that failed ran nothing else
-        if t.user_attrs["outcome"].startswith("stopped first: under the minimum"):
+        if t.user_attrs["outcome"].startswith("stopped first:"):
             assert not t.intermediate_values and not t.user_attrs["indices"]
 
 
@@ -186,3 +186,17 @@ def test_with_a_model_the_controllers_believe_it_as_the_emulator_runs_it(tmp_pat
         believed = Run(request).model
         assert (believed.m, believed.coulomb) == (300.0, 150.0)
     assert load_rig(None).model_plant == "paper"  # the embedded rig itself is unchanged
+
+
+def test_a_study_is_not_resumed_with_other_controllers(resumed, tmp_path, capsys):
+    """The controllers' model is part of the study: resuming it with another --model (or the
+    same file changed) is refused in one line, before a trial runs."""
+    out, *_ = resumed
+    before = len(_trials(out))
+    argv = [*QUICK, "--controller", "absmc", "--out", str(out), "--trials", str(before + 1)]
+    path = tmp_path / "plant.toml"
+    path.write_text(plant_toml(load_plant("bench")))
+    assert _exit([*argv, "--model", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "model: made with None" in err[0] and "plant.toml" in err[0]
+    assert len(_trials(out)) == before

@@ -13,11 +13,14 @@ already uses this period's measurement, no extra sample of lag), its three error
 e^(−ωo·dt) with ωo = 2π·bandwidth_hz.  d absorbs load force and model error.
 
 A model with Coulomb friction (an identified plant.toml has it) puts −Fc·s(x2) into x2' and
-x3, s a sign with a linear zone of ±V_ZONE: each velocity reversal steps the acceleration by
-2·Fc/m, which d (a constant to the observer) would follow only at the observer's bandwidth —
-half of the x3 error on Fig. 16's stochastic record with the bench plant's 100 N. The friction
-is an input like PL (Fc·s/A of pressure), so Φ and the gains are unchanged; a model without
-Coulomb friction (the paper's) gives the same estimates as before.
+x3, s a sign with a linear zone: each velocity reversal steps the acceleration by 2·Fc/m,
+which d (a constant to the observer) would follow only at the observer's bandwidth — half of
+the x3 error on Fig. 16's stochastic record with the bench plant's 100 N. Inside the zone the
+sign acts as a damping of rate (Fc/m)/zone that the plant (stuck, or sliding at ±Fc) does not
+have; the zone is sized so that rate is ZONE_RATE·ωo: with a fixed ±2 mm/s (rate ≈ ωo for
+the bench plant) the loop hunted at rest at 6 Hz. The friction is an input like PL (Fc·s/A
+of pressure), so Φ and the gains are unchanged; a model without Coulomb friction (the
+paper's) gives the same estimates as before.
 """
 
 from __future__ import annotations
@@ -27,14 +30,15 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-# The friction's linear zone [m/s]: the estimated velocity is noisy about a reversal, and a
-# hard sign there would chatter x3 by ±Fc/m; 2 mm/s is crossed in a few ms on the references.
-V_ZONE = 2e-3
+# The friction's linear zone: its damping rate (Fc/m)/zone as a fraction of the observer's
+# ωo (a hard sign would chatter x3 by ±Fc/m on the noisy velocity estimate about a reversal).
+# Bench plant at 40 Hz: a zone of ±7 mm/s, crossed in a few ms on the references.
+ZONE_RATE = 0.25
 
 
-def _sign(v: float) -> float:
-    """The friction's sign of a velocity, linear within ±V_ZONE."""
-    return 1.0 if v >= V_ZONE else (-1.0 if v <= -V_ZONE else v / V_ZONE)
+def _sign(v: float, zone: float) -> float:
+    """The friction's sign of a velocity, linear within ±zone."""
+    return 1.0 if v >= zone else (-1.0 if v <= -zone else v / zone)
 
 
 @runtime_checkable
@@ -76,8 +80,8 @@ def _expm(a: np.ndarray) -> np.ndarray:
 class Observer:
     """Discrete observer on [x1, x2, d] driven by quantised position and measured PL."""
 
-    __slots__ = ("_PL", "_am", "_bm", "_fa", "_fm", "_g", "_km", "_l", "_phi", "bandwidth_hz",
-                 "d", "dt", "x1", "x2", "x3")  # fmt: skip
+    __slots__ = ("_PL", "_am", "_bm", "_fa", "_fm", "_g", "_km", "_l", "_phi", "_zone",
+                 "bandwidth_hz", "d", "dt", "x1", "x2", "x3")  # fmt: skip
 
     def __init__(self, params: object, bandwidth_hz: float, dt: float) -> None:
         if not (bandwidth_hz > 0.0 and dt > 0.0):
@@ -91,6 +95,8 @@ class Observer:
         coulomb = getattr(params, "coulomb", 0.0)
         self._fa = coulomb / params.A  # the friction as a load pressure [Pa]
         self._fm = coulomb / m  # the friction as an acceleration [m/s²]
+        omega = 2.0 * math.pi * bandwidth_hz
+        self._zone = self._fm / (ZONE_RATE * omega) if coulomb > 0.0 else 1.0  # [m/s]
         aug = np.zeros((4, 4))
         aug[0, 1] = 1.0
         aug[1, 0] = -self._km
@@ -128,7 +134,7 @@ class Observer:
         p = self._phi
         g = self._g
         x1, x2, d = self.x1, self.x2, self.d
-        u = self._PL - self._fa * _sign(x2)
+        u = self._PL - self._fa * _sign(x2, self._zone)
         self.x1 = p[0] * x1 + p[1] * x2 + p[2] * d + g[0] * u
         self.x2 = p[3] * x1 + p[4] * x2 + p[5] * d + g[1] * u
         self.d = p[6] * x1 + p[7] * x2 + p[8] * d + g[2] * u
@@ -136,8 +142,8 @@ class Observer:
     def _output(self, PL: float) -> None:
         self._PL = PL
         x2 = self.x2
-        self.x3 = self._am * PL - self._fm * _sign(x2) - self._bm * x2 - self._km * self.x1 \
-            + self.d
+        friction = self._fm * _sign(x2, self._zone)
+        self.x3 = self._am * PL - friction - self._bm * x2 - self._km * self.x1 + self.d
 
     def update(self, y_meas: float, PL: float) -> None:
         self._propagate()

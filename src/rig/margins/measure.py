@@ -116,8 +116,11 @@ def measure(loop: Loop, detector: Detector, steps: int = STEPS,
 
 def passes(loop: Loop, detector: Detector, gain_db: float, delay_s: float,
            run: Callable[..., Probe] = probe) -> bool:
-    """Cheap constraint check for the tuner: stable at +gain_db and at +delay_s (2 probes)."""
-    return not (is_unstable(run(loop, gain=10.0 ** (gain_db / 20.0)), detector)
+    """Cheap constraint check for the tuner: stable as it is, at +gain_db and at +delay_s
+    (3 probes). The loop as it is comes first: stability need not be monotone in the gain (a
+    friction term can make a loop hunt at rest that is quiet at +6 dB)."""
+    return not (is_unstable(run(loop), detector)
+                or is_unstable(run(loop, gain=10.0 ** (gain_db / 20.0)), detector)
                 or is_unstable(run(loop, extra_delay_s=delay_s), detector))
 
 

@@ -118,7 +118,8 @@ def add_subparser(subparsers) -> None:
                                            "robust over a spread of it")
     p.add_argument("--rig", help="an emulated rig profile (default: the embedded simulated rig)")
     p.add_argument("--model", metavar="PLANT.toml",
-                   help="the plant to tune on (default: the rig's emulator plant); a "
+                   help="the plant to tune on: the emulator runs it and the controllers "
+                        "believe it (default: the rig's emulator plant and [model] plant); a "
                         "[standard_error] table sets the spread")
     p.add_argument("--controller", choices=("absmc", "smc", "pid"), default="absmc")
     p.add_argument("--trials", type=_int(1), default=200,

@@ -10,7 +10,7 @@ from rich.console import Console
 from rig import __version__
 from rig.tune.objective import paper_figures
 from rig.tune.report import convergence_png, gains_toml, tune_md
-from rig.tune.study import feasible_best, finished, open_study
+from rig.tune.study import OUTCOMES, feasible_best, finished, open_study
 
 
 def finish(spec, wall_s: float, margins: bool = True) -> int:
@@ -67,5 +67,10 @@ def _margins(rig, spec, gains_path: Path, shipped) -> dict[str, dict]:
     docs = {"tuned": loop_margins(model_rig, spec.controller, str(gains_path), steps=steps,
                                   stable_at=checked)}
     if shipped is not None:
-        docs["shipped (bench)"] = loop_margins(model_rig, spec.controller, "bench", steps=steps)
+        # the same start when the shipped set passed the same probes: the rows compare alike
+        outcome = shipped.user_attrs.get("outcome")
+        passed = outcome is not None and outcome != OUTCOMES["margins"]  # probed first
+        start = checked if passed else (0.0, 0.0)
+        docs["shipped (bench)"] = loop_margins(model_rig, spec.controller, "bench", steps=steps,
+                                               stable_at=start)
     return docs

@@ -79,6 +79,15 @@ def _num(value: Any, digits: int = 4) -> str:
     return f"{value:.{digits}g}"
 
 
+def _shipped_score(shipped) -> str:
+    if shipped is None or shipped.value is None:
+        return ""
+    if shipped.user_attrs.get("feasible"):
+        return f"; the shipped bench set (trial {shipped.number}) scores {shipped.value:.4f}"
+    return (f"; the shipped bench set (trial {shipped.number}) is not feasible here: "
+            f"{shipped.user_attrs.get('outcome', 'a constraint failed')}")
+
+
 def _model(spec) -> str:
     if spec.model is None:
         return "the rig's `[model] plant`"
@@ -103,14 +112,13 @@ def tune_md(spec, best, shipped, paper: dict[str, float], margins: dict[str, dic
              "published ABSMC figure (capped at 20), worst over the plants; lower is better.",
              f"Constraints: no interlock trip, saturation <= {spec.max_saturation:.1%} of "
              f"cycles, gain margin >= {spec.min_gain_db:g} dB and delay margin >= "
-             f"{spec.min_delay_ms:g} ms (stack probes, checked for each new best).", ""]
+             f"{spec.min_delay_ms:g} ms, and stable as it is (stack probes, before the "
+             "references).", ""]
     if best is None:
         lines += ["**No feasible candidate yet**: no gains.toml written.", ""]
     else:
         lines += [f"Best: trial {best.number}, score {best.value:.4f}"
-                  + (f"; the shipped bench set (trial {shipped.number}) scores "
-                     f"{shipped.value:.4f}" if shipped is not None and shipped.value is not None
-                     else "") + ".", "", "## Gains", "",
+                  + _shipped_score(shipped) + ".", "", "## Gains", "",
                   "| gain | unit | tuned | shipped (bench) |", "|---|---|---:|---:|"]
         ship = load_gain_set("bench")[spec.controller]
         for key, value in best.user_attrs["gains"].items():

@@ -8,12 +8,12 @@ the study — controller, the plants it is scored on (stored in the study itself
 another machine scores on the very same draws), the constraints — are kept in the study's user
 attributes, and a run whose settings differ is refused in one line.
 
-Constraints (optuna's Trial.set_constraint, <= 0 is feasible): stable with +6 dB of gain and
-+1 ms of dead time (`rig.margins.measure.passes`), no interlock trip or stop, the saturated
-fraction of cycles below the limit. The margins are probed first, for every candidate: two
-short runs, against 18 for the references. The best candidates lie on the margin boundary, and
-checked last the probes failed for 66 of the 71 candidates of a 200-trial ABSMC study that
-beat the best so far, after all their runs (half of the study's time).
+Constraints (optuna's Trial.set_constraint, <= 0 is feasible): stable as it is, with +6 dB of
+gain and with +1 ms of dead time (`rig.margins.measure.passes`), no interlock trip or stop, the
+saturated fraction of cycles below the limit. The margins are probed first, for every
+candidate: three short runs, against 18 for the references. The best candidates lie on the
+margin boundary, and checked last the probes failed for 66 of the 71 candidates of a 200-trial
+ABSMC study that beat the best so far, after all their runs (half of the study's time).
 
 Determinism: one worker with a seed gives the same trials every time (the sampler is seeded
 with the seed plus the number of trials already in the study, the plants are seeded and the
@@ -23,6 +23,7 @@ emulator is too). Several workers do not: which worker asks the sampler first de
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import multiprocessing
 import time
@@ -51,7 +52,8 @@ TUNE_EXTRA = "rig tune needs optuna: pip install -e '.[tune]'"
 # How a trial ended (its "outcome" user attribute; a trip's is the trip's own text), for the
 # report's account of what kept candidates from being feasible.
 OUTCOMES = {"complete": "scored to the end, every constraint met",
-            "margins": "stopped first: under the minimum gain or delay margin (probe runs)",
+            "margins": "stopped first: unstable as it is or under the minimum gain or delay "
+                       "margin (probe runs)",
             "pruned": "stopped early: could no longer become the best",
             "saturation": "stopped: saturated longer than --max-saturation"}
 
@@ -79,10 +81,23 @@ class TuneSpec:
         return f"rig-tune-{self.controller}"
 
     def identity(self) -> dict[str, Any]:
-        """What must agree between every run and worker of one study."""
+        """What must agree between every run and worker of one study: the controllers' model
+        by its content (a resumed study must score on the controllers it was scored on)."""
         return {"controller": self.controller, "quick": self.quick,
                 "max_saturation": self.max_saturation,
-                "min_gain_db": self.min_gain_db, "min_delay_ms": self.min_delay_ms}
+                "min_gain_db": self.min_gain_db, "min_delay_ms": self.min_delay_ms,
+                "model": model_identity(self.model)}
+
+
+def model_identity(model: str | None) -> str | None:
+    """A shipped plant's name, or a plant file's name and the SHA-256 of its bytes."""
+    if model is None or model in ("paper", "bench"):
+        return model
+    try:
+        digest = hashlib.sha256(Path(model).read_bytes()).hexdigest()[:16]
+    except OSError:
+        return model  # load_model refuses it with the reason, before any storage is opened
+    return f"{Path(model).name} sha256:{digest}"
 
 
 def require_optuna():
@@ -156,11 +171,13 @@ def open_study(spec: TuneSpec, create: bool):
         study.set_user_attr("spec", spec.identity())
         study.set_user_attr("plants", [dataclasses.asdict(p) for p in plants])
         study.enqueue_trial(shipped_params(spec.controller), user_attrs={"shipped": True})
-    elif attrs["spec"] != spec.identity():
+    else:
+        made = {"model": None, **attrs["spec"]}  # a study from before the model was kept
         ours = spec.identity()
-        key = next(k for k in ours if attrs["spec"].get(k) != ours[k])
-        raise ConfigError(f"--storage {spec.storage}: study {spec.study_name!r}: {key}: made "
-                          f"with {attrs['spec'].get(key)!r}, this run asks {ours[key]!r}")
+        key = next((k for k in ours if made.get(k) != ours[k]), None)
+        if key is not None:
+            raise ConfigError(f"--storage {spec.storage}: study {spec.study_name!r}: {key}: "
+                              f"made with {made.get(key)!r}, this run asks {ours[key]!r}")
     return study, rig
 
 
@@ -177,8 +194,8 @@ class Objective:
     first sign that it is infeasible (an interlock trip or stop: value CAP; more saturated
     cycles than the limit allows: value CAP) or that it cannot become the best (the lower bound
     of `Scoring` at or above the best feasible score so far: pruned, its bound reported as the
-    intermediate value). Only a candidate that has run everything and beats the best has its
-    margins probed. With one worker this is deterministic: the best so far is.
+    intermediate value). Every candidate has its margins probed first. With one worker this
+    is deterministic: the best so far is.
     """
 
     def __init__(self, spec: TuneSpec, study, rig, worker: int = 0) -> None:
