@@ -38,7 +38,8 @@ def convergence_png(trials: list, path: Path) -> Path | None:
     except ImportError:
         return None
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    kinds = {"feasible": ("tab:green", "o"), "infeasible or not checked": ("tab:gray", "x")}
+    kinds = {"feasible": ("tab:green", "o"),
+             "infeasible: margins, trip or saturation": ("tab:gray", "x")}
     for label, (colour, marker) in kinds.items():
         pts = [(t.number, t.value) for t in trials if t.value is not None
                and t.state.name != "PRUNED"

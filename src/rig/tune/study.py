@@ -189,13 +189,13 @@ def feasible_best(trials: list) -> Any | None:
 class Objective:
     """One process's view of the study: its rig, the plants on disk, the paper's figures.
 
-    A candidate meets the references in `ordered` order on one plant after the other (the best
-    candidate's worst plant first, `_plant_order`), and stops at the
-    first sign that it is infeasible (an interlock trip or stop: value CAP; more saturated
-    cycles than the limit allows: value CAP) or that it cannot become the best (the lower bound
-    of `Scoring` at or above the best feasible score so far: pruned, its bound reported as the
-    intermediate value). Every candidate has its margins probed first. With one worker this
-    is deterministic: the best so far is.
+    A candidate has its margins probed first, then meets the references in `ordered` order on
+    one plant after the other (the best candidate's worst plant first, `_plant_order`). It
+    stops at the first sign that it is infeasible (margins, an interlock trip or stop, more
+    saturated cycles than the limit allows: value CAP) or that it cannot become the best (the
+    lower bound of `Scoring` at or above the best feasible score so far: pruned, its bound
+    reported as the intermediate value). With one worker this is deterministic: the best so
+    far is.
     """
 
     def __init__(self, spec: TuneSpec, study, rig, worker: int = 0) -> None:
