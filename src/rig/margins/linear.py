@@ -12,12 +12,11 @@ point (piston at rest at mid-stroke, PL balancing the spring, spool centred, ref
   any extra): with D = n·T + τ the input over a period is u_{k−n−1} for τ and u_{k−n} for
   T − τ, so the map gets two input matrices (from `advance` over τ and over T − τ) and n + 1
   delay states: exact for any D, no Padé approximation;
-- the host: the Observer (with its Coulomb term's slope inside the linear zone, a real
-  small-signal gain of the host at rest) and the controller stepped as the cycle steps them,
-  differentiated in their own states (observer x1, x2, d, last PL; F̂ for ABSMC, the integral
-  for PID) and in the measured y and PL. For ABSMC and SMC this is the small-signal gain of
-  the law from the error states: b0 at the operating PL, sat(σ/φ) = σ/φ inside the boundary
-  layer.
+- the host: the Observer (its Coulomb term removed, as the plant's is) and the controller
+  stepped as the cycle steps them, differentiated in their own states (observer x1, x2, d,
+  last PL; F̂ for ABSMC, the integral for PID) and in the measured y and PL. For ABSMC and
+  SMC this is the small-signal gain of the law from the error states: b0 at the operating
+  PL, sat(σ/φ) = σ/φ inside the boundary layer.
 
 The open loop broken at the valve input is L = −H·P; `control.stability_margins` gives its
 gain, phase and delay margins (discrete time, the 1 ms period).
@@ -121,7 +120,10 @@ def host_model(controller: str, model: PlantParams, gain_set: str, gains: dict |
     """Observer + controller at the operating point, [y, PL] -> u, as a control.StateSpace."""
     import control
 
-    observer = Observer(model, bandwidth_hz, period)
+    # without its Coulomb term, as the plant is linearised without its friction: kept alone,
+    # the term's slope inside its linear zone is a damping the linearised plant does not have
+    # (80 Hz valve, 200 N: linear loop unstable, the stack stable at +6.6 dB)
+    observer = Observer(dataclasses.replace(model, coulomb=0.0), bandwidth_hz, period)
     law = make_controller(controller, model, gains, gain_set)
     states = [(observer, *s) for s in OBSERVER_STATE]
     states += [(law, *s) for s in CONTROLLER_STATE[controller]]
