@@ -1,0 +1,202 @@
+"""From a plant the gains were not made for to tuned gains: identify, tune, score on the truth.
+
+Issue 15's way for an operator with a new bench, run on emulated plants whose truth is known.
+For each case (the bench plant with some parameters changed) this
+
+1. writes the true plant and an emulated rig running it (model `paper`, as the embedded rig);
+2. runs `rig identify --lockstep --unknown-mass` on it: plant.toml with standard errors;
+3. runs `rig tune --model plant.toml` (the emulator runs the identified plant and draws around
+   it, the controllers believe it) for ABSMC;
+4. scores the tuned ABSMC, and the shipped bench SMC and PID sets, on the TRUE plant with the
+   identified plant as the controllers' model (what the bench would run): the study's
+   references at their full lengths (rig compare's), every index of Tables 2, 3, 5 and
+   Fig. 16's σ_e against the paper's ABSMC figure, and the tuned set's margins through the
+   stack (and python-control's linear ones);
+5. writes OUT/identify-tune.md: per case the parameters identify got within 10 %, the tuned
+   score, the margins, and each index with the paper's figure and whether ours is at or
+   below it, and ABSMC ≤ SMC ≤ PID on the sine, multisine and step.
+
+Every step is the `rig` command or the stack's own code; a case's folder keeps each step's
+output, and a step whose output is there is not run again (delete the folder to redo it).
+
+    .venv/bin/python tools/identify_tune.py [--case mass-x1.5 ...] [--trials 100] [--jobs 2]
+        [--out identify-tune]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+from rig.cli import main as rig
+from rig.compare.study import REFERENCES as STUDY
+from rig.compare.study import natural_length_s
+from rig.config import load_rig
+from rig.control.gains import resolve_gains
+from rig.margins import loop_margins, margin_cells
+from rig.margins.measure import COARSE_STEPS
+from rig.margins.probe import lockstep_rig, plant_toml
+from rig.plant import load_plant
+from rig.tune.objective import INDICES, TuneReference, paper_figures, run_reference
+
+BENCH = load_plant("bench")
+CASES = {
+    "mass-x1.5": {"m": 1.5 * BENCH.m},
+    "beta-e-40pct": {"beta_e": 0.6 * BENCH.beta_e},
+    "valve-80hz-delay-0.4ms-friction-200n": {"valve_bw_hz": 80.0, "delay_s": 4e-4,
+                                             "coulomb": 200.0},
+}
+SCORED = ("sine", "multisine", "step", "stochastic", "el-centro")
+ORDERED = ("sine", "multisine", "step")  # ABSMC <= SMC <= PID on these
+IDENTIFIED_WITHIN = 0.10
+
+
+def _rig_toml(truth: Path) -> str:
+    return ("name = \"identify-tune\"\n[bus]\ninterface = \"virtual\"\n"
+            "channel = \"identify-tune\"\n[model]\nplant = \"paper\"\n"
+            f"[emulator]\nplant = \"{truth}\"\nmode = \"lockstep\"\nseed = 1\n"
+            "[realtime]\nenabled = false\n")
+
+
+def _step(name: str, argv: list[str], done: Path) -> None:
+    """One `rig` command, unless its output is there already."""
+    if done.exists():
+        print(f"  {name}: {done} is there, not run again", flush=True)
+        return
+    started = time.perf_counter()
+    status = rig(argv)
+    print(f"  {name}: exit {status} in {time.perf_counter() - started:.0f} s", flush=True)
+    if not done.exists():
+        sys.exit(f"identify_tune: {name} wrote no {done}")
+
+
+def _identified(folder: Path) -> dict[str, object]:
+    doc = json.loads((folder / "identify.json").read_text())
+    errors = {k: (p["value"] - p["truth"]) / p["truth"] for k, p in doc["parameters"].items()
+              if p["truth"]}
+    return {"within": sum(abs(e) <= IDENTIFIED_WITHIN for e in errors.values()),
+            "of": len(errors), "worst": max(errors.items(), key=lambda kv: abs(kv[1]))}
+
+
+def _reference(key: str) -> TuneReference:
+    spec = STUDY[key]
+    duration = spec.duration_s or min(natural_length_s(spec) or 0.0, 12.0)
+    return TuneReference(key, spec.trajectory, duration, spec.metrics_start_s)
+
+
+def _score(run_rig, controller: str, gain_set: str, paper: dict[str, float]) -> dict:
+    gains = resolve_gains(controller, gain_set)
+    indices: dict[str, float | None] = {}
+    trips = []
+    for key in SCORED:
+        run = run_reference(run_rig, controller, gains, _reference(key), paper)
+        indices.update(run.indices)
+        if run.trip:
+            trips.append(run.trip)
+    return {"indices": indices, "trips": trips}
+
+
+def run_case(name: str, changes: dict[str, float], args, paper: dict[str, float]) -> dict:
+    folder = Path(args.out) / name
+    folder.mkdir(parents=True, exist_ok=True)
+    truth = folder / "truth.toml"
+    truth.write_text(plant_toml(dataclasses.replace(BENCH, name=name, **changes)))
+    rig_path = folder / "rig.toml"
+    rig_path.write_text(_rig_toml(truth.resolve()))
+    print(f"{name}: {changes}", flush=True)
+    _step("identify", ["identify", "--rig", str(rig_path), "--lockstep", "--unknown-mass",
+                       "--no-dashboard", "--out", str(folder / "identify")],
+          folder / "identify" / "identify.json")
+    model = folder / "identify" / "plant.toml"
+    _step("tune", ["tune", "--rig", str(rig_path), "--model", str(model), "--controller",
+                   "absmc", "--trials", str(args.trials), "--jobs", str(args.jobs),
+                   "--seed", "1", "--out", str(folder / "tune")],
+          folder / "tune" / "gains.toml")
+    # the bench as it would run: the true plant, the controllers believing the identified one
+    run_rig = dataclasses.replace(lockstep_rig(load_rig(str(rig_path)), truth.resolve(),
+                                               f"identify-tune-{name}"),
+                                  model_plant=str(model.resolve()))
+    gains = str((folder / "tune" / "gains.toml").resolve())
+    scores = {"absmc": _score(run_rig, "absmc", gains, paper),
+              "smc": _score(run_rig, "smc", "bench", paper),
+              "pid": _score(run_rig, "pid", "bench", paper)}
+    margins = loop_margins(run_rig, "absmc", gains, steps=COARSE_STEPS)
+    doc = {"changes": changes, "identified": _identified(folder / "identify"),
+           "scores": scores, "margins": margins}
+    (folder / "result.json").write_text(json.dumps(doc, indent=2, default=str) + "\n")
+    return doc
+
+
+def _cell(value: float | None, paper: float) -> str:
+    if value is None:
+        return "—"
+    return f"{value:.4g} {'✓' if value <= paper else '✗'}"
+
+
+def _ordered(scores: dict, label: str) -> str:
+    values = [scores[c]["indices"].get(label) for c in ("absmc", "smc", "pid")]
+    if any(v is None for v in values):
+        return "—"
+    return "✓" if values[0] <= values[1] <= values[2] else "✗"
+
+
+def markdown(results: dict[str, dict], paper: dict[str, float], args) -> str:
+    names = list(results)
+    lines = ["# identify → tune on plants the shipped gains were not made for", "",
+             f"`tools/identify_tune.py --trials {args.trials} --jobs {args.jobs}`; each case: "
+             "`rig identify --lockstep --unknown-mass` on the emulated true plant, `rig tune "
+             "--model plant.toml` (ABSMC), then the study's references at full length on the "
+             "TRUE plant with the identified plant as the controllers' model. ✓: at or below "
+             "the paper's published ABSMC figure. SMC and PID are the shipped bench sets.", "",
+             "| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    row = {n: results[n] for n in names}
+    lines.append("| changed | " + " | ".join(
+        ", ".join(f"{k} {v:g}" for k, v in row[n]["changes"].items()) for n in names) + " |")
+    lines.append("| identified within 10 % | " + " | ".join(
+        f"{row[n]['identified']['within']} of {row[n]['identified']['of']} (worst "
+        f"{row[n]['identified']['worst'][0]} {row[n]['identified']['worst'][1]:+.1%})"
+        for n in names) + " |")
+    lines.append("| tuned ABSMC's margins | " + " | ".join(
+        _margin_cell(row[n]["margins"]) for n in names) + " |")
+    for label, key, _, _ in INDICES:
+        if key not in SCORED:
+            continue
+        lines.append(f"| ABSMC {label} (paper {paper[label]:g}) | " + " | ".join(
+            _cell(row[n]["scores"]["absmc"]["indices"].get(label), paper[label])
+            for n in names) + " |")
+    for label, key, _, _ in INDICES:
+        if key in ORDERED:
+            lines.append(f"| ABSMC ≤ SMC ≤ PID, {label} | " + " | ".join(
+                _ordered(row[n]["scores"], label) for n in names) + " |")
+    lines.append("| trips | " + " | ".join(
+        "; ".join(f"{c}: {t}" for c in ("absmc", "smc", "pid")
+                  for t in row[n]["scores"][c]["trips"]) or "none" for n in names) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _margin_cell(margins: dict) -> str:
+    gain, gain_linear, delay, delay_linear = margin_cells(margins)
+    return f"{gain}, {delay} (linear {gain_linear}, {delay_linear})"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--case", action="append", choices=sorted(CASES))
+    ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--out", default="identify-tune")
+    args = ap.parse_args()
+    paper = paper_figures()
+    results = {name: run_case(name, CASES[name], args, paper)
+               for name in (args.case or CASES)}
+    path = Path(args.out) / "identify-tune.md"
+    path.write_text(markdown(results, paper, args))
+    print(path.read_text())
+
+
+if __name__ == "__main__":
+    main()
