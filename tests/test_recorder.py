@@ -210,8 +210,10 @@ def test_sigkill_of_the_host_leaves_complete_files(tmp_path):
         n, m = published.write_seq, frames_published.write_seq
         info = json.loads((tmp_path / RECORDING_JSON).read_text())
         assert info["end"] == "host_lost" and info["status"] == "done"
-        # the host died, the records it published were in shared memory: none is missing
-        assert info["cycles_recorded"] == n and info["frames_recorded"] == m == n
+        # the host died, the records it published were in shared memory: none is missing (the
+        # kill may land between a cycle's record and its frame's: one frame fewer, then)
+        assert info["cycles_recorded"] == n and info["frames_recorded"] == m
+        assert n - 1 <= m <= n
         assert_cycles_equal(np.load(tmp_path / CYCLES_FILE), expected_cycles(n))
         assert_log_matches(tmp_path / FRAMES_LOG, m, "vcan0")
         for seg in (published, frames_published):
