@@ -346,3 +346,23 @@ def _running_in_group(pgid: int) -> list[str]:
     ps = subprocess.run(["ps", "-o", "stat=,cmd=", "-g", str(pgid)], capture_output=True,
                         text=True, check=False).stdout.splitlines()
     return [line for line in ps if line.strip() and not line.strip().startswith("Z")]
+
+
+def test_a_signal_inside_the_import_system_is_taken_again_just_after():
+    """Raised in a module lock's weakref callback, Interrupted would be printed as "Exception
+    ignored" with a traceback and dropped (CI, `rig check` on SIGTERM): it is deferred."""
+    import types
+
+    from rig import cli
+    from rig.errors import Interrupted
+
+    code = types.SimpleNamespace(co_filename="<frozen importlib._bootstrap>")
+    previous = signal.getsignal(signal.SIGALRM)
+    try:
+        cli._interrupt(signal.SIGTERM, types.SimpleNamespace(f_code=code))  # no raise here
+        with pytest.raises(Interrupted) as caught:
+            signal.pause()  # the deferred signal, taken again outside the import system
+        assert caught.value.signum == signal.SIGTERM
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
