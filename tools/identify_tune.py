@@ -34,7 +34,7 @@ from pathlib import Path
 
 from rig.cli import main as rig
 from rig.compare.study import REFERENCES as STUDY
-from rig.compare.study import natural_length_s
+from rig.compare.study import run_duration_s
 from rig.config import load_rig
 from rig.control.gains import resolve_gains
 from rig.margins import loop_margins, margin_cells
@@ -84,8 +84,8 @@ def _identified(folder: Path) -> dict[str, object]:
 
 def _reference(key: str) -> TuneReference:
     spec = STUDY[key]
-    duration = spec.duration_s or min(natural_length_s(spec) or 0.0, 12.0)
-    return TuneReference(key, spec.trajectory, duration, spec.metrics_start_s)
+    return TuneReference(key, spec.trajectory, run_duration_s(spec, quick=False),
+                         spec.metrics_start_s)
 
 
 def _score(run_rig, controller: str, gain_set: str, paper: dict[str, float]) -> dict:

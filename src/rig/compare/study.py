@@ -133,7 +133,9 @@ def natural_length_s(spec: ReferenceSpec) -> float | None:
     return make_reference(traj.pop("kind"), **traj).duration_s
 
 
-def _duration(spec: ReferenceSpec, quick: bool) -> float:
+def run_duration_s(spec: ReferenceSpec, quick: bool) -> float:
+    """How long the study runs a reference: its budget, or an acceleration record's natural
+    length capped at ACCEL_CAP_S (tools/identify_tune.py scores on the same lengths)."""
     if quick:
         return spec.quick_s
     if spec.duration_s is not None:
@@ -205,7 +207,7 @@ def build_tasks(quick: bool) -> list[Task]:
     tasks: list[Task] = []
     for config in configs:
         for spec in REFERENCES.values():
-            duration = _duration(spec, quick)
+            duration = run_duration_s(spec, quick)
             start = spec.quick_start_s if quick else spec.metrics_start_s
             for controller in CONTROLLERS:
                 tasks.append(Task(
