@@ -1,6 +1,7 @@
 """Controller units: gain sets, the shared interface, saturation, anti-windup, projection, b0,
 and the observer's design."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -17,6 +18,7 @@ from rig.control import (
     load_gain_set,
     make_controller,
 )
+from rig.control.base import FRICTION_ZONE
 from rig.errors import RigError
 from rig.plant import load_plant
 
@@ -171,3 +173,32 @@ def test_observer_is_exact_on_a_noise_free_model_trajectory():
     assert obs.x2 == pytest.approx(v, rel=2e-3)
     assert obs.x3 == pytest.approx((p.A * pl - p.B * v - p.K * y) / p.m, abs=2e-3 * acc)
     assert abs(obs.d) < 1e-2 * acc
+
+
+def test_friction_feedforward_is_the_models_friction_along_the_reference():
+    # d/dt of (Fc/m)·s(ẋd), s linear within ±FRICTION_ZONE: nonzero only while the reference
+    # reverses, nothing at rest, and nothing at all for a model without friction (`paper`).
+    bench = ModelTerms(load_plant("bench"), 0.05)
+    rate = 100.0 / 220.0 / FRICTION_ZONE
+    assert bench.friction_jerk(0.0, 5.0) == pytest.approx(rate * 5.0)
+    assert bench.friction_jerk(0.5 * FRICTION_ZONE, -2.0) == pytest.approx(-rate * 2.0)
+    assert bench.friction_jerk(FRICTION_ZONE, 5.0) == 0.0
+    assert bench.friction_jerk(-2.0 * FRICTION_ZONE, 5.0) == 0.0
+    assert bench.friction_jerk(0.0, 0.0) == 0.0
+    paper = ModelTerms(load_plant("paper"), 0.05)
+    assert paper.friction_jerk(0.0, 5.0) == 0.0
+
+
+@pytest.mark.parametrize("name", ["absmc", "smc"])
+def test_both_sliding_mode_laws_feed_the_friction_forward(name):
+    # The same state inside the zone, a model with and without its friction: the laws'
+    # numerators (u·b0, b0 the same for the same sign) differ by exactly friction_jerk.
+    bench = load_plant("bench")
+    knows = make_controller(name, bench, None, gain_set="bench")
+    blind = make_controller(name, dataclasses.replace(bench, coulomb=0.0), None,
+                            gain_set="bench")
+    state = (0.0, 0.0, 0.0, 0.0, 0.001, 5.0, 0.0, 0.0, 1e-3)
+    u_knows, u_blind = knows.step(*state), blind.step(*state)
+    assert u_knows > u_blind > 0.0 and not knows.saturated
+    b0 = knows.model.b0(0.0, 1.0)
+    assert (u_knows - u_blind) * b0 == pytest.approx(knows.model.friction_jerk(0.001, 5.0))

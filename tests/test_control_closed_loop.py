@@ -344,6 +344,17 @@ def test_observer_that_knows_the_coulomb_friction_follows_the_reversals():
     assert knows < 0.5 * blind
 
 
+def test_the_law_that_feeds_the_friction_forward_tracks_the_sine_reversals_closer():
+    # The bench plant has 100 N of Coulomb friction; ABSMC with the true state and a model
+    # that knows it, against the same model without it (a1, a2 and b0 are the same).
+    def sine_peak(model):
+        run = simulate(make_controller("absmc", model, None, gain_set="bench"), BENCH,
+                       duration=3.0)
+        return indices(run)["M_e_mm"]
+
+    assert sine_peak(BENCH) < 0.8 * sine_peak(dataclasses.replace(BENCH, coulomb=0.0))
+
+
 def test_missing_feedback_every_tenth_cycle_keeps_the_loop_on_track():
     run = simulate(absmc("bench"), BENCH, observer_hz=50.0, drop_every=10)
     assert indices(run)["M_e_mm"] < 0.5

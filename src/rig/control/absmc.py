@@ -2,13 +2,15 @@
 
     z1 = x1 − xd,  ż1 = x2 − ẋd,  z̈1 = x3 − ẍd
     z2 = ż1 + c1·z1,  ż2 = z̈1 + c1·ż1,  z3 = z̈1 + c1·ż1 + z1 + c2·z2,  σ = k1·z1 + k2·z2 + z3
-    u  = [a1·x2 + a2·x3 + x⃛d − F̂ − k1·ż1 − (k2 + c2)·ż2 − c1·z̈1 − ż1 − h·(σ + β·sat(σ/φ))] / b0
+    u  = [a1·x2 + a2·x3 + x⃛d + ḟd − F̂ − k1·ż1 − (k2 + c2)·ż2 − c1·z̈1 − ż1
+          − h·(σ + β·sat(σ/φ))] / b0
     dF̂/dt = +γ·σ, projected onto |F̂| <= F_max and frozen while u saturates
 
 so that, unsaturated, σ' = F − F̂ − h·(σ + β·sat(σ/φ)).  The printed law differs in four places
 (a1, a2 signs; ẋd for ẍd in z3; ẍd for x⃛d and c2·z̈2 for c2·ż2 in u; the sign of dF̂/dt), each
 of which the tests show to matter.  b0 uses the measured PL and sgn(u) = sgn(numerator), since
-b0 > 0, so the law stays explicit in u.
+b0 > 0, so the law stays explicit in u. ḟd is the model's Coulomb friction along the reference
+(`ModelTerms.friction_jerk`), not in the paper: zero for a model without friction (`paper`).
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ class ABSMC(SlidingModeLaw):
             m.a1 * x2
             + m.a2 * x3
             + xd3
+            + m.friction_jerk(xd1, xd2)
             - self.F_hat
             - k1 * dz1
             - (k2 + c2) * dz2

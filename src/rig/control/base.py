@@ -35,14 +35,21 @@ class Controller(Protocol):
         ...
 
 
+# The reference velocity band over which the friction feedforward builds the pressure that
+# reverses Coulomb friction: a sign over the reference would ask the valve for a step of
+# 2·Fc/A in load pressure in one cycle. Crossed in ~4 ms at the 5 m/s² of the stochastic record.
+FRICTION_ZONE = 0.010  # m/s
+
+
 class ModelTerms:
-    """a1, a2 and the b0 law of the corrected model (ERRATA eq 5), precomputed for the hot path.
+    """a1, a2, the b0 law of the corrected model (ERRATA eq 5) and the model's Coulomb friction,
+    precomputed for the hot path.
 
     b0(PL, sgn u) = kb·sqrt(max(Ps − sgn(u)·PL, floor·Ps)); kb is taken from the plant model's
     own b0 so controller and plant share one definition.
     """
 
-    __slots__ = ("Ps", "a1", "a2", "floor_pa", "kb", "u_max")
+    __slots__ = ("Ps", "a1", "a2", "floor_pa", "friction_rate", "kb", "u_max")
 
     def __init__(self, plant_model: object, b0_floor: float) -> None:
         self.a1 = float(plant_model.a1())
@@ -51,6 +58,21 @@ class ModelTerms:
         self.kb = float(plant_model.b0(0.0, 1.0, b0_floor)) / math.sqrt(self.Ps)
         self.floor_pa = b0_floor * self.Ps
         self.u_max = float(plant_model.u_max)
+        # (Fc/m)/zone: the friction's jerk per unit of reference acceleration inside the zone
+        self.friction_rate = (float(getattr(plant_model, "coulomb", 0.0))
+                              / float(plant_model.m) / FRICTION_ZONE)
+
+    def friction_jerk(self, xd1: float, xd2: float) -> float:
+        """d/dt of the model's friction acceleration Fc/m·s(ẋd) along the reference [m/s³].
+
+        The law's model terms cancel stiffness and damping but not friction, whose sign flips
+        at each reversal: x3 then steps by 2·Fc/m until the loop's feedback has rebuilt the
+        pressure, which was most of the Fig. 16 σ_e on a plant with 200 N of friction. Taken on
+        the reference, not the estimated velocity, it is zero at rest and cannot hunt there.
+        """
+        if -FRICTION_ZONE < xd1 < FRICTION_ZONE:
+            return self.friction_rate * xd2
+        return 0.0
 
     def b0(self, PL: float, sgn_u: float) -> float:
         """Input gain [m/(s³·V)] at load pressure PL for input sign sgn_u (the plant's law)."""

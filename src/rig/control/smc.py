@@ -3,10 +3,11 @@
 Printed: u = a1x2 + a2x3 + ẍd − k1z1 − k2z3 − k3·sign(σ), which puts m/s³ on a volt output and
 never defines z3 or σ.  Used here:
 
-    u = [a1·x2 + a2·x3 + x⃛d − kz1·z1 − kz3·z3 − k_sw·sat(σ/φ)] / b0(PL, sgn u)
+    u = [a1·x2 + a2·x3 + x⃛d + ḟd − kz1·z1 − kz3·z3 − k_sw·sat(σ/φ)] / b0(PL, sgn u)
 
 with the ABSMC's z1, z3 and σ (its c1, c2, k1, k2).  Unsaturated, the error obeys
 z1''' = −kz1·z1 − kz3·z3 − k_sw·sat(σ/φ) + F: a fixed-gain design with no estimate of F.
+ḟd, the model's friction along the reference, is the ABSMC's (both laws share the model terms).
 """
 
 from __future__ import annotations
@@ -32,5 +33,6 @@ class SMC(SlidingModeLaw):
         _, _, z3, sigma = sliding_surface(self.c1, self.c2, self.k1, self.k2, z1, x2 - xd1,
                                           x3 - xd2)
         sat = boundary_layer(sigma, self.phi)
-        num = m.a1 * x2 + m.a2 * x3 + xd3 - self.k_z1 * z1 - self.k_z3 * z3 - self.k_sw * sat
+        num = (m.a1 * x2 + m.a2 * x3 + xd3 + m.friction_jerk(xd1, xd2) - self.k_z1 * z1
+               - self.k_z3 * z3 - self.k_sw * sat)
         return self._output(num, PL, sigma)
