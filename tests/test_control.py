@@ -193,7 +193,7 @@ def test_friction_feedforward_is_the_models_friction_along_the_reference():
 def test_both_sliding_mode_laws_feed_the_friction_forward(name):
     # The same state inside the zone, a model with and without its friction: the laws'
     # numerators (u·b0, b0 the same for the same sign) differ by exactly friction_jerk.
-    bench = load_plant("bench")
+    bench = dataclasses.replace(load_plant("bench"), valve_bw_hz=0.0)  # no valve inverse
     knows = make_controller(name, bench, None, gain_set="bench")
     blind = make_controller(name, dataclasses.replace(bench, coulomb=0.0), None,
                             gain_set="bench")

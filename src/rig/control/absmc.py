@@ -10,7 +10,8 @@ so that, unsaturated, σ' = F − F̂ − h·(σ + β·sat(σ/φ)).  The printed
 (a1, a2 signs; ẋd for ẍd in z3; ẍd for x⃛d and c2·z̈2 for c2·ż2 in u; the sign of dF̂/dt), each
 of which the tests show to matter.  b0 uses the measured PL and sgn(u) = sgn(numerator), since
 b0 > 0, so the law stays explicit in u. ḟd is the model's Coulomb friction along the reference
-(`ModelTerms.friction_jerk`), not in the paper: zero for a model without friction (`paper`).
+(`ModelTerms.friction_jerk`), not in the paper: zero for a model without friction (`paper`);
+u then passes the inverse of the model's valve before it is saturated (`rig.control.valve`).
 """
 
 from __future__ import annotations
@@ -55,7 +56,7 @@ class ABSMC(SlidingModeLaw):
             - dz1
             - h * (sigma + self.beta * sat)
         )
-        u = self._output(num, PL, sigma)
+        u = self._output(num, PL, sigma, dt)
         if not self.saturated:  # adaptation frozen while the valve saturates
             f = self.F_hat + self.gamma * sigma * dt
             f_max = self.F_max

@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 from typing import Protocol, runtime_checkable
 
+from rig.control.valve import ValveInverse
+
 
 @runtime_checkable
 class Controller(Protocol):
@@ -49,7 +51,8 @@ class ModelTerms:
     own b0 so controller and plant share one definition.
     """
 
-    __slots__ = ("Ps", "a1", "a2", "floor_pa", "friction_rate", "kb", "u_max")
+    __slots__ = ("Ps", "a1", "a2", "floor_pa", "friction_rate", "kb", "u_max", "valve_bw_hz",
+                 "valve_zeta")  # fmt: skip
 
     def __init__(self, plant_model: object, b0_floor: float) -> None:
         self.a1 = float(plant_model.a1())
@@ -61,6 +64,9 @@ class ModelTerms:
         # (Fc/m)/zone: the friction's jerk per unit of reference acceleration inside the zone
         self.friction_rate = (float(getattr(plant_model, "coulomb", 0.0))
                               / float(plant_model.m) / FRICTION_ZONE)
+        # the model's spool dynamics (0: an ideal valve), which the laws' output inverts
+        self.valve_bw_hz = float(getattr(plant_model, "valve_bw_hz", 0.0))
+        self.valve_zeta = float(getattr(plant_model, "valve_zeta", 0.7))
 
     def friction_jerk(self, xd1: float, xd2: float) -> float:
         """d/dt of the model's friction acceleration Fc/m·s(ẋd) along the reference [m/s³].
@@ -107,10 +113,11 @@ def boundary_layer(sigma: float, phi: float) -> float:
 class SlidingModeLaw:
     """What ABSMC and the SMC baseline share (ERRATA: the SMC uses the ABSMC's z1, z3 and σ):
     the back-stepping gains c1, c2, k1, k2, the boundary layer φ, the model terms, and the last
-    stage of both laws, u = num / b0(PL, sgn u) saturated at ±u_max, with its diagnostics."""
+    stage of both laws, u = num / b0(PL, sgn u) through the model valve's inverse (none for an
+    ideal valve, `rig.control.valve`), saturated at ±u_max, with its diagnostics."""
 
     __slots__ = ("F_hat", "c1", "c2", "k1", "k2", "model", "name", "phi", "saturated", "sigma",
-                 "u_raw")  # fmt: skip
+                 "u_raw", "valve")  # fmt: skip
 
     def __init__(self, name: str, model: ModelTerms, gains: dict[str, float]) -> None:
         self.name = name
@@ -121,21 +128,28 @@ class SlidingModeLaw:
         self.k2 = gains["k2"]
         self.phi = gains["phi"]
         self.F_hat = 0.0
+        self.valve = (ValveInverse(model.valve_bw_hz, model.valve_zeta)
+                      if model.valve_bw_hz > 0.0 else None)
         self.reset()
 
     def reset(self) -> None:
+        if self.valve is not None:
+            self.valve.reset()
         self.u_raw = 0.0
         self.saturated = False
         self.sigma = 0.0
 
-    def _output(self, num: float, PL: float, sigma: float) -> float:
+    def _output(self, num: float, PL: float, sigma: float, dt: float) -> float:
         """The valve voltage for the law's numerator num [m/s³] and sliding variable σ.
 
-        b0 > 0, so sgn u = sgn num and the law stays explicit in u. Records u_raw, σ and
-        whether the output was clipped (the ABSMC freezes its adaptation on it).
+        b0 > 0, so sgn u = sgn num and the law stays explicit in u. Records u_raw (after the
+        valve's inverse), σ and whether the output was clipped (the ABSMC freezes its
+        adaptation on it).
         """
         m = self.model
         u = num / m.b0(PL, 1.0 if num >= 0.0 else -1.0)
+        if self.valve is not None:
+            u = self.valve.shape(u, dt)
         u_max = m.u_max
         self.u_raw = u
         self.sigma = sigma

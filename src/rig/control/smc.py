@@ -7,7 +7,8 @@ never defines z3 or σ.  Used here:
 
 with the ABSMC's z1, z3 and σ (its c1, c2, k1, k2).  Unsaturated, the error obeys
 z1''' = −kz1·z1 − kz3·z3 − k_sw·sat(σ/φ) + F: a fixed-gain design with no estimate of F.
-ḟd, the model's friction along the reference, is the ABSMC's (both laws share the model terms).
+ḟd, the model's friction along the reference, and the valve's inverse on u are the ABSMC's
+(both laws share the model terms and the output stage).
 """
 
 from __future__ import annotations
@@ -35,4 +36,4 @@ class SMC(SlidingModeLaw):
         sat = boundary_layer(sigma, self.phi)
         num = (m.a1 * x2 + m.a2 * x3 + xd3 + m.friction_jerk(xd1, xd2) - self.k_z1 * z1
                - self.k_z3 * z3 - self.k_sw * sat)
-        return self._output(num, PL, sigma)
+        return self._output(num, PL, sigma, dt)

@@ -39,6 +39,7 @@ from rig.plant import Plant, PlantParams
 # the PID integral [m·s]. Small enough that σ stays inside the boundary layer.
 OBSERVER_STATE = (("x1", 1e-6), ("x2", 1e-4), ("d", 1e-2), ("_PL", 1e3))
 CONTROLLER_STATE = {"absmc": (("F_hat", 1e-1),), "smc": (), "pid": (("integral", 1e-6),)}
+VALVE_INVERSE_STATE = (("u1", 1e-2), ("u2", 1e-2), ("y1", 1e-2), ("y2", 1e-2))
 PLANT_STATE = ("y", "v", "PL", "xv", "_xv_rate")
 
 
@@ -127,6 +128,10 @@ def host_model(controller: str, model: PlantParams, gain_set: str, gains: dict |
     law = make_controller(controller, model, gains, gain_set)
     states = [(observer, *s) for s in OBSERVER_STATE]
     states += [(law, *s) for s in CONTROLLER_STATE[controller]]
+    valve = getattr(law, "valve", None)  # the sliding-mode laws' valve inverse, if any
+    if valve is not None:
+        valve.design(period)
+        states += [(valve, *s) for s in VALVE_INVERSE_STATE]
     names = [(obj, attr) for obj, attr, _ in states]
     ns = len(names)
 

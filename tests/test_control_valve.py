@@ -1,0 +1,70 @@
+"""The sliding-mode laws' inverse of the model's servo valve (rig.control.valve): what it does
+to a held voltage, to the spool's lag on the project's plant, and when it is absent."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from rig.control import make_controller
+from rig.control.valve import SPAN, ValveInverse
+from rig.plant import Plant, load_plant
+
+DT = 1e-3
+SLOW_VALVE = dataclasses.replace(load_plant("bench"), valve_bw_hz=80.0, delay_s=0.0)
+
+
+def _phase_lag_deg(x: np.ndarray, t: np.ndarray, f_hz: float) -> float:
+    """The lag of x behind sin(2πft), from a least-squares fit of sin and cos."""
+    basis = np.column_stack([np.sin(2 * math.pi * f_hz * t), np.cos(2 * math.pi * f_hz * t)])
+    (s, c), *_ = np.linalg.lstsq(basis, x, rcond=None)
+    return -math.degrees(math.atan2(c, s))
+
+
+def _spool_lag(inverse: ValveInverse | None, f_hz: float = 30.0) -> float:
+    """The spool's lag behind a 1 V sine command, one command per 1 ms cycle."""
+    plant = Plant(SLOW_VALVE, dt=1e-4)
+    n = 1000
+    t, xv = np.arange(n) * DT, np.zeros(n)
+    for k in range(n):
+        u = math.sin(2 * math.pi * f_hz * t[k])
+        plant.advance(u if inverse is None else inverse.shape(u, DT), DT)
+        xv[k] = plant.xv
+    # the zero-order hold's half period is in both; the fit skips the start-up
+    return _phase_lag_deg(xv[200:], t[200:] + DT, f_hz)
+
+
+def test_a_held_voltage_passes_unchanged():
+    inverse = ValveInverse(80.0, 0.7)
+    out = [inverse.shape(2.5, DT) for _ in range(200)]
+    assert out[-1] == pytest.approx(2.5, rel=1e-9)
+    assert max(abs(u) for u in out) < 2.5 * SPAN**2  # the most it can lift a step
+
+
+def test_the_inverse_takes_most_of_the_spools_lag_out():
+    plain, inverted = _spool_lag(None), _spool_lag(ValveInverse(80.0, 0.7))
+    assert plain > 25.0  # an 80 Hz, ζ 0.7 spool at 30 Hz, plus half a period of hold
+    assert inverted < 0.5 * plain
+
+
+def test_reset_forgets_the_history():
+    inverse = ValveInverse(100.0, 0.7)
+    first = inverse.shape(1.0, DT)
+    for _ in range(5):
+        inverse.shape(-3.0, DT)
+    inverse.reset()
+    assert inverse.shape(1.0, DT) == first
+
+
+@pytest.mark.parametrize("name", ["absmc", "smc"])
+def test_only_a_model_with_a_valve_of_its_own_gets_an_inverse(name):
+    assert make_controller(name, load_plant("paper"), None, gain_set="bench").valve is None
+    law = make_controller(name, SLOW_VALVE, None, gain_set="bench")
+    assert law.valve is not None and law.valve.bw_hz == 80.0
+    assert not hasattr(make_controller("pid", SLOW_VALVE, None, gain_set="bench"), "valve")
+
+
+def test_a_valve_without_bandwidth_is_refused():
+    with pytest.raises(ValueError, match="valve_bw_hz"):
+        ValveInverse(0.0, 0.7)
