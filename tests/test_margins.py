@@ -4,6 +4,7 @@ actuator: ideal valve, no spring, no leakage, no friction, a well-damped 1 kg lo
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import control
@@ -13,8 +14,8 @@ import pytest
 from rig.cli import main
 from rig.config import load_rig
 from rig.margins import loop_margins
+from rig.margins.linear import host_model, plant_model
 from rig.margins.linear import loop_margins as linear_loop
-from rig.margins.linear import plant_model
 from rig.margins.measure import bisect, measure
 from rig.margins.probe import Probe
 from rig.plant import load_plant
@@ -142,3 +143,18 @@ def test_cli_refuses_a_rig_without_an_emulator(tmp_path, capsys):
     assert main(["margins", "--rig", str(tmp_path / "can.toml")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "emulated rig" in err[0]
+
+
+def test_the_linear_loop_has_the_valve_inverse_of_a_model_with_a_valve():
+    # The bench model (100 Hz valve) gives the sliding-mode laws a valve inverse: four more
+    # host states, and the phase it gives back shows in the linear margins as in the stack's.
+    bench = load_plant("bench")
+    ideal = dataclasses.replace(bench, valve_bw_hz=0.0)
+    plant = dataclasses.replace(bench, coulomb=0.0)  # linearised without friction, as the stack
+    host = {name: host_model("absmc", model, "tuned", None, 40.0, T)
+            for name, model in (("inverse", bench), ("none", ideal))}
+    assert host["inverse"].nstates == host["none"].nstates + 4
+    margins = {name: linear_loop(plant_model(plant, T, 0.0003 + bench.delay_s), h)
+               for name, h in host.items()}
+    assert margins["inverse"].closed_loop_stable
+    assert margins["inverse"].gain_db > margins["none"].gain_db + 3.0
