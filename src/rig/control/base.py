@@ -44,8 +44,8 @@ FRICTION_ZONE = 0.010  # m/s
 
 
 class ModelTerms:
-    """a1, a2, the b0 law of the corrected model (ERRATA eq 5) and the model's Coulomb friction,
-    precomputed for the hot path.
+    """a1, a2, the b0 law of the corrected model (ERRATA eq 5), the model's Coulomb friction
+    and its valve's bandwidth and damping, precomputed for the hot path.
 
     b0(PL, sgn u) = kb·sqrt(max(Ps − sgn(u)·PL, floor·Ps)); kb is taken from the plant model's
     own b0 so controller and plant share one definition.
