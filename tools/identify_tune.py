@@ -6,15 +6,15 @@ For each case (the bench plant with some parameters changed) this
 1. writes the true plant and an emulated rig running it (model `paper`, as the embedded rig);
 2. runs `rig identify --lockstep --unknown-mass` on it: plant.toml with standard errors;
 3. runs `rig tune --model plant.toml` (the emulator runs the identified plant and draws around
-   it, the controllers believe it) for ABSMC;
-4. scores the tuned ABSMC, and the shipped bench SMC and PID sets, on the TRUE plant with the
-   identified plant as the controllers' model (what the bench would run): the study's
-   references at their full lengths (rig compare's), every index of Tables 2, 3, 5 and
-   Fig. 16's σ_e against the paper's ABSMC figure, and the tuned set's margins through the
-   stack (and python-control's linear ones);
-5. writes OUT/identify-tune.md: per case the parameters identify got within 10 %, the tuned
-   score, the margins, and each index with the paper's figure and whether ours is at or
-   below it, and ABSMC ≤ SMC ≤ PID on the sine, multisine and step.
+   it, the controllers believe it) for each of ABSMC, SMC and PID, with the same budget: the
+   paper's ordering is a claim about the laws, so each is compared at its best on the plant;
+4. scores the three tuned sets on the TRUE plant with the identified plant as the controllers'
+   model (what the bench would run): the study's references at their full lengths (rig
+   compare's), every index of Tables 2, 3, 5 and Fig. 16's σ_e against the paper's ABSMC
+   figure, and each set's margins through the stack (and python-control's linear ones);
+5. writes OUT/identify-tune.md: per case the parameters identify got within 10 %, the
+   margins, and each index with the paper's figure and whether ours is at or below it, and
+   ABSMC ≤ SMC ≤ PID on the sine, multisine and step.
 
 Every step is the `rig` command or the stack's own code; a case's folder keeps each step's
 output, and a step whose output is there is not run again (delete the folder to redo it).
@@ -50,6 +50,7 @@ CASES = {
     "valve-80hz-delay-0.4ms-friction-200n": {"valve_bw_hz": 80.0, "delay_s": 4e-4,
                                              "coulomb": 200.0},
 }
+CONTROLLERS = ("absmc", "smc", "pid")
 SCORED = ("sine", "multisine", "step", "stochastic", "el-centro")
 ORDERED = ("sine", "multisine", "step")  # ABSMC <= SMC <= PID on these
 IDENTIFIED_WITHIN = 0.10
@@ -89,6 +90,7 @@ def _reference(key: str) -> TuneReference:
 
 
 def _score(run_rig, controller: str, gain_set: str, paper: dict[str, float]) -> dict:
+    """The set's indices on the study's references at full length, and the trips."""
     gains = resolve_gains(controller, gain_set)
     indices: dict[str, float | None] = {}
     trips = []
@@ -112,19 +114,19 @@ def run_case(name: str, changes: dict[str, float], args, paper: dict[str, float]
                        "--no-dashboard", "--out", str(folder / "identify")],
           folder / "identify" / "identify.json")
     model = folder / "identify" / "plant.toml"
-    _step("tune", ["tune", "--rig", str(rig_path), "--model", str(model), "--controller",
-                   "absmc", "--trials", str(args.trials), "--jobs", str(args.jobs),
-                   "--seed", "1", "--out", str(folder / "tune")],
-          folder / "tune" / "gains.toml")
+    for controller in CONTROLLERS:
+        tuned = folder / f"tune-{controller}"
+        _step(f"tune {controller}", ["tune", "--rig", str(rig_path), "--model", str(model),
+                                     "--controller", controller, "--trials", str(args.trials),
+                                     "--jobs", str(args.jobs), "--seed", "1", "--out",
+                                     str(tuned)], tuned / "gains.toml")
     # the bench as it would run: the true plant, the controllers believing the identified one
     run_rig = dataclasses.replace(lockstep_rig(load_rig(str(rig_path)), truth.resolve(),
                                                f"identify-tune-{name}"),
                                   model_plant=str(model.resolve()))
-    gains = str((folder / "tune" / "gains.toml").resolve())
-    scores = {"absmc": _score(run_rig, "absmc", gains, paper),
-              "smc": _score(run_rig, "smc", "bench", paper),
-              "pid": _score(run_rig, "pid", "bench", paper)}
-    margins = loop_margins(run_rig, "absmc", gains, steps=COARSE_STEPS)
+    gains = {c: str((folder / f"tune-{c}" / "gains.toml").resolve()) for c in CONTROLLERS}
+    scores = {c: _score(run_rig, c, gains[c], paper) for c in CONTROLLERS}
+    margins = {c: loop_margins(run_rig, c, gains[c], steps=COARSE_STEPS) for c in CONTROLLERS}
     doc = {"changes": changes, "identified": _identified(folder / "identify"),
            "scores": scores, "margins": margins}
     (folder / "result.json").write_text(json.dumps(doc, indent=2, default=str) + "\n")
@@ -138,10 +140,12 @@ def _cell(value: float | None, paper: float) -> str:
 
 
 def _ordered(scores: dict, label: str) -> str:
-    values = [scores[c]["indices"].get(label) for c in ("absmc", "smc", "pid")]
+    """The three figures, ABSMC / SMC / PID, and whether they are in the paper's order."""
+    values = [scores[c]["indices"].get(label) for c in CONTROLLERS]
     if any(v is None for v in values):
         return "—"
-    return "✓" if values[0] <= values[1] <= values[2] else "✗"
+    ordered = values[0] <= values[1] <= values[2]
+    return " / ".join(f"{v:.3g}" for v in values) + (" ✓" if ordered else " ✗")
 
 
 def markdown(results: dict[str, dict], paper: dict[str, float], args) -> str:
@@ -149,9 +153,10 @@ def markdown(results: dict[str, dict], paper: dict[str, float], args) -> str:
     lines = ["# identify → tune on plants the shipped gains were not made for", "",
              f"`tools/identify_tune.py --trials {args.trials} --jobs {args.jobs}`; each case: "
              "`rig identify --lockstep --unknown-mass` on the emulated true plant, `rig tune "
-             "--model plant.toml` (ABSMC), then the study's references at full length on the "
-             "TRUE plant with the identified plant as the controllers' model. ✓: at or below "
-             "the paper's published ABSMC figure. SMC and PID are the shipped bench sets.", "",
+             "--model plant.toml` for each of ABSMC, SMC and PID (the same trials each), then "
+             "the study's references at full length on the TRUE plant with the identified "
+             "plant as the controllers' model. ✓: at or below the paper's published ABSMC "
+             "figure.", "",
              "| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     row = {n: results[n] for n in names}
     lines.append("| changed | " + " | ".join(
@@ -160,8 +165,9 @@ def markdown(results: dict[str, dict], paper: dict[str, float], args) -> str:
         f"{row[n]['identified']['within']} of {row[n]['identified']['of']} (worst "
         f"{row[n]['identified']['worst'][0]} {row[n]['identified']['worst'][1]:+.1%})"
         for n in names) + " |")
-    lines.append("| tuned ABSMC's margins | " + " | ".join(
-        _margin_cell(row[n]["margins"]) for n in names) + " |")
+    for c in CONTROLLERS:
+        lines.append(f"| tuned {c.upper()}'s margins | " + " | ".join(
+            _margin_cell(row[n]["margins"][c]) for n in names) + " |")
     for label, key, _, _ in INDICES:
         if key not in SCORED:
             continue
@@ -170,7 +176,7 @@ def markdown(results: dict[str, dict], paper: dict[str, float], args) -> str:
             for n in names) + " |")
     for label, key, _, _ in INDICES:
         if key in ORDERED:
-            lines.append(f"| ABSMC ≤ SMC ≤ PID, {label} | " + " | ".join(
+            lines.append(f"| ABSMC ≤ SMC ≤ PID, {label} (ABSMC / SMC / PID) | " + " | ".join(
                 _ordered(row[n]["scores"], label) for n in names) + " |")
     lines.append("| trips | " + " | ".join(
         "; ".join(f"{c}: {t}" for c in ("absmc", "smc", "pid")
