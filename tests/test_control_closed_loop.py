@@ -355,6 +355,32 @@ def test_the_law_that_feeds_the_friction_forward_tracks_the_sine_reversals_close
     assert sine_peak(BENCH) < 0.8 * sine_peak(dataclasses.replace(BENCH, coulomb=0.0))
 
 
+def _rest_spread(params, seconds=4.0, noise=4e-6):
+    """The position's spread [µm] at rest after a 50 mm step, the observer and the law both
+    believing the plant, 4 µm of sensor noise: a loop that hunts shows tens of µm."""
+    rng = np.random.default_rng(1)
+    plant = Plant(params, dt=1e-4)
+    q = params.stroke / 65536.0
+    est = Observer(params, 40.0, DT)
+    est.reset(plant.y, plant.PL)
+    ctrl = make_controller("absmc", params, None, gain_set="bench")
+    ref = make_reference("step", amplitude_m=0.05, prefilter_hz=2.0, t_step_s=0.5)
+    rest = []
+    for k in range(round(seconds / DT)):
+        est.update(round((plant.y + noise * rng.standard_normal()) / q) * q, plant.PL)
+        plant.advance(ctrl.step(est.x1, est.x2, est.x3, *ref.sample(k * DT), plant.PL, DT), DT)
+        if k * DT > 2.5:
+            rest.append(plant.y)
+    return float(np.std(rest)) * 1e6
+
+
+def test_a_loop_that_knows_200_n_of_friction_and_its_valve_holds_still_at_rest():
+    # The observer's friction zone (0.25·ωo) and the laws' friction feed-forward and valve
+    # inverse, all active; with the zone at 1·ωo this loop hunts (~75 µm).
+    slow = dataclasses.replace(BENCH, valve_bw_hz=80.0, delay_s=4e-4, coulomb=200.0)
+    assert _rest_spread(slow) < 10.0
+
+
 def test_missing_feedback_every_tenth_cycle_keeps_the_loop_on_track():
     run = simulate(absmc("bench"), BENCH, observer_hz=50.0, drop_every=10)
     assert indices(run)["M_e_mm"] < 0.5
