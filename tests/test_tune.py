@@ -200,3 +200,17 @@ def test_a_study_is_not_resumed_with_other_controllers(resumed, tmp_path, capsys
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "model: made with None" in err[0] and "plant.toml" in err[0]
     assert len(_trials(out)) == before
+
+
+def test_with_two_workers_the_shipped_set_is_scored_once_before_they_start(tmp_path):
+    # optuna's take of a queued trial is not atomic on SQLite: two workers could both take
+    # the shipped set, and the second then died on telling it (one worker lost for the run).
+    out = tmp_path / "jobs2"
+    assert main([*QUICK, "--controller", "absmc", "--out", str(out), "--trials", "4",
+                 "--jobs", "2"]) in (0, 1)
+    trials = _trials(out)
+    assert 4 <= len(trials) <= 5  # a worker finishes the trial it is on when the count is met
+    shipped = [t for t in trials if t.user_attrs.get("shipped")]
+    assert len(shipped) == 1 and shipped[0].number == 0
+    assert all(shipped[0].datetime_complete <= t.datetime_start for t in trials[1:])
+    assert (out / "gains.toml").exists()

@@ -104,7 +104,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
             optimize(spec, create=not args.worker,
                      callback=lambda s, _t: _update(progress, task, s))
         else:
-            optimize_parallel(spec, args.jobs, lambda s: _update(progress, task, s))
+            optimize_parallel(spec, args.jobs, lambda s: _update(progress, task, s),
+                              create=not args.worker)
     if args.worker:
         return EXIT_OK
     from rig.tune.finish import finish

@@ -51,6 +51,7 @@ from rig.tune.space import gains_from_params, shipped_params, suggest
 TUNE_EXTRA = "rig tune needs optuna: pip install -e '.[tune]'"
 # How a trial ended (its "outcome" user attribute; a trip's is the trip's own text), for the
 # report's account of what kept candidates from being feasible.
+QUEUE_WAIT_S = 30.0  # the longest a worker leaves the queued trial to the study's creator
 OUTCOMES = {"complete": "scored to the end, every constraint met",
             "margins": "stopped first: unstable as it is or under the minimum gain or delay "
                        "margin (probe runs)",
@@ -296,14 +297,41 @@ def sampler(spec: TuneSpec, study, offset: int = 0):
                                       multivariate=True)
 
 
+def _queued(study) -> int:
+    """How many trials wait in the study's queue (the shipped set, until it is taken)."""
+    state = require_optuna().trial.TrialState
+    return len(study.get_trials(deepcopy=False, states=(state.WAITING,)))
+
+
+def _await_queue(study) -> None:
+    """A worker leaves the queued trial to the process that created the study.
+
+    optuna takes a queued trial with a read and then a write, which SQLite does not lock
+    between processes: two workers could both take it, and the second then fails to tell it
+    (seen with --jobs 2: "Cannot tell a COMPLETE trial", one worker lost for the whole run).
+    The creator takes it within seconds; after QUEUE_WAIT_S a worker goes on regardless.
+    """
+    waited = 0.0
+    while _queued(study) and waited < QUEUE_WAIT_S:
+        time.sleep(0.5)
+        waited += 0.5
+
+
 def optimize(spec: TuneSpec, worker: int = 0, create: bool = True,
-             callback: Callable[[Any, Any], None] | None = None) -> None:
-    """Run trials in this process until the study has spec.trials complete ones."""
+             callback: Callable[[Any, Any], None] | None = None,
+             queued_only: bool = False) -> None:
+    """Run trials in this process until the study has spec.trials complete ones (with
+    queued_only, just the queued ones). A process that did not create the study (a worker)
+    first leaves the queued trial to the one that did."""
     optuna = require_optuna()
     study, rig = open_study(spec, create)
+    if not create:
+        _await_queue(study)
     study.sampler = sampler(spec, study, offset=1000 * worker)
     objective = Objective(spec, study, rig, worker)
     left = spec.trials - len(study.get_trials(deepcopy=False, states=finished()))
+    if queued_only:
+        left = min(left, _queued(study))
     if left <= 0:
         return
     stop = optuna.study.MaxTrialsCallback(spec.trials, states=finished())
@@ -315,9 +343,16 @@ def _worker(spec: TuneSpec, worker: int) -> None:
     optimize(spec, worker, create=False)
 
 
-def optimize_parallel(spec: TuneSpec, jobs: int, poll: Callable[[Any], None]) -> None:
-    """`jobs` spawned processes on the shared storage; `poll(study)` about once a second."""
-    study, _ = open_study(spec, create=True)  # created (and first trial queued) once, here
+def optimize_parallel(spec: TuneSpec, jobs: int, poll: Callable[[Any], None],
+                      create: bool = True) -> None:
+    """`jobs` spawned processes on the shared storage; `poll(study)` about once a second.
+
+    The study is created (and the shipped set queued) once, here, and this process scores
+    the queued trial before the workers start (`_await_queue`: they would race for it).
+    """
+    study, _ = open_study(spec, create=create)
+    if create and _queued(study):
+        optimize(spec, create=True, callback=lambda s, _t: poll(s), queued_only=True)
     ctx = multiprocessing.get_context("spawn")
     procs = [ctx.Process(target=_worker, args=(spec, w), daemon=True) for w in range(jobs)]
     for p in procs:
