@@ -357,12 +357,56 @@ def test_a_signal_inside_the_import_system_is_taken_again_just_after():
     from rig.errors import Interrupted
 
     code = types.SimpleNamespace(co_filename="<frozen importlib._bootstrap>")
-    previous = signal.getsignal(signal.SIGALRM)
+    previous = signal.getsignal(signal.SIGALRM), signal.getsignal(signal.SIGTERM)
     try:
+        signal.signal(signal.SIGTERM, cli._interrupt)  # the command's handler outside a run
         cli._interrupt(signal.SIGTERM, types.SimpleNamespace(f_code=code))  # no raise here
         with pytest.raises(Interrupted) as caught:
-            signal.pause()  # the deferred signal, taken again outside the import system
+            signal.pause()  # the deferred signal, raised again to the handler in place
         assert caught.value.signum == signal.SIGTERM
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0.0)
-        signal.signal(signal.SIGALRM, previous)
+        signal.signal(signal.SIGALRM, previous[0])
+        signal.signal(signal.SIGTERM, previous[1])
+
+
+def _blocked_signals(queue) -> None:
+    """In a helper: the signals its mask blocks, as it starts."""
+    queue.put(sorted(int(s) for s in signal.pthread_sigmask(signal.SIG_BLOCK, [])))
+
+
+def test_a_sigint_pending_as_the_helpers_start_still_reaches_the_host():
+    # Setting SIG_IGN while the helpers start (as the host did) flushed a SIGINT already
+    # pending: a Ctrl-C in that moment was lost and the run went on (exit 0, no stop).
+    from multiprocessing import resource_tracker
+
+    from rig.host.run import sigint_blocked_for_children
+
+    resource_tracker.ensure_running()  # started already, as in a run: its start unblocks SIGINT
+    got: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, _frame: got.append(signum))
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        signal.raise_signal(signal.SIGINT)  # pending: it arrived just as the helpers start
+        with sigint_blocked_for_children():
+            pass
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        assert got == [signal.SIGINT]
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_a_helper_started_meanwhile_has_sigint_blocked_from_its_first_instruction():
+    import multiprocessing
+
+    from rig.host.run import sigint_blocked_for_children
+
+    ctx = multiprocessing.get_context("spawn")
+    queue = ctx.Queue()
+    with sigint_blocked_for_children():
+        helper = ctx.Process(target=_blocked_signals, args=(queue,))
+        helper.start()
+    assert int(signal.SIGINT) in queue.get(timeout=60)
+    helper.join(timeout=60)
+    assert int(signal.SIGINT) not in signal.pthread_sigmask(signal.SIG_BLOCK, [])

@@ -138,14 +138,15 @@ def _dispatch(argv: list[str]) -> int:
 
 # A signal taken while the import system runs (a module lock's weakref callback, above all)
 # must not raise there: an exception in a callback is printed as "Exception ignored" with its
-# traceback and dropped, and the command goes on. It is taken again this much later.
+# traceback and dropped, and the command goes on. It is raised again this much later, to
+# whatever handler is then in place (a run that has started since stops safely on it).
 DEFER_S = 0.005
 
 
 def _interrupt(signum: int, frame) -> None:
     """SIGINT and SIGTERM outside a run (which installs its own, safe-stopping handler)."""
     if frame is not None and frame.f_code.co_filename.startswith("<frozen importlib"):
-        signal.signal(signal.SIGALRM, lambda _alarm, later: _interrupt(signum, later))
+        signal.signal(signal.SIGALRM, lambda _alarm, _later: signal.raise_signal(signum))
         signal.setitimer(signal.ITIMER_REAL, DEFER_S)
         return
     raise Interrupted(signum)

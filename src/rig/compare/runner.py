@@ -24,7 +24,7 @@ from rig.compare.study import Task
 from rig.config import parse_experiment, parse_rig
 from rig.control.gains import resolve_gains
 from rig.errors import Interrupted
-from rig.host.run import RunRequest, run_experiment, sigint_ignored_by_children
+from rig.host.run import RunRequest, run_experiment, sigint_blocked_for_children
 from rig.host.rundir import RunFolder
 from rig.host.summary import RunSummary
 from rig.plant import load_plant
@@ -115,7 +115,7 @@ def execute_all(tasks: Iterable[Task], runs_dir: Path, jobs: int,
     ctx = multiprocessing.get_context("spawn")
     # The workers never see the terminal's Ctrl-C (it would be a traceback in each): this
     # process does, and ends the pool (its workers' runs stop safely on the SIGTERM).
-    with sigint_ignored_by_children():
+    with sigint_blocked_for_children():
         pool = ctx.Pool(jobs)
     with pool:
         pending = pool.imap_unordered(_run_packed, [(t, runs_dir) for t in plain], chunksize=1)

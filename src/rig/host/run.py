@@ -102,22 +102,24 @@ class RunRequest:
 
 
 @contextlib.contextmanager
-def sigint_ignored_by_children():
-    """Start processes with SIGINT ignored from their first instruction.
+def sigint_blocked_for_children():
+    """Start processes that SIGINT cannot reach from their first instruction.
 
     Ctrl-C reaches every process of the terminal's group, helpers included, and a helper
-    still importing (~0.35 s) would die of it with a traceback. A disposition of SIG_IGN is
-    inherited across fork and exec, so it is set while the child starts; SIGINT is blocked
-    meanwhile, so one that arrives then stays pending for the host and reaches its handler
-    when restored. (The resource tracker is started first: starting it unblocks SIGINT.)
+    still importing (~0.35 s) would die of it with a traceback. A blocked signal mask is
+    inherited across fork and exec, so SIGINT is blocked while the child starts: the child
+    keeps it pending until it ignores it (the recorder) or for good, and this process takes
+    one that arrived meanwhile when it unblocks. The disposition is not touched: setting
+    SIG_IGN here, as before, discarded a SIGINT already pending in this process (POSIX
+    flushes a pending signal whose action becomes SIG_IGN), so a Ctrl-C in that moment was
+    lost and the run went on. (The resource tracker is started first: starting it unblocks
+    SIGINT.)
     """
     resource_tracker.ensure_running()
     old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, handler)
         signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
 
 
@@ -517,7 +519,7 @@ class Run:
         if self.request.record:
             from rig.record.recorder import start_recorder
 
-            with sigint_ignored_by_children():
+            with sigint_blocked_for_children():
                 helpers["recorder"] = start_recorder(self.out_dir, cycles.name, frames.name,
                                                      control.name,
                                                      blf=self.request.rig.record_blf)
@@ -530,7 +532,7 @@ class Run:
         if self.request.dashboard:
             from rig.dashboard import start_dashboard
 
-            with sigint_ignored_by_children():
+            with sigint_blocked_for_children():
                 helpers["dashboard"] = start_dashboard(cycles.name, control.name)
         return helpers
 
