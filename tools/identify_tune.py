@@ -14,7 +14,9 @@ For each case (the bench plant with some parameters changed) this
    figure, and each set's margins through the stack (and python-control's linear ones);
 5. writes OUT/identify-tune.md: per case the parameters identify got within 10 %, the
    margins, and each index with the paper's figure and whether ours is at or below it, and
-   ABSMC ≤ SMC ≤ PID on the sine, multisine and step.
+   ABSMC ≤ SMC ≤ PID on the sine, multisine and step, and the step's indices once more with
+   a noise-free position sensor: a law that ends at the target shows the sensor noise's peak
+   as "overshoot", one that stops short does not.
 
 Every step is the `rig` command or the stack's own code; a case's folder keeps each step's
 output, and a step whose output is there is not run again (delete the folder to redo it).
@@ -126,6 +128,10 @@ def run_case(name: str, changes: dict[str, float], args, paper: dict[str, float]
                                   model_plant=str(model.resolve()))
     gains = {c: str((folder / f"tune-{c}" / "gains.toml").resolve()) for c in CONTROLLERS}
     scores = {c: _score(run_rig, c, gains[c], paper) for c in CONTROLLERS}
+    quiet = dataclasses.replace(run_rig, emulator={**run_rig.emulator, "position_noise_m": 0.0})
+    for c in CONTROLLERS:
+        step = run_reference(quiet, c, resolve_gains(c, gains[c]), _reference("step"), paper)
+        scores[c]["noise_free_step"] = step.indices
     margins = {c: loop_margins(run_rig, c, gains[c], steps=COARSE_STEPS) for c in CONTROLLERS}
     doc = {"changes": changes, "identified": _identified(folder / "identify"),
            "scores": scores, "margins": margins}
@@ -139,9 +145,9 @@ def _cell(value: float | None, paper: float) -> str:
     return f"{value:.4g} {'✓' if value <= paper else '✗'}"
 
 
-def _ordered(scores: dict, label: str) -> str:
+def _ordered(scores: dict, label: str, where: str = "indices") -> str:
     """The three figures, ABSMC / SMC / PID, and whether they are in the paper's order."""
-    values = [scores[c]["indices"].get(label) for c in CONTROLLERS]
+    values = [scores[c][where].get(label) for c in CONTROLLERS]
     if any(v is None for v in values):
         return "—"
     ordered = values[0] <= values[1] <= values[2]
@@ -178,6 +184,10 @@ def markdown(results: dict[str, dict], paper: dict[str, float], args) -> str:
         if key in ORDERED:
             lines.append(f"| ABSMC ≤ SMC ≤ PID, {label} (ABSMC / SMC / PID) | " + " | ".join(
                 _ordered(row[n]["scores"], label) for n in names) + " |")
+    for label, key, _, _ in INDICES:
+        if key == "step":
+            lines.append(f"| the same, noise-free position sensor, {label} | " + " | ".join(
+                _ordered(row[n]["scores"], label, "noise_free_step") for n in names) + " |")
     lines.append("| trips | " + " | ".join(
         "; ".join(f"{c}: {t}" for c in ("absmc", "smc", "pid")
                   for t in row[n]["scores"][c]["trips"]) or "none" for n in names) + " |")
