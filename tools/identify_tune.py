@@ -56,6 +56,7 @@ CONTROLLERS = ("absmc", "smc", "pid")
 SCORED = ("sine", "multisine", "step", "stochastic", "el-centro")
 ORDERED = ("sine", "multisine", "step")  # ABSMC <= SMC <= PID on these
 IDENTIFIED_WITHIN = 0.10
+PERIOD_S = 1e-3  # the cycle of every rig here
 
 
 def _rig_toml(truth: Path) -> str:
@@ -122,20 +123,24 @@ def run_case(name: str, changes: dict[str, float], args, paper: dict[str, float]
                                      "--controller", controller, "--trials", str(args.trials),
                                      "--jobs", str(args.jobs), "--seed", "1", "--out",
                                      str(tuned)], tuned / "gains.toml")
+    result = folder / "result.json"
+    if result.exists():
+        print(f"  score: {result} is there, not run again", flush=True)
+        return json.loads(result.read_text())
     # the bench as it would run: the true plant, the controllers believing the identified one
     run_rig = dataclasses.replace(lockstep_rig(load_rig(str(rig_path)), truth.resolve(),
                                                f"identify-tune-{name}"),
                                   model_plant=str(model.resolve()))
     gains = {c: str((folder / f"tune-{c}" / "gains.toml").resolve()) for c in CONTROLLERS}
-    scores = {c: _score(run_rig, c, gains[c], paper) for c in CONTROLLERS}
+    doc = {"changes": changes, "identified": _identified(folder / "identify"),
+           "scores": {c: _score(run_rig, c, gains[c], paper) for c in CONTROLLERS},
+           "margins": {c: loop_margins(run_rig, c, gains[c], steps=COARSE_STEPS)
+                       for c in CONTROLLERS}}
     quiet = dataclasses.replace(run_rig, emulator={**run_rig.emulator, "position_noise_m": 0.0})
     for c in CONTROLLERS:
         step = run_reference(quiet, c, resolve_gains(c, gains[c]), _reference("step"), paper)
-        scores[c]["noise_free_step"] = step.indices
-    margins = {c: loop_margins(run_rig, c, gains[c], steps=COARSE_STEPS) for c in CONTROLLERS}
-    doc = {"changes": changes, "identified": _identified(folder / "identify"),
-           "scores": scores, "margins": margins}
-    (folder / "result.json").write_text(json.dumps(doc, indent=2, default=str) + "\n")
+        doc["scores"][c]["noise_free_step"] = step.indices
+    result.write_text(json.dumps(doc, indent=2, default=str) + "\n")
     return doc
 
 
@@ -145,12 +150,26 @@ def _cell(value: float | None, paper: float) -> str:
     return f"{value:.4g} {'✓' if value <= paper else '✗'}"
 
 
+def _resolution(label: str) -> float:
+    """What the measurement can tell apart in an index: one count of the 16-bit position
+    sensor over the stroke (in mm, or in % of the step for the overshoot), one cycle for the
+    settling time. Two laws closer than that are level, not ordered."""
+    count_m = BENCH.stroke / 2**16
+    if label.endswith("overshoot"):
+        return count_m / STUDY["step"].trajectory["amplitude_m"] * 100.0
+    if label.endswith("settling_time"):
+        return PERIOD_S
+    return count_m * 1e3
+
+
 def _ordered(scores: dict, label: str, where: str = "indices") -> str:
-    """The three figures, ABSMC / SMC / PID, and whether they are in the paper's order."""
+    """The three figures, ABSMC / SMC / PID, and whether they are in the paper's order (to
+    the measurement's resolution)."""
     values = [scores[c][where].get(label) for c in CONTROLLERS]
     if any(v is None for v in values):
         return "—"
-    ordered = values[0] <= values[1] <= values[2]
+    tol = _resolution(label)
+    ordered = values[0] <= values[1] + tol and values[1] <= values[2] + tol
     return " / ".join(f"{v:.3g}" for v in values) + (" ✓" if ordered else " ✗")
 
 
@@ -162,7 +181,8 @@ def markdown(results: dict[str, dict], paper: dict[str, float], args) -> str:
              "--model plant.toml` for each of ABSMC, SMC and PID (the same trials each), then "
              "the study's references at full length on the TRUE plant with the identified "
              "plant as the controllers' model. ✓: at or below the paper's published ABSMC "
-             "figure.", "",
+             "figure; the order of the laws to the measurement's resolution (one count of the "
+             "position sensor, 3.8 µm, or one cycle).", "",
              "| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     row = {n: results[n] for n in names}
     lines.append("| changed | " + " | ".join(
