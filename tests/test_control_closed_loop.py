@@ -363,7 +363,7 @@ def _rest_spread(params, seconds=4.0, noise=4e-6):
     q = params.stroke / 65536.0
     est = Observer(params, 40.0, DT)
     est.reset(plant.y, plant.PL)
-    ctrl = make_controller("absmc", params, None, gain_set="bench")
+    ctrl = make_controller("absmc", params, {"valve_inverse": 1}, gain_set="bench")
     ref = make_reference("step", amplitude_m=0.05, prefilter_hz=2.0, t_step_s=0.5)
     rest = []
     for k in range(round(seconds / DT)):

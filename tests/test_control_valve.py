@@ -2,12 +2,14 @@
 to a held voltage, to the spool's lag on the project's plant, and when it is absent."""
 
 import dataclasses
+import importlib.resources
 import math
 
 import numpy as np
 import pytest
 
-from rig.control import make_controller
+from rig.control import ControlConfigError, make_controller
+from rig.control.gains import resolve_gains
 from rig.control.valve import SPAN, ValveInverse
 from rig.plant import Plant, load_plant
 
@@ -58,11 +60,29 @@ def test_reset_forgets_the_history():
 
 
 @pytest.mark.parametrize("name", ["absmc", "smc"])
-def test_only_a_model_with_a_valve_of_its_own_gets_an_inverse(name):
-    assert make_controller(name, load_plant("paper"), None, gain_set="bench").valve is None
-    law = make_controller(name, SLOW_VALVE, None, gain_set="bench")
+def test_the_inverse_is_there_only_when_the_gains_ask_for_it(name):
+    assert make_controller(name, SLOW_VALVE, None, gain_set="bench").valve is None
+    law = make_controller(name, SLOW_VALVE, {"valve_inverse": 1}, gain_set="bench")
     assert law.valve is not None and law.valve.bw_hz == 80.0
     assert not hasattr(make_controller("pid", SLOW_VALVE, None, gain_set="bench"), "valve")
+
+
+@pytest.mark.parametrize(("model", "reason"), [
+    (load_plant("paper"), "ideal valve"),  # nothing to invert
+    (dataclasses.replace(SLOW_VALVE, valve_zeta=3.0), "valve_zeta 3 > 1"),  # would lift ~18x
+])
+def test_a_model_whose_valve_cannot_be_inverted_is_refused_in_one_line(model, reason):
+    with pytest.raises(ControlConfigError, match=reason):
+        make_controller("absmc", model, {"valve_inverse": 1}, gain_set="bench")
+
+
+def test_a_gain_file_without_the_key_has_no_inverse_and_one_with_2_is_refused(tmp_path):
+    assert resolve_gains("absmc", "bench")["valve_inverse"] == 0
+    path = tmp_path / "g.toml"
+    text = (importlib.resources.files("rig") / "data" / "gains" / "bench.toml").read_text()
+    path.write_text(text.replace("b0_floor = 0.05", "b0_floor = 0.05\nvalve_inverse = 2", 1))
+    with pytest.raises(ControlConfigError, match=r"g\.toml: absmc\.valve_inverse"):
+        resolve_gains("absmc", str(path))
 
 
 def test_a_valve_without_bandwidth_is_refused():

@@ -360,7 +360,10 @@ def test_a_signal_inside_the_import_system_is_taken_again_just_after():
     previous = signal.getsignal(signal.SIGALRM), signal.getsignal(signal.SIGTERM)
     try:
         signal.signal(signal.SIGTERM, cli._interrupt)  # the command's handler outside a run
-        cli._interrupt(signal.SIGTERM, types.SimpleNamespace(f_code=code))  # no raise here
+        importing = types.SimpleNamespace(f_code=code)
+        cli._interrupt(signal.SIGTERM, importing)  # no raise here
+        signal.getsignal(signal.SIGALRM)(signal.SIGALRM, importing)  # still importing:
+        assert signal.getitimer(signal.ITIMER_REAL)[0] > 0.0  # deferred once more, no raise
         with pytest.raises(Interrupted) as caught:
             signal.pause()  # the deferred signal, raised again to the handler in place
         assert caught.value.signum == signal.SIGTERM

@@ -151,10 +151,36 @@ def test_the_linear_loop_has_the_valve_inverse_of_a_model_with_a_valve():
     bench = load_plant("bench")
     ideal = dataclasses.replace(bench, valve_bw_hz=0.0)
     plant = dataclasses.replace(bench, coulomb=0.0)  # linearised without friction, as the stack
-    host = {name: host_model("absmc", model, "tuned", None, 40.0, T)
-            for name, model in (("inverse", bench), ("none", ideal))}
+    host = {name: host_model("absmc", model, "tuned", gains, 40.0, T)
+            for name, model, gains in (("inverse", bench, {"valve_inverse": 1}),
+                                       ("none", ideal, None))}
     assert host["inverse"].nstates == host["none"].nstates + 4
     margins = {name: linear_loop(plant_model(plant, T, 0.0003 + bench.delay_s), h)
                for name, h in host.items()}
     assert margins["inverse"].closed_loop_stable
     assert margins["inverse"].gain_db > margins["none"].gain_db + 3.0
+
+
+def test_a_signal_during_a_probe_ends_the_search_and_is_no_limit_cycle():
+    # The run a probe makes stops safely on SIGINT; read as an ended probe it was a limit
+    # cycle (rig tune then saved the shipped set as unstable, and went on).
+    import signal
+
+    from rig.errors import Interrupted
+    from rig.margins.probe import Loop, probe
+
+    def interrupt(signum, _frame):
+        raise Interrupted(signum)
+
+    rig = load_rig(None)
+    loop = Loop(rig, load_plant("bench"), "absmc", "bench", duration_s=20.0)  # outlasts 0.3 s
+    handlers = (signal.signal(signal.SIGINT, interrupt),
+                signal.signal(signal.SIGALRM, lambda *_: signal.raise_signal(signal.SIGINT)))
+    try:
+        signal.setitimer(signal.ITIMER_REAL, 0.3)  # during the probe's run
+        with pytest.raises(Interrupted):
+            probe(loop)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGINT, handlers[0])
+        signal.signal(signal.SIGALRM, handlers[1])

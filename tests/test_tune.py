@@ -186,6 +186,31 @@ def test_with_a_model_the_controllers_believe_it_as_the_emulator_runs_it(tmp_pat
         believed = Run(request).model
         assert (believed.m, believed.coulomb) == (300.0, 150.0)
     assert load_rig(None).model_plant == "paper"  # the embedded rig itself is unchanged
+    assert objective.fixed == {"valve_inverse": 1}  # the model has a 100 Hz valve to invert
+
+
+def test_a_shipped_trial_that_failed_is_queued_again_on_resume(tmp_path):
+    # A Ctrl-C (or a kill) while the shipped set is scored leaves it failed: a resumed study
+    # would never score it, and tune.md would have no shipped line to compare with.
+    out = tmp_path / "q"
+    out.mkdir()
+    spec = TuneSpec(rig=None, model=None, controller="pid", trials=2, draws=1, spread=0.2,
+                    seed=3, max_saturation=0.02, out=str(out),
+                    storage=f"sqlite:///{out / 'tune.db'}", quick=True)
+    study, _ = open_study(spec, create=True)
+    trial = study.ask()  # takes the queued shipped set
+    assert trial.user_attrs["shipped"]
+    study.tell(trial, state=optuna.trial.TrialState.FAIL)
+    study, _ = open_study(spec, create=True)
+    waiting = study.get_trials(states=(optuna.trial.TrialState.WAITING,))
+    assert len(waiting) == 1 and waiting[0].user_attrs["shipped"]
+    study, _ = open_study(spec, create=True)  # and only once
+    assert len(study.get_trials(states=(optuna.trial.TrialState.WAITING,))) == 1
+
+
+def test_without_a_valve_in_the_model_no_candidate_inverts_one(resumed):
+    out, *_ = resumed  # the embedded rig's model, `paper`: an ideal valve
+    assert all("valve_inverse" not in t.user_attrs["gains"] for t in _trials(out))
 
 
 def test_a_study_is_not_resumed_with_other_controllers(resumed, tmp_path, capsys):

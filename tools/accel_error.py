@@ -47,7 +47,8 @@ class Tap:
         return u
 
 
-def case(args, plant=None, model: str | None = None, ideal: bool = False) -> dict[str, float]:
+def case(args, plant=None, model: str | None = None, ideal: bool = False,
+         gains: dict | None = None) -> dict[str, float]:
     rig = load_rig(None)
     plant = plant or emulator_plant(rig)
     with tempfile.TemporaryDirectory(prefix="accel-error-") as tmp:
@@ -56,7 +57,7 @@ def case(args, plant=None, model: str | None = None, ideal: bool = False) -> dic
         run_rig = lockstep_rig(rig, path, "accel-error")
         if model is not None:
             run_rig = dataclasses.replace(run_rig, model_plant=model)
-        exp = lockstep_experiment("accel-error", args.controller, args.gains, None,
+        exp = lockstep_experiment("accel-error", args.controller, args.gains, gains,
                                   REFERENCES[args.reference].trajectory, args.duration,
                                   args.start)
         if ideal:
@@ -93,6 +94,8 @@ def main() -> None:
          {"plant": dataclasses.replace(bench, valve_bw_hz=0.0, delay_s=0.0)}),
         ("bench plant, model bench (the controller knows it)", {"model": "bench"}),
         ("  the same, true state for the controller", {"model": "bench", "ideal": True}),
+        ("  the same, the valve inverted (valve_inverse = 1)",
+         {"model": "bench", "gains": {"valve_inverse": 1}}),
         ("paper plant, model paper", {"plant": load_plant("paper")}),
     ]
     print(f"{args.controller} {args.gains} on {args.reference}, {args.duration:g} s scored "

@@ -143,11 +143,26 @@ def _dispatch(argv: list[str]) -> int:
 DEFER_S = 0.005
 
 
+def _in_import_system(frame) -> bool:
+    return frame is not None and frame.f_code.co_filename.startswith("<frozen importlib")
+
+
+def _defer(signum: int) -> None:
+    """Take signum again DEFER_S from now, and again after that while the import runs."""
+    def again(_alarm: int, frame) -> None:
+        if _in_import_system(frame):
+            signal.setitimer(signal.ITIMER_REAL, DEFER_S)
+        else:
+            signal.raise_signal(signum)
+
+    signal.signal(signal.SIGALRM, again)
+    signal.setitimer(signal.ITIMER_REAL, DEFER_S)
+
+
 def _interrupt(signum: int, frame) -> None:
     """SIGINT and SIGTERM outside a run (which installs its own, safe-stopping handler)."""
-    if frame is not None and frame.f_code.co_filename.startswith("<frozen importlib"):
-        signal.signal(signal.SIGALRM, lambda _alarm, _later: signal.raise_signal(signum))
-        signal.setitimer(signal.ITIMER_REAL, DEFER_S)
+    if _in_import_system(frame):
+        _defer(signum)
         return
     raise Interrupted(signum)
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from typing import Protocol, runtime_checkable
 
-from rig.control.valve import ValveInverse
+from rig.control import valve
 
 
 @runtime_checkable
@@ -113,8 +113,8 @@ def boundary_layer(sigma: float, phi: float) -> float:
 class SlidingModeLaw:
     """What ABSMC and the SMC baseline share (ERRATA: the SMC uses the ABSMC's z1, z3 and σ):
     the back-stepping gains c1, c2, k1, k2, the boundary layer φ, the model terms, and the last
-    stage of both laws, u = num / b0(PL, sgn u) through the model valve's inverse (none for an
-    ideal valve, `rig.control.valve`), saturated at ±u_max, with its diagnostics."""
+    stage of both laws, u = num / b0(PL, sgn u), through the model valve's inverse when the
+    gains ask for it (`rig.control.valve`), saturated at ±u_max, with its diagnostics."""
 
     __slots__ = ("F_hat", "c1", "c2", "k1", "k2", "model", "name", "phi", "saturated", "sigma",
                  "u_raw", "valve")  # fmt: skip
@@ -128,8 +128,7 @@ class SlidingModeLaw:
         self.k2 = gains["k2"]
         self.phi = gains["phi"]
         self.F_hat = 0.0
-        self.valve = (ValveInverse(model.valve_bw_hz, model.valve_zeta)
-                      if model.valve_bw_hz > 0.0 else None)
+        self.valve = valve.for_law(model, gains)
         self.reset()
 
     def reset(self) -> None:

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from rig.errors import ConfigError
-from rig.schema import Field, number, positive, register, section
+from rig.schema import REQUIRED, Field, integer, number, positive, register, section
 from rig.tomlschema import parse_toml, read_toml
 
 
@@ -30,6 +30,10 @@ _SURFACE = section(
 )
 _PHI = positive("phi", "m/s²", 100.0, "boundary layer of sat(σ/φ)")
 _FLOOR = positive("b0_floor", "fraction of Ps", 1.0, "floor on Ps − sgn(u)·PL in b0")
+# Off unless a gain set asks for it: tuned on the model whose valve it inverts (rig tune
+# --model sets it), since on a bench whose valve the model gets wrong it lifts the noise.
+_VALVE = integer("valve_inverse", 0, 1, "1: the output through the inverse of the model's "
+                 "valve (rig.control.valve)", default=0)
 GAIN_SPECS: dict[str, dict[str, Field]] = {
     "absmc": register("gains.absmc", {**_SURFACE, **section(
         positive("h", "1/s", 1e5, "σ pole of the reaching law"),
@@ -38,6 +42,7 @@ GAIN_SPECS: dict[str, dict[str, Field]] = {
         number("gamma", "1/s²", 0.0, 1e8, "adaptation gain"),
         number("F_max", "m/s³", 0.0, 1e7, "projection bound on F̂"),
         _FLOOR,
+        _VALVE,
     )}),
     "smc": register("gains.smc", {**_SURFACE, **section(
         number("k_z1", "1/s³", 0.0, 1e6, "weight of z1"),
@@ -45,6 +50,7 @@ GAIN_SPECS: dict[str, dict[str, Field]] = {
         number("k_sw", "m/s³", 0.0, 1e6, "switching gain"),
         _PHI,
         _FLOOR,
+        _VALVE,
     )}),
     "pid": register("gains.pid", section(
         positive("kp", "V/m", 1e5, "proportional gain"),
@@ -92,9 +98,12 @@ def load_gain_set(gain_set: str) -> dict[str, dict[str, float]]:
                 f"{source}: {ctrl}: unknown controller (known: {', '.join(CONTROLLERS)})"
             )
         out[ctrl] = {k: _check(source, ctrl, k, v) for k, v in table.items()}
-        missing = [k for k in GAIN_SPECS[ctrl] if k not in out[ctrl]]
-        if missing:
-            raise ControlConfigError(f"{source}: {ctrl}.{missing[0]}: missing gain")
+        for key, spec in GAIN_SPECS[ctrl].items():
+            if key in out[ctrl]:
+                continue
+            if spec.default is REQUIRED:
+                raise ControlConfigError(f"{source}: {ctrl}.{key}: missing gain")
+            out[ctrl][key] = spec.default
     return out
 
 

@@ -6,8 +6,12 @@ of Fig. 16's records, an 80 Hz valve lags ~30°, which neither the λ-scaled loo
 removes, and the acceleration error shows it. The inverse cancels the model's valve poles
 with zeros and puts two poles of its own SPAN times higher, so that the law sees a valve SPAN
 times faster; the gain it adds above the valve's band is at most SPAN² (9×), which bounds
-what it does to the sensors' noise. A model with an ideal valve (valve_bw_hz = 0: the `paper`
-model) gets none.
+what it does to the sensors' noise for an underdamped or critically damped valve (ζ <= 1;
+an overdamped one's inverse would lift mid frequencies ~6ζ×, so it is refused). It is off
+unless the gain set asks for it (`valve_inverse = 1`, which `rig tune --model` sets when the
+model has a valve): gains tuned with it are gains for that model's valve, and on a bench
+whose real valve the model gets wrong it can lift the noise into a chatter no interlock
+sees. A model with an ideal valve (valve_bw_hz = 0: the `paper` model) has none to invert.
 
 It is discretised by matched pole-zero mapping at the cycle's period: its zeros are the
 valve's poles sampled, so the cancellation is exact for the model's valve, and its gain at DC
@@ -18,6 +22,9 @@ from __future__ import annotations
 
 import cmath
 import math
+from typing import Any
+
+from rig.control.gains import ControlConfigError
 
 SPAN = 3.0  # the inverse's poles, as a multiple of the valve's natural frequency
 ZETA = 0.7  # and their damping
@@ -30,6 +37,21 @@ def sampled_pair(bw_hz: float, zeta: float, dt: float) -> tuple[float, float]:
     p1 = cmath.exp(wn * (-zeta + root) * dt)
     p2 = cmath.exp(wn * (-zeta - root) * dt)
     return -(p1 + p2).real, (p1 * p2).real
+
+
+def for_law(model: Any, gains: dict[str, Any]) -> ValveInverse | None:
+    """The inverse a sliding-mode law's gains ask for (None when they do not): a one-line
+    ControlConfigError when the model has no valve to invert, or one it cannot invert."""
+    if not gains.get("valve_inverse"):
+        return None
+    if not model.valve_bw_hz > 0.0:
+        raise ControlConfigError("valve_inverse = 1: the model has an ideal valve "
+                                 "(valve_bw_hz = 0), there is nothing to invert")
+    if model.valve_zeta > 1.0:
+        raise ControlConfigError(f"valve_inverse = 1: the model's valve_zeta "
+                                 f"{model.valve_zeta:g} > 1: an overdamped valve's inverse "
+                                 "would lift the noise too far; set valve_inverse = 0")
+    return ValveInverse(model.valve_bw_hz, model.valve_zeta)
 
 
 class ValveInverse:

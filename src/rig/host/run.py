@@ -34,7 +34,7 @@ import can
 from rig.config import Experiment, RigProfile
 from rig.control import IdealState, Observer, make_controller
 from rig.control.gains import ControlConfigError
-from rig.errors import ConfigError, RigError
+from rig.errors import ConfigError, Interrupted, RigError
 from rig.host import rundir, summary
 from rig.host.calibration import Calibration, load_calibration
 from rig.host.client import ConditionerClient
@@ -121,6 +121,15 @@ def sigint_blocked_for_children():
         yield
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+
+
+def raise_if_interrupted(summary: dict[str, Any]) -> None:
+    """A run stopped by SIGINT or SIGTERM (it stops safely and returns) ends the command that
+    ran it (a tune, a margins search), as it ends `rig run`: it says nothing about the loop,
+    so it must not be scored as a trip or read as a limit cycle."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if summary.get("exit") == f"stopped: {sig.name} received":
+            raise Interrupted(sig)
 
 
 def _end_processes(helpers: dict[str, Any]) -> None:

@@ -29,7 +29,7 @@ import numpy as np
 
 from rig.config import RealtimeSettings, RigProfile, parse_experiment
 from rig.errors import ConfigError
-from rig.host.run import Run, RunRequest
+from rig.host.run import Run, RunRequest, raise_if_interrupted
 from rig.plant import PlantConfigError, PlantParams, load_plant
 
 PROBE_S = 1.5  # a limit cycle grows from sensor noise to ±u_max within a few hundred ms
@@ -162,7 +162,7 @@ def probe(loop: Loop, gain: float = 1.0, extra_delay_s: float = 0.0,
         run = Run(RunRequest(rig=rig, experiment=experiment, lockstep=True, record=False,
                              quiet=True, out_dir=Path(tmp) / "run",
                              controller_wrapper=scaled if gain != 1.0 else None))
-        run.execute()
+        raise_if_interrupted(run.execute())
     trace = run.trace
     n = trace.n
     u = np.array(np.frombuffer(trace.u, count=n))

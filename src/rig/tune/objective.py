@@ -12,7 +12,6 @@ whose lower bound lets the study stop a candidate that can no longer become the 
 from __future__ import annotations
 
 import math
-import signal
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,8 +20,7 @@ from typing import Any
 from rig.compare.paper import load_paper_results, paper_value
 from rig.compare.study import REFERENCES as STUDY
 from rig.config import RigProfile
-from rig.errors import Interrupted
-from rig.host.run import RunRequest, run_experiment
+from rig.host.run import RunRequest, raise_if_interrupted, run_experiment
 from rig.margins.probe import lockstep_experiment
 
 CAP = 20.0  # a normalised index above this counts as this (a diverged run is no worse)
@@ -104,14 +102,6 @@ def _trip(summary: dict[str, Any]) -> str | None:
     if trips:
         return str(trips[0].get("cause"))
     return summary.get("exception")
-
-
-def raise_if_interrupted(summary: dict[str, Any]) -> None:
-    """A run stopped by SIGINT or SIGTERM (it stops safely and returns) ends the tune, as it
-    ends `rig run`: it says nothing about the candidate, so it must not be scored as a trip."""
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        if summary.get("exit") == f"stopped: {sig.name} received":
-            raise Interrupted(sig)
 
 
 def paper_figures() -> dict[str, float]:

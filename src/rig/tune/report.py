@@ -23,9 +23,14 @@ def gains_toml(controller: str, gains: dict[str, float], header: list[str]) -> s
         table = {**base[name], **gains} if name == controller else base[name]
         lines += ["", f"[{name}]"]
         lines += [f"{k} = {v!r}  # {GAIN_SPECS[name][k].unit or '-'}, "
-                  + ("tuned" if name == controller and k in gains else "the bench set's")
-                  for k, v in table.items()]
+                  + _origin(k, name == controller and k in gains) for k, v in table.items()]
     return "\n".join(lines) + "\n"
+
+
+def _origin(key: str, set_by_tune: bool) -> str:
+    if not set_by_tune:
+        return "the bench set's"
+    return "the controllers' model has a valve" if key == "valve_inverse" else "tuned"
 
 
 def convergence_png(trials: list, path: Path) -> Path | None:

@@ -46,6 +46,15 @@ def gains_from_params(controller: str, params: dict[str, float]) -> dict[str, fl
     return {"kp": p["kp"], "ki": p["ki"], "kd": p["kd"]}
 
 
+def fixed_gains(controller: str, model: Any) -> dict[str, int]:
+    """What every candidate has, whatever the sampler says: the sliding-mode laws invert the
+    valve of a controllers' model that has one (`rig.control.valve`; an --model plant.toml
+    from `rig identify` does), so that the gains are tuned, and their margins probed, with it."""
+    if controller != "pid" and model.valve_bw_hz > 0.0 and model.valve_zeta <= 1.0:
+        return {"valve_inverse": 1}
+    return {}
+
+
 def shipped_params(controller: str, gain_set: str = "bench") -> dict[str, float]:
     """The point of the space that reproduces a shipped set (clipped into the space)."""
     g = resolve_gains(controller, gain_set)

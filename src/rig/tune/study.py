@@ -34,7 +34,7 @@ from typing import Any
 
 from rig.config import load_rig
 from rig.errors import ConfigError
-from rig.plant import PlantParams
+from rig.plant import PlantParams, load_plant
 from rig.tune.draws import load_model, make_draws, write_draws
 from rig.tune.objective import (
     CAP,
@@ -46,7 +46,7 @@ from rig.tune.objective import (
     paper_figures,
     run_reference,
 )
-from rig.tune.space import gains_from_params, shipped_params, suggest
+from rig.tune.space import fixed_gains, gains_from_params, shipped_params, suggest
 
 TUNE_EXTRA = "rig tune needs optuna: pip install -e '.[tune]'"
 # How a trial ended (its "outcome" user attribute; a trip's is the trip's own text), for the
@@ -171,7 +171,7 @@ def open_study(spec: TuneSpec, create: bool):
                               "set up yet (start it with `rig tune` without --worker first)")
         study.set_user_attr("spec", spec.identity())
         study.set_user_attr("plants", [dataclasses.asdict(p) for p in plants])
-        study.enqueue_trial(shipped_params(spec.controller), user_attrs={"shipped": True})
+        _queue_shipped(study, spec)
     else:
         made = {"model": None, **attrs["spec"]}  # a study from before the model was kept
         ours = spec.identity()
@@ -179,7 +179,22 @@ def open_study(spec: TuneSpec, create: bool):
         if key is not None:
             raise ConfigError(f"--storage {spec.storage}: study {spec.study_name!r}: {key}: "
                               f"made with {made.get(key)!r}, this run asks {ours[key]!r}")
+        if create and not _shipped_scored_or_queued(study):
+            _queue_shipped(study, spec)  # a Ctrl-C or a kill during it left it failed
     return study, rig
+
+
+def _queue_shipped(study, spec: TuneSpec) -> None:
+    study.enqueue_trial(shipped_params(spec.controller), user_attrs={"shipped": True})
+
+
+def _shipped_scored_or_queued(study) -> bool:
+    """Whether the shipped set has a finished trial or one waiting (not one that failed, or
+    was left running by a process that was killed)."""
+    state = require_optuna().trial.TrialState
+    keep = (*finished(), state.WAITING)
+    return any(t.user_attrs.get("shipped") and t.state in keep
+               for t in study.get_trials(deepcopy=False))
 
 
 def feasible_best(trials: list) -> Any | None:
@@ -209,11 +224,13 @@ class Objective:
                      for path in write_draws(self.plants, folder)]
         self.paper = paper_figures()
         self.references = ordered(QUICK if spec.quick else REFERENCES)
+        self.fixed = fixed_gains(spec.controller, load_plant(rig.model_plant))
         self.planned = sum(round(r.duration_s / rig.cycle.period_s) for r in self.references)
 
     def __call__(self, trial) -> float:
         optuna = require_optuna()
-        gains = gains_from_params(self.spec.controller, suggest(trial, self.spec.controller))
+        gains = {**gains_from_params(self.spec.controller, suggest(trial, self.spec.controller)),
+                 **self.fixed}
         trial.set_user_attr("gains", gains)
         scoring = Scoring(len(labels(self.references)), len(self.rigs), self.planned)
         if not self._margins_hold(gains):
