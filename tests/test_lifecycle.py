@@ -413,28 +413,3 @@ def test_a_helper_started_meanwhile_has_sigint_blocked_from_its_first_instructio
     assert int(signal.SIGINT) in queue.get(timeout=60)
     helper.join(timeout=60)
     assert int(signal.SIGINT) not in signal.pthread_sigmask(signal.SIG_BLOCK, [])
-
-
-def test_an_interrupted_that_is_swallowed_is_raised_again():
-    """Code that catches everything can swallow Interrupted: under load `rig run` and `rig
-    monitor` went on as if no SIGINT had come. The signal is taken again RETAKE_S later."""
-    import contextlib
-    import types
-
-    from rig import cli
-    from rig.errors import Interrupted
-
-    previous = signal.getsignal(signal.SIGALRM), signal.getsignal(signal.SIGINT)
-    here = types.SimpleNamespace(f_code=types.SimpleNamespace(co_filename=__file__))
-    try:
-        signal.signal(signal.SIGINT, cli._interrupt)
-        with contextlib.suppress(Interrupted):  # swallowed, as a bare except would
-            cli._interrupt(signal.SIGINT, here)
-        with pytest.raises(Interrupted) as caught:
-            signal.pause()
-        assert caught.value.signum == signal.SIGINT
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0.0)
-        signal.signal(signal.SIGALRM, previous[0])
-        signal.signal(signal.SIGINT, previous[1])
-

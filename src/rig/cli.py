@@ -105,7 +105,6 @@ def main(argv: list[str] | None = None) -> int:
     """Run one command; every way it can end is one line at most and an exit status."""
     signals = SIGNALS
     previous = install_signal_handlers()
-    alarm = signal.getsignal(signal.SIGALRM)
     try:
         return _dispatch(sys.argv[1:] if argv is None else list(argv))
     except KeyboardInterrupt as exc:  # Interrupted (SIGTERM or SIGINT) or Python's own SIGINT
@@ -125,9 +124,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rig: internal error: {_one_line(exc)} ({_saved(exc)})", file=sys.stderr)
         return EXIT_INTERNAL
     finally:
-        signal.setitimer(signal.ITIMER_REAL, 0.0)  # a signal still to be taken again: not now
-        if alarm is not None:
-            signal.signal(signal.SIGALRM, alarm)
         for s, handler in previous.items():
             signal.signal(s, handler)
 
@@ -145,18 +141,14 @@ def _dispatch(argv: list[str]) -> int:
 # traceback and dropped, and the command goes on. It is raised again this much later, to
 # whatever handler is then in place (a run that has started since stops safely on it).
 DEFER_S = 0.005
-# Interrupted itself can be swallowed by code that catches everything (a bare except in some
-# import path: twice, under load, `rig run` or `rig monitor` went on as if no SIGINT had come).
-# So a raised signal is raised again this much later, unless the command has ended by then.
-RETAKE_S = 0.25
 
 
 def _in_import_system(frame) -> bool:
     return frame is not None and frame.f_code.co_filename.startswith("<frozen importlib")
 
 
-def _defer(signum: int, delay_s: float) -> None:
-    """Take signum again delay_s from now (DEFER_S later again while the import runs)."""
+def _defer(signum: int) -> None:
+    """Take signum again DEFER_S from now, and again after that while the import runs."""
     def again(_alarm: int, frame) -> None:
         if _in_import_system(frame):
             signal.setitimer(signal.ITIMER_REAL, DEFER_S)
@@ -164,15 +156,14 @@ def _defer(signum: int, delay_s: float) -> None:
             signal.raise_signal(signum)
 
     signal.signal(signal.SIGALRM, again)
-    signal.setitimer(signal.ITIMER_REAL, delay_s)
+    signal.setitimer(signal.ITIMER_REAL, DEFER_S)
 
 
 def _interrupt(signum: int, frame) -> None:
     """SIGINT and SIGTERM outside a run (which installs its own, safe-stopping handler)."""
     if _in_import_system(frame):
-        _defer(signum, DEFER_S)
+        _defer(signum)
         return
-    _defer(signum, RETAKE_S)  # main() cancels it once the command has ended
     raise Interrupted(signum)
 
 
