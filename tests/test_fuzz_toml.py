@@ -10,6 +10,7 @@ never a traceback.
 
 from __future__ import annotations
 
+import copy
 import itertools
 import json
 import math
@@ -86,7 +87,9 @@ def mutate(doc: dict, data) -> dict:
         if op == "drop" and isinstance(container, dict):
             del container[key]
         else:
-            container[key] = data.draw(st.sampled_from(VALUES), label="value")
+            # a copy: a later mutation must not change the shared VALUES (hypothesis then
+            # replays a different document and reports its strategy as flaky)
+            container[key] = copy.deepcopy(data.draw(st.sampled_from(VALUES), label="value"))
     return doc
 
 

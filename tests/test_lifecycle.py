@@ -52,10 +52,18 @@ def no_segments_left(pid: int, wait_s: float = 10.0) -> list[str]:
     return segments_of(pid)
 
 
+# `rig` with SIGINT at its default, as from a terminal: a test run started as a shell's
+# background job has SIGINT ignored, the children would inherit that, and rig (rightly) keeps
+# a signal its starter ignores ignored, so the SIGINT tests would see no SIGINT at all.
+_DEFAULT_SIGINT = ("import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); "
+                   "os.execv(sys.executable, [sys.executable, '-m', 'rig.cli', *sys.argv[1:]])")
+
+
 def rig_process(*argv: str, **kw) -> subprocess.Popen:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    return subprocess.Popen([sys.executable, "-m", "rig.cli", *argv], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env, **kw)
+    return subprocess.Popen([sys.executable, "-c", _DEFAULT_SIGINT, *argv],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            **kw)
 
 
 def last_commands(log: Path) -> list[dict]:
