@@ -11,7 +11,6 @@ itself while the pool works.
 from __future__ import annotations
 
 import multiprocessing
-import signal
 import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -24,9 +23,13 @@ from rig.compare.study import Task
 from rig.config import parse_experiment, parse_rig
 from rig.control.gains import resolve_gains
 from rig.errors import Interrupted
-from rig.host.run import RunRequest, run_experiment, sigint_blocked_for_children
+from rig.host.run import (
+    RunRequest,
+    run_experiment,
+    sigint_blocked_for_children,
+    stopped_by_signal,
+)
 from rig.host.rundir import RunFolder
-from rig.host.summary import RunSummary
 from rig.plant import load_plant
 
 # What compare.json keeps of each run's summary.json (the rest stays in OUT/runs/<name>/).
@@ -72,20 +75,12 @@ def _analyse(task: Task, out_dir: Path, period_s: float) -> dict[str, Any]:
     return analysis
 
 
-def _stopped_by_signal(result: dict[str, Any]) -> int | None:
-    exit_ = RunSummary.from_dict(result.get("summary")).exit
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        if exit_ == f"stopped: {sig.name} received":
-            return sig
-    return None
-
-
 def _run_packed(args: tuple[Task, Path]) -> dict[str, Any]:
     """A pool worker's task. A signal during its run (the pool's terminate() after Ctrl-C in
     the parent) stopped the run safely; then the worker ends too, or terminate() would wait
     for it forever."""
     result = run_task(*args)
-    if _stopped_by_signal(result) is not None:
+    if stopped_by_signal(result.get("summary")) is not None:
         raise SystemExit(1)
     return result
 
@@ -104,7 +99,7 @@ def execute_all(tasks: Iterable[Task], runs_dir: Path, jobs: int,
         results[result["name"]] = result
         if progress is not None:
             progress(result, len(results), total)
-        signum = _stopped_by_signal(result)
+        signum = stopped_by_signal(result.get("summary"))
         if signum is not None:  # Ctrl-C or SIGTERM ended a run: it ends the study too
             raise Interrupted(signum)
 

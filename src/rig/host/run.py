@@ -123,13 +123,27 @@ def sigint_blocked_for_children():
         signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
 
 
-def raise_if_interrupted(summary: dict[str, Any]) -> None:
+def _signal_stop(name: str) -> StopReason:
+    return StopReason(StopKind.SIGNAL, f"{name} received")
+
+
+def stopped_by_signal(doc: Any) -> int | None:
+    """The signal that stopped a run, read from its summary (None: no signal stopped it).
+    The summary keeps the words only, so they are made and read here, in one place."""
+    exit_ = summary.RunSummary.from_dict(doc).exit
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if exit_ == RunOutcome(_signal_stop(sig.name)).exit:
+            return sig
+    return None
+
+
+def raise_if_interrupted(doc: dict[str, Any]) -> None:
     """A run stopped by SIGINT or SIGTERM (it stops safely and returns) ends the command that
     ran it (a tune, a margins search), as it ends `rig run`: it says nothing about the loop,
     so it must not be scored as a trip or read as a limit cycle."""
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        if summary.get("exit") == f"stopped: {sig.name} received":
-            raise Interrupted(sig)
+    signum = stopped_by_signal(doc)
+    if signum is not None:
+        raise Interrupted(signum)
 
 
 def _end_processes(helpers: dict[str, Any]) -> None:
@@ -414,7 +428,7 @@ class Run:
         if stop is None or stop.kind is not StopKind.REQUEST:
             return stop
         if self._signal is not None:
-            return StopReason(StopKind.SIGNAL, f"{self._signal} received")
+            return _signal_stop(self._signal)
         if control.stop_requested:
             return StopReason(StopKind.REQUEST,
                               f"stop requested ({control.stop_source.name.lower()})")
