@@ -70,8 +70,8 @@ def refused(code: int, err: str, *needles: str) -> str:
 
 
 @pytest.mark.parametrize("key", ["position_max_m", "position_min_m", "tracking_error_max_m",
-                                 "pressure_max_pa", "saturation_max_s", "supply_min_pa",
-                                 "sensor_frozen_s"])
+                                 "pressure_max_pa", "saturation_max_s", "chatter_max_hz",
+                                 "supply_min_pa", "sensor_frozen_s"])
 @pytest.mark.parametrize("value", [float("nan"), float("inf"), float("-inf")])
 def test_a_non_finite_bare_limit_is_refused(world, capsys, bus_spy, key, value):
     # position_max_m = nan turned the interlock off: a 0.2 m sine ran into both end stops.
@@ -90,6 +90,9 @@ def test_a_non_finite_bare_limit_is_refused(world, capsys, bus_spy, key, value):
     ({"feedback_missing_max": 2.5}, "whole number"),
     ({"sensor_frozen_s": 0.0}, "limits.sensor_frozen_s"),
     ({"sensor_frozen_s": 0.002}, "10 periods"),
+    ({"chatter_max_hz": 1000.0}, "could never trip"),
+    ({"chatter_max_hz": -1.0}, "limits.chatter_max_hz"),
+    ({"chatter_max_hz": {"value": 50.0, "action": "off"}}, "limits.chatter_max_hz"),
     ({"supply_min_pa": {"value": 1e30}}, "limits.supply_min_pa"),
     ({"supply_min_pa": 2.0e7}, "supply"),
     ({"pressure_max_pa": 5.0e7}, "sensors' range"),

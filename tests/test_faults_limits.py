@@ -1,5 +1,5 @@
 """Fault matrix (hil/faults.md), the plant and its sensors: frozen sensors, soft limits,
-tracking error, sustained saturation and limit cycles.
+tracking error, sustained saturation, rail-to-rail chatter and limit cycles.
 
 The reaction bound of a host interlock is 0 cycles: it trips in the cycle whose sample first
 crosses the limit. These tests find that cycle in the recorded data (cycles.npy) and compare it
@@ -8,9 +8,14 @@ with the trip's cycle in summary.json.
 
 from __future__ import annotations
 
+import dataclasses
+from pathlib import Path
+
 import numpy as np
 
 from rig.config import parse_experiment
+from rig.margins.probe import plant_toml
+from rig.plant import load_plant
 from rig.record.layout import CycleFlag
 from test_faults_support import K_INJECT, assert_safe, cycles, execute, fault, flagged, trip
 
@@ -107,9 +112,69 @@ def test_saturation_held_beyond_its_limit_stops(tmp_path, channel):
     assert_safe(run)
 
 
+def rail_reversals(rec: np.ndarray) -> np.ndarray:
+    """Cycles (seq) in which the controller saturates at the rail opposite to the one it was
+    last saturated at (its unclipped u_raw: the stopping cycle records u = 0 V)."""
+    saturated = rec[rec["sat"] == 1]
+    rails = np.sign(saturated["u_raw"])
+    return saturated["seq"][1:][rails[1:] != rails[:-1]]
+
+
+def slow_valve_model(tmp_path: Path) -> str:
+    """The bench plant as the controllers' model, but with a 20 Hz valve (the bench's: 100 Hz)."""
+    path = tmp_path / "slow-valve.toml"
+    path.write_text(plant_toml(dataclasses.replace(load_plant("bench"), valve_bw_hz=20.0)))
+    return str(path)
+
+
+def inverted(gain_set: str = "tuned", duration_s: float = 2.0):
+    """The sine with a gain set whose valve inverse is on."""
+    return parse_experiment({"name": "sine", "duration_s": duration_s, "controller": {
+        "gain_set": gain_set, "gains": {"valve_inverse": 1}}}, "<inverted valve>")
+
+
+def test_rail_to_rail_chatter_stops_on_the_reversal_that_passes_its_rate(tmp_path, channel):
+    # Inverting a valve model 5x slower than the bench's valve drives it rail to rail at
+    # ~100 Hz: the piston barely follows (no oscillation trip) and no saturated run lasts
+    # (no hold trip). The chatter interlock counts the reversals: more than 50/s over 0.25 s,
+    # i.e. the 13th within 250 cycles, stops the run in that cycle.
+    summary, run = execute(tmp_path, channel, record=True, experiment=inverted(),
+                           model={"plant": slow_valve_model(tmp_path)})
+    item = trip(summary, "valve chatter")
+    assert summary["exit"].startswith("stopped: valve chatter")
+    rec = cycles(run)
+    at = rail_reversals(rec)
+    within = at[12:] - at[:-12] < 250
+    assert item["cycle"] == at[12:][np.argmax(within)]
+    assert item["value"] > item["limit"] == 50.0
+    assert rec["seq"][-1] == item["cycle"]
+    assert_safe(run)
+
+
+def test_chatter_as_indicate_names_it_and_the_run_goes_on(tmp_path, channel):
+    summary, _ = execute(tmp_path, channel, experiment=inverted(duration_s=1.5),
+                         model={"plant": slow_valve_model(tmp_path)},
+                         limits={"chatter_max_hz": {"value": 50.0, "action": "indicate"},
+                                 "tracking_error_max_m": 0.2})
+    assert summary["exit"] == "completed"
+    assert trip(summary, "valve chatter")["action"] == "indicate"
+
+
+def test_the_valve_following_a_fast_reference_rail_to_rail_is_not_chatter(tmp_path, channel):
+    # The paper's 10 Hz quasi-sine asks more than the valve can give: it swings rail to rail
+    # 20 times a second, by the reference's own doing. That stays below the chatter limit.
+    quasi = parse_experiment({"name": "quasi-sine", "duration_s": 2.0, "trajectory": {
+        "kind": "quasi-sine", "amplitude_m": 0.03, "frequency_hz": 10.0}}, "<quasi-sine>")
+    summary, run = execute(tmp_path, channel, record=True, experiment=quasi,
+                           limits={"tracking_error_max_m": 0.2})
+    assert summary["exit"] == "completed"
+    assert len(rail_reversals(cycles(run))) > 20
+
+
 def test_a_chattering_limit_cycle_is_counted_not_stopped(tmp_path, channel):
     # The paper's gains on the bench plant (ERRATA point 1) chatter in and out of saturation:
-    # no run of saturated cycles lasts, so the hold interlock does not trip; the saturated
+    # no run of saturated cycles lasts, so the hold interlock does not trip, and the valve
+    # seldom reaches the opposite rail, so the chatter interlock does not either; the saturated
     # cycles are counted in the summary and flagged in the record, for the operator to judge.
     paper = parse_experiment({"name": "sine", "duration_s": 2.0,
                               "controller": {"gain_set": "paper"}}, "<paper gains>")

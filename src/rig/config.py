@@ -100,6 +100,9 @@ class LimitSettings:
     tracking_error_max_m: Limit = Limit(0.03, "stop")
     feedback_missing_max: Limit = Limit(20, "stop")
     saturation_max_s: Limit = Limit(1.0, "stop")
+    # The valve slammed from one rail to the other more often than this (per second, counted
+    # over rig.host.safety.CHATTER_WINDOW_S): a chatter too fast for the piston to follow.
+    chatter_max_hz: Limit = Limit(50.0, "stop")
     supply_min_pa: Limit = Limit(0.0, "indicate")
     # A live 16-bit channel with sensor noise never repeats its code this long while enabled;
     # a piston held perfectly still on a very clean A/D might, hence "indicate" by default.
@@ -180,6 +183,7 @@ _LIMITS = register("rig.limits", section(
     limit("tracking_error_max_m", "m", 0.0, 1.0, "|xd − y| (within the stroke)", above=True),
     count("feedback_missing_max", "periods", 1, 100_000, "periods in a row without FEEDBACK"),
     limit("saturation_max_s", "s", 0.0, 100.0, "valve held at ±u_max this long", above=True),
+    limit("chatter_max_hz", "1/s", 0.0, 1000.0, "valve reversals from one rail to the other"),
     limit("supply_min_pa", "Pa", 0.0, 1e8, "supply pressure (within the sensor and Ps)"),
     limit("sensor_frozen_s", "s", 0.0, 60.0, "a channel repeating its exact code", above=True),
     positive("u_max_v", "V", U_MAX, "valve voltage limit", default=U_MAX),
@@ -223,7 +227,8 @@ STATUS_PERIOD_S = 0.1
 # A frozen-sensor limit shorter than this many cycles trips on a still piston's A/D code.
 FROZEN_MIN_CYCLES = 10
 _LIMIT_KEYS = ("position_min_m", "position_max_m", "pressure_max_pa", "tracking_error_max_m",
-               "feedback_missing_max", "saturation_max_s", "supply_min_pa", "sensor_frozen_s")
+               "feedback_missing_max", "saturation_max_s", "chatter_max_hz", "supply_min_pa",
+               "sensor_frozen_s")
 
 
 def _limit(t: Table, key: str, default: Limit) -> Limit:
@@ -301,6 +306,9 @@ def _limits(top: Table, period: float) -> LimitSettings:
     if limits.saturation_max_s.value < period:
         raise lt.error("saturation_max_s", f"{limits.saturation_max_s.value:g} s is shorter "
                        f"than one period ({period:g} s)")
+    if limits.chatter_max_hz.value * period >= 1.0:
+        raise lt.error("chatter_max_hz", f"{limits.chatter_max_hz.value:g}/s is not below one "
+                       f"reversal per period ({1.0 / period:g}/s): it could never trip")
     frozen_min = FROZEN_MIN_CYCLES * period
     if limits.sensor_frozen_s.value < frozen_min:
         raise lt.error("sensor_frozen_s", f"{limits.sensor_frozen_s.value:g} s is shorter than "

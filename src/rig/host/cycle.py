@@ -199,7 +199,7 @@ class Cycle:
             row[T] = t = (k - first_cycle) * period
             xd, xd1, xd2, xd3 = sample(t)
             u = ctl.step(est.x1, est.x2, est.x3, xd, xd1, xd2, xd3, pl, period)
-            stop = ilk.check(k, t, y, pa, pb, xd, got, ctl.saturated, drv)
+            stop = ilk.check(k, t, y, pa, pb, xd, got, u, ctl.saturated, drv)
             if stop is not None or stop_requested():
                 stop = stop or REQUESTED
                 u, flags = 0.0, flags | INTERLOCK

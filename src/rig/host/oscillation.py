@@ -25,8 +25,8 @@ the piston moves LESS than asked (excess < 0); a broadband reference tracked wel
 El Centro) moves it as much as asked, which the allowance covers; a limit cycle moves it at its
 own frequency whatever the reference does. The 4th-order high-pass keeps the large slow part of
 a reference (60 mm at 1 Hz leaks 0.2 mm at 4 Hz) out of the allowance. What it cannot see: a
-valve chattering so fast that the piston does not follow it (the saturation interlock and the
-recorded SATURATED flags are for that).
+valve chattering so fast that the piston does not follow it (the chatter and saturation
+interlocks of rig.host.safety and the recorded SATURATED flags are for that).
 
 Bound. For a limit cycle of rms a (after the high-pass) on a quiet reference, P_y reaches
 threshold² after −window_s·ln(1 − threshold²/a²) (≤ 0.29·window_s for a ≥ 2·threshold), then

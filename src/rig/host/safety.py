@@ -20,6 +20,10 @@ if TYPE_CHECKING:
     from rig.host.client import ConditionerClient
 
 OSCILLATION = "oscillation (m rms)"
+CHATTER = "valve chatter (rail-to-rail reversals/s)"
+# The window the chatter interlock counts reversals in: long enough that the paper's 10 Hz
+# quasi-sine, which the valve follows rail to rail (20 reversals/s), shows 5 or 6 of them.
+CHATTER_WINDOW_S = 0.25
 # The trip of a fault the conditioner latched: the safe stop names its cause once STATUS says.
 FAULT_TRIP = "conditioner fault"
 
@@ -63,6 +67,12 @@ class Interlocks:
         self._heartbeats = 0
         self._missing_max = limits.feedback_missing_max.value
         self._saturated_max = limits.saturation_max_s.value
+        # Rail-to-rail chatter: the rail the valve was last saturated at (+1, -1; 0 before the
+        # first) and the cycles of the last reversals, a ring as long as the count that trips.
+        self._rail = 0
+        self._window_cycles = CHATTER_WINDOW_S / period
+        self._reversals = [-math.inf] * (int(limits.chatter_max_hz.value * CHATTER_WINDOW_S) + 1)
+        self._reversal_i = 0
         self._y_min = limits.position_min_m.value
         self._y_max = limits.position_max_m.value
         self._p_max = limits.pressure_max_pa.value
@@ -94,7 +104,7 @@ class Interlocks:
         self._heartbeats = heartbeats
 
     def check(self, cycle: int, t: float, position: float, pressure_a: float, pressure_b: float,
-              reference: float, feedback_ok: bool, saturated: bool,
+              reference: float, feedback_ok: bool, u: float, saturated: bool,
               conditioner: ConditionerClient) -> StopReason | None:
         """All interlocks for one cycle; each indicates once per run, stops at once. What the
         conditioner reports and another host's frames are read from its client."""
@@ -122,6 +132,11 @@ class Interlocks:
                     "saturation held (s)", cycle, t, held, self._saturated_max,
                     lim.saturation_max_s.action)):
                 return stop
+            rail = 1 if u > 0.0 else -1
+            if rail != self._rail:
+                last, self._rail = self._rail, rail
+                if last and (stop := self._reversed(cycle, t)):
+                    return stop
         if not feedback_ok:
             return None
         # Frozen sensors: a live 16-bit channel with noise does not repeat its exact value.
@@ -150,6 +165,24 @@ class Interlocks:
             return self._trip(OSCILLATION, cycle, t, osc.statistic(), osc.params.threshold_m,
                               lim.oscillation.action)
         return None
+
+    def _reversed(self, cycle: int, t: float) -> StopReason | None:
+        """The valve went from one rail to the other in `cycle`: a trip if this and the ring's
+        older reversals all fall inside CHATTER_WINDOW_S, more than chatter_max_hz allows.
+
+        A loop whose valve chatters rail to rail faster than the piston can follow (a valve
+        model far slower than the bench's, inverted) moves the piston too little for the
+        oscillation detector, and no saturated run lasts for the hold interlock.
+        """
+        ring, i = self._reversals, self._reversal_i
+        ring[i] = cycle
+        self._reversal_i = i = (i + 1) % len(ring)
+        span = cycle - ring[i]  # from the oldest of the ring's reversals to this one
+        if span >= self._window_cycles:
+            return None
+        limit = self.limits.chatter_max_hz
+        return self._trip(CHATTER, cycle, t, len(ring) / ((span + 1) * self.period),
+                          limit.value, limit.action)
 
     def _conditioner_trips(self, cycle: int, t: float, heartbeat_age: float,
                            c: ConditionerClient) -> StopReason | None:
