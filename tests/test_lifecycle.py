@@ -350,6 +350,58 @@ def test_ctrl_c_ends_rig_compare_and_its_workers(tmp_path):
     assert _running_in_group(proc.pid) == []
 
 
+def _spawned_workers(pid: int) -> list[int]:
+    """The multiprocessing workers (spawn_main) among the children of process `pid`."""
+    try:
+        children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        return []
+    workers = []
+    for child in children:
+        try:
+            cmdline = Path(f"/proc/{child}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if b"spawn_main" in cmdline:
+            workers.append(int(child))
+    return workers
+
+
+def _sigint_blocked(pid: int) -> bool:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("SigBlk:"):
+            return bool(int(line.split()[1], 16) & (1 << (signal.SIGINT - 1)))
+    raise AssertionError(f"no SigBlk in /proc/{pid}/status")
+
+
+def test_ctrl_c_as_rig_tune_starts_its_workers_is_one_line(tmp_path):
+    # The workers are spawned after the shipped trial; one still importing died of the Ctrl-C
+    # with a traceback. They start with SIGINT blocked, and the tune takes it and ends them.
+    pytest.importorskip("optuna")
+    proc = rig_process("tune", "--trials", "6", "--jobs", "2", "--out", str(tmp_path / "t"),
+                       start_new_session=True)
+    try:
+        deadline = time.monotonic() + 300
+        while (len(workers := _spawned_workers(proc.pid)) < 2 and proc.poll() is None
+               and time.monotonic() < deadline):
+            time.sleep(0.01)
+        assert len(workers) == 2, proc.communicate(timeout=60)
+        blocked = [_sigint_blocked(w) for w in workers]
+        os.killpg(proc.pid, signal.SIGINT)  # while they import
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert blocked == [True, True]
+    assert "Traceback" not in err, err
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "rig: interrupted (SIGINT)"
+    deadline = time.monotonic() + 10
+    while _running_in_group(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _running_in_group(proc.pid) == []
+
+
 def _running_in_group(pgid: int) -> list[str]:
     ps = subprocess.run(["ps", "-o", "stat=,cmd=", "-g", str(pgid)], capture_output=True,
                         text=True, check=False).stdout.splitlines()
@@ -379,6 +431,38 @@ def test_a_signal_inside_the_import_system_is_taken_again_just_after():
         signal.setitimer(signal.ITIMER_REAL, 0.0)
         signal.signal(signal.SIGALRM, previous[0])
         signal.signal(signal.SIGTERM, previous[1])
+
+
+def test_an_interrupt_raised_where_python_drops_it_is_taken_again():
+    """Raised in a weakref callback (whenever the collector runs), Interrupted is printed as
+    "Exception ignored" and dropped: `rig tune --jobs 2` ran to its end after a Ctrl-C."""
+    import weakref
+
+    from rig import cli
+    from rig.errors import Interrupted
+
+    class Owner:
+        pass
+
+    previous = (signal.getsignal(signal.SIGALRM), signal.getsignal(signal.SIGINT),
+                sys.unraisablehook)
+    try:
+        signal.signal(signal.SIGINT, cli._interrupt)  # the command's handler outside a run
+        sys.unraisablehook = cli._unraisable  # as main() installs it
+        owner = Owner()
+        ref = weakref.ref(owner, lambda _ref: cli._interrupt(signal.SIGINT, None))
+        with pytest.raises(Interrupted) as caught:
+            del owner  # the callback raises Interrupted, which Python drops ...
+            deadline = time.monotonic() + 5.0
+            while time.monotonic() < deadline:  # ... and the signal comes again here
+                time.sleep(0.01)
+        assert caught.value.signum == signal.SIGINT
+        assert ref() is None
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous[0])
+        signal.signal(signal.SIGINT, previous[1])
+        sys.unraisablehook = previous[2]
 
 
 def _blocked_signals(queue) -> None:

@@ -105,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     """Run one command; every way it can end is one line at most and an exit status."""
     signals = SIGNALS
     previous = install_signal_handlers()
+    sys.unraisablehook = _unraisable
     try:
         return _dispatch(sys.argv[1:] if argv is None else list(argv))
     except KeyboardInterrupt as exc:  # Interrupted (SIGTERM or SIGINT) or Python's own SIGINT
@@ -124,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rig: internal error: {_one_line(exc)} ({_saved(exc)})", file=sys.stderr)
         return EXIT_INTERNAL
     finally:
+        sys.unraisablehook = sys.__unraisablehook__
         for s, handler in previous.items():
             signal.signal(s, handler)
 
@@ -165,6 +167,17 @@ def _interrupt(signum: int, frame) -> None:
         _defer(signum)
         return
     raise Interrupted(signum)
+
+
+def _unraisable(args) -> None:
+    """An exception raised where Python cannot pass it on (a weakref callback, a finalizer,
+    anywhere the collector runs) is printed as "Exception ignored" and dropped: an Interrupted
+    of `_interrupt` there would lose the Ctrl-C, and the command went on (`rig tune --jobs`, in
+    a WeakKeyDictionary's callback). Its signal is taken again instead."""
+    if isinstance(args.exc_value, Interrupted):
+        _defer(args.exc_value.signum)
+    else:
+        sys.__unraisablehook__(args)
 
 
 def _ignore(signals: tuple[signal.Signals, ...]) -> None:

@@ -33,7 +33,8 @@ from pathlib import Path
 from typing import Any
 
 from rig.config import load_rig
-from rig.errors import ConfigError
+from rig.errors import ConfigError, Interrupted
+from rig.host.run import sigint_blocked_for_children
 from rig.plant import PlantParams, load_plant
 from rig.tune.draws import load_model, make_draws, write_draws
 from rig.tune.objective import (
@@ -108,7 +109,10 @@ def require_optuna():
         from rig.errors import RigError
 
         raise RigError(TUNE_EXTRA) from None
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    # ERROR: optuna warns, with a traceback, of every trial that raised, and the one trial
+    # that raises here is the one a Ctrl-C or SIGTERM ends (Interrupted); anything else ends
+    # the tune as rig's own error. Trials that trip are scored, not raised (Objective).
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
     return optuna
 
 
@@ -357,7 +361,12 @@ def optimize(spec: TuneSpec, worker: int = 0, create: bool = True,
 
 
 def _worker(spec: TuneSpec, worker: int) -> None:
-    optimize(spec, worker, create=False)
+    """A spawned worker: the parent's terminate() (SIGTERM) ends it, its run stopping safely;
+    the Interrupted that follows ends the process quietly, not with multiprocessing's traceback."""
+    try:
+        optimize(spec, worker, create=False)
+    except Interrupted as exc:
+        raise SystemExit(128 + exc.signum) from None
 
 
 def optimize_parallel(spec: TuneSpec, jobs: int, poll: Callable[[Any], None],
@@ -372,8 +381,12 @@ def optimize_parallel(spec: TuneSpec, jobs: int, poll: Callable[[Any], None],
         optimize(spec, create=True, callback=lambda s, _t: poll(s), queued_only=True)
     ctx = multiprocessing.get_context("spawn")
     procs = [ctx.Process(target=_worker, args=(spec, w), daemon=True) for w in range(jobs)]
-    for p in procs:
-        p.start()
+    # A Ctrl-C reaches the whole terminal group: this process takes it and terminates the
+    # workers, which have SIGINT blocked from their first instruction (one still importing
+    # would die of it with a traceback).
+    with sigint_blocked_for_children():
+        for p in procs:
+            p.start()
     try:
         while any(p.is_alive() for p in procs):
             poll(study)
