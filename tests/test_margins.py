@@ -184,3 +184,24 @@ def test_a_signal_during_a_probe_ends_the_search_and_is_no_limit_cycle():
         signal.setitimer(signal.ITIMER_REAL, 0.0)
         signal.signal(signal.SIGINT, handlers[0])
         signal.signal(signal.SIGALRM, handlers[1])
+
+
+def test_a_set_only_the_plants_friction_holds_still_fails_the_tuners_check():
+    # A stiff PID on the bench plant: quiet as it is, a limit cycle once the plant's 100 N of
+    # Coulomb friction is gone (the energy friction takes per swing grows with the amplitude,
+    # the loop's with its square: small swings die only while friction is there).
+    from rig.margins.measure import is_unstable, limit_cycle_detector, passes
+    from rig.margins.probe import Loop, emulator_plant, probe
+
+    rig = load_rig(None)
+    bench = emulator_plant(rig)
+    assert bench.coulomb > 0.0
+    loop = Loop(rig, bench, "pid", "bench", {"kp": 437.0, "ki": 4.17, "kd": 6.0})
+    detector = limit_cycle_detector(rig)
+    assert not is_unstable(probe(loop), detector)
+    frictionless = dataclasses.replace(loop, plant=dataclasses.replace(bench, coulomb=0.0))
+    assert is_unstable(probe(frictionless), detector)
+    # at 0 dB and 0 ms the other probes are the loop as it is: the friction probe decides
+    assert not passes(loop, detector, 0.0, 0.0)
+    assert passes(dataclasses.replace(loop, gains={"kp": 437.0, "ki": 4.17, "kd": 8.85}),
+                  detector, 0.0, 0.0)

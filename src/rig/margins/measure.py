@@ -116,10 +116,21 @@ def measure(loop: Loop, detector: Detector, steps: int = STEPS,
 
 def passes(loop: Loop, detector: Detector, gain_db: float, delay_s: float,
            run: Callable[..., Probe] = probe) -> bool:
-    """Cheap constraint check for the tuner: stable as it is, at +gain_db and at +delay_s
-    (3 probes). The loop as it is comes first: stability need not be monotone in the gain (a
-    friction term can make a loop hunt at rest that is quiet at +6 dB)."""
+    """Cheap constraint check for the tuner: stable as it is, as it is on the plant without
+    its Coulomb friction, at +gain_db and at +delay_s (4 probes).
+
+    The loop as it is comes first: stability need not be monotone in the gain (a friction
+    term can make a loop hunt at rest that is quiet at +6 dB). Friction can also hold a loop
+    still that is unstable without it: Coulomb friction takes energy ∝ amplitude out of each
+    swing, against the loop's ∝ amplitude², so a small oscillation dies on a stiction-bound
+    plant and grows on the same plant with warmer oil or new seals. The tuned PIDs of
+    tools/identify_tune.py on three plants were all of that kind (stable at +6.6 dB through
+    the stack, unstable as they are without friction, as the linear cross-check, which has
+    no friction, said); a gain set that needs the bench's friction to be stable is refused.
+    """
+    without_friction = replace(loop, plant=replace(loop.plant, coulomb=0.0))
     return not (is_unstable(run(loop), detector)
+                or is_unstable(run(without_friction), detector)
                 or is_unstable(run(loop, gain=10.0 ** (gain_db / 20.0)), detector)
                 or is_unstable(run(loop, extra_delay_s=delay_s), detector))
 

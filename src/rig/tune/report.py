@@ -118,8 +118,8 @@ def tune_md(spec, best, shipped, paper: dict[str, float], margins: dict[str, dic
              "published ABSMC figure (capped at 20), worst over the plants; lower is better.",
              f"Constraints: no interlock trip, saturation <= {spec.max_saturation:.1%} of "
              f"cycles, gain margin >= {spec.min_gain_db:g} dB and delay margin >= "
-             f"{spec.min_delay_ms:g} ms, and stable as it is (stack probes, before the "
-             "references).", ""]
+             f"{spec.min_delay_ms:g} ms, and stable as it is, also without the plant's "
+             "Coulomb friction (stack probes, before the references).", ""]
     if best is None:
         lines += ["**No feasible candidate yet**: no gains.toml written.", ""]
     else:

@@ -8,10 +8,11 @@ the study — controller, the plants it is scored on (stored in the study itself
 another machine scores on the very same draws), the constraints — are kept in the study's user
 attributes, and a run whose settings differ is refused in one line.
 
-Constraints (optuna's Trial.set_constraint, <= 0 is feasible): stable as it is, with +6 dB of
+Constraints (optuna's Trial.set_constraint, <= 0 is feasible): stable as it is, stable without
+the plant's Coulomb friction (a set that needs it to be stable is not safe), with +6 dB of
 gain and with +1 ms of dead time (`rig.margins.measure.passes`), no interlock trip or stop, the
 saturated fraction of cycles below the limit. The margins are probed first, for every
-candidate: three short runs, against 18 for the references. The best candidates lie on the
+candidate: four short runs, against 18 for the references. The best candidates lie on the
 margin boundary, and checked last the probes failed for 66 of the 71 candidates of a 200-trial
 ABSMC study that beat the best so far, after all their runs (half of the study's time).
 
@@ -54,8 +55,8 @@ TUNE_EXTRA = "rig tune needs optuna: pip install -e '.[tune]'"
 # report's account of what kept candidates from being feasible.
 QUEUE_WAIT_S = 30.0  # the longest a worker leaves the queued trial to the study's creator
 OUTCOMES = {"complete": "scored to the end, every constraint met",
-            "margins": "stopped first: unstable as it is or under the minimum gain or delay "
-                       "margin (probe runs)",
+            "margins": "stopped first: unstable as it is, or without the plant's Coulomb "
+                       "friction, or under the minimum gain or delay margin (probe runs)",
             "pruned": "stopped early: could no longer become the best",
             "saturation": "stopped: saturated longer than --max-saturation"}
 
