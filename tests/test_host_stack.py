@@ -188,6 +188,7 @@ def test_the_outcome_is_typed_and_the_summary_keeps_its_words(channel, tmp_path)
     assert summary["exit"] == "stopped: SIGINT received" == run.outcome.exit
     assert summary["safety"]["stop_reason"] == "SIGINT received"
     assert summary["safety"]["stop_kind"] == "signal"
+    assert summary["safety"]["stop_signal"] == signal.SIGINT == run.outcome.reason.signum
     done = Run(RunRequest(rig=rig, experiment=experiment, lockstep=True, duration_s=0.1,
                           record=False, quiet=True, out_dir=tmp_path / "done"))
     summary = done.execute()

@@ -8,6 +8,7 @@ names RunFolder gives.
 from __future__ import annotations
 
 import json
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -53,7 +54,7 @@ def test_a_real_summary_reads_back_to_the_file(runs, name):
     assert summary.cycles == doc["cycles"] > 0
     assert summary.timing.compute_us.p99 == doc["timing"]["compute_us"]["p99"]
     assert summary.conditioner.state == doc["conditioner"]["state"]
-    assert "stop_kind" in doc["safety"]  # the one key the type added
+    assert {"stop_kind", "stop_signal"} <= set(doc["safety"])  # the keys the type added
 
 
 def test_the_typed_fields_say_how_the_run_ended(runs):
@@ -104,12 +105,13 @@ def test_a_file_that_is_not_a_summary_is_one_error(tmp_path):
 
 
 def test_stop_fields_carry_the_outcome_into_the_summary():
-    stopped = RunOutcome(StopReason(StopKind.SIGNAL, "SIGTERM received"))
+    stopped = RunOutcome(StopReason(StopKind.SIGNAL, "SIGTERM received", signal.SIGTERM))
     assert stop_fields(stopped) == {"stop_reason": "SIGTERM received",
                                     "stop_kind": StopKind.SIGNAL,
+                                    "stop_signal": signal.SIGTERM,
                                     "exit": "stopped: SIGTERM received"}
     assert stop_fields(RunOutcome()) == {"stop_reason": None, "stop_kind": None,
-                                         "exit": "completed"}
+                                         "stop_signal": None, "exit": "completed"}
 
 
 def test_the_recorder_writes_the_files_runfolder_names(runs):

@@ -157,13 +157,17 @@ def _exit(argv) -> int:
 
 def test_a_signal_that_stopped_a_run_ends_the_tune_and_is_no_trip():
     # A run stops safely on SIGINT/SIGTERM and returns; scored as a trip, the study went on.
+    def stopped(signum):
+        return {"exit": "stopped: …", "safety": {"stop_kind": "signal", "stop_signal": signum}}
+
     with pytest.raises(Interrupted) as info:
-        raise_if_interrupted({"exit": "stopped: SIGTERM received"})
+        raise_if_interrupted(stopped(signal.SIGTERM))
     assert info.value.signum == signal.SIGTERM
     with pytest.raises(Interrupted):
-        raise_if_interrupted({"exit": "stopped: SIGINT received"})
-    raise_if_interrupted({"exit": "stopped: tracking error (m): 0.03 beyond 0.03 at t=0.5 s"})
-    raise_if_interrupted({"exit": "completed"})
+        raise_if_interrupted(stopped(signal.SIGINT))
+    raise_if_interrupted({"exit": "stopped: tracking error (m): 0.03 beyond 0.03 at t=0.5 s",
+                          "safety": {"stop_kind": "interlock", "stop_signal": None}})
+    raise_if_interrupted({"exit": "completed"})  # a summary of an older version
 
 
 def test_with_a_model_the_controllers_believe_it_as_the_emulator_runs_it(tmp_path):

@@ -494,7 +494,8 @@ def test_complete_lockstep_experiment(clean_run: Outcome) -> None:
     assert cond["state"] in ("ENABLED", "DISABLED") and cond["fault"] == "NONE", cond
     assert cond["watchdog_trips"] == 0
     assert (cond["crc_errors_seen"], cond["counter_errors_seen"]) == (0, 0)
-    assert s["safety"] == {"stop_reason": None, "stop_kind": None, "trips": []}
+    assert s["safety"] == {"stop_reason": None, "stop_kind": None, "trips": [],
+                           "stop_signal": None}
     assert s["recording"]["cycles_recorded"] == s["cycles"]
     # The other process's own account agrees with the host's: every SYNC the host logged
     # arrived, every COMMAND in its cycle, nothing corrupted, no fault.

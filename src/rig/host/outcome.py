@@ -29,6 +29,7 @@ class StopKind(enum.Enum):
 class StopReason:
     kind: StopKind
     text: str
+    signum: int | None = None  # the signal's number, for a SIGNAL stop
 
     def __str__(self) -> str:
         return self.text

@@ -123,18 +123,10 @@ def sigint_blocked_for_children():
         signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
 
 
-def _signal_stop(name: str) -> StopReason:
-    return StopReason(StopKind.SIGNAL, f"{name} received")
-
-
 def stopped_by_signal(doc: Any) -> int | None:
-    """The signal that stopped a run, read from its summary (None: no signal stopped it).
-    The summary keeps the words only, so they are made and read here, in one place."""
-    exit_ = summary.RunSummary.from_dict(doc).exit
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        if exit_ == RunOutcome(_signal_stop(sig.name)).exit:
-            return sig
-    return None
+    """The signal that stopped a run, read from its summary (None: no signal stopped it)."""
+    safety = summary.RunSummary.from_dict(doc).safety
+    return None if safety is None else safety.stop_signal
 
 
 def raise_if_interrupted(doc: dict[str, Any]) -> None:
@@ -223,7 +215,7 @@ class Run:
             request.out_label or f"{exp.name}-{self.controller_name}")
         self.n_cycles = round(self.duration_s / rig.cycle.period_s)
         self.summary = summary.RunSummary()
-        self._signal: str | None = None
+        self._signal: int | None = None
         self._exception: Exception | None = None
         self.outcome = RunOutcome()  # until execute() ends: completed, or why it stopped
         if request.controller_wrapper is not None:
@@ -320,7 +312,7 @@ class Run:
         return protocol
 
     def _on_signal(self, signum: int, _frame: object) -> None:
-        self._signal = signal.Signals(signum).name
+        self._signal = signum
 
     def _say(self, text: str) -> None:
         if not self.request.quiet:
@@ -428,7 +420,8 @@ class Run:
         if stop is None or stop.kind is not StopKind.REQUEST:
             return stop
         if self._signal is not None:
-            return _signal_stop(self._signal)
+            return StopReason(StopKind.SIGNAL,
+                              f"{signal.Signals(self._signal).name} received", self._signal)
         if control.stop_requested:
             return StopReason(StopKind.REQUEST,
                               f"stop requested ({control.stop_source.name.lower()})")

@@ -3,8 +3,9 @@
 `summary.json` is read by other tools (rig runs, rig compare, bench commands, tools/soak, the
 operator's own scripts), so its keys and words do not change; `RunSummary` is that document
 with attributes: `to_dict()` gives the JSON exactly, `RunSummary.read(path)` / `from_dict()`
-read it back. The only key this type added is `safety.stop_kind` (a rig.host.outcome.StopKind
-value, or null).
+read it back. The only keys this type added are `safety.stop_kind` (a rig.host.outcome.StopKind
+value, or null) and `safety.stop_signal` (the number of the signal that stopped the run, or
+null).
 
 Reading is tolerant: a summary cut short (the minimal one a run writes when building the full
 one failed, one of an older version, a nested table missing keys) reads without error, every
@@ -308,6 +309,7 @@ class Safety(_Doc):
     stop_reason: str | None = None
     stop_kind: str | None = None  # a rig.host.outcome.StopKind value
     trips: list[Trip] | None = None
+    stop_signal: int | None = None  # SIGINT, SIGTERM: what stopped a "signal" stop
 
 
 @dataclass
@@ -457,10 +459,11 @@ class RunFacts:
 
 
 def stop_fields(outcome: RunOutcome) -> dict[str, Any]:
-    """`build_summary`'s stop_reason, stop_kind and exit for a run's outcome."""
+    """`build_summary`'s stop_reason, stop_kind, stop_signal and exit for a run's outcome."""
     reason = outcome.reason
     return {"stop_reason": None if reason is None else reason.text,
-            "stop_kind": None if reason is None else reason.kind, "exit": outcome.exit}
+            "stop_kind": None if reason is None else reason.kind,
+            "stop_signal": None if reason is None else reason.signum, "exit": outcome.exit}
 
 
 def build_summary(facts: RunFacts, *, started: datetime, scheduler: Scheduler, cycle: Cycle,
@@ -468,7 +471,7 @@ def build_summary(facts: RunFacts, *, started: datetime, scheduler: Scheduler, c
                   cycles: int, recording: dict[str, Any], last: dict[str, Any],
                   warnings: list[str], realtime: dict[str, Any] | None,
                   stop_reason: str | None, stop_kind: StopKind | None,
-                  exit: str) -> RunSummary:
+                  stop_signal: int | None, exit: str) -> RunSummary:
     """The summary of a run that ran `cycles` cycles (`scored` has seen all of them); `last` is
     rig.host.stopstate.last_frames' reading of the frames after the safe stop ({} if none)."""
     exp = facts.experiment
@@ -487,7 +490,7 @@ def build_summary(facts: RunFacts, *, started: datetime, scheduler: Scheduler, c
         contract=Contract(str(driver.protocol.path), driver.protocol.version,
                           describe(driver.protocol.fingerprint)),
         safety=Safety(stop_reason, None if stop_kind is None else stop_kind.value,
-                      [Trip.from_dict(clean(t)) for t in interlocks.summary()]),
+                      [Trip.from_dict(clean(t)) for t in interlocks.summary()], stop_signal),
         warnings=list(warnings), recording=Recording.from_dict(clean(recording)),
         realtime=Realtime.from_dict(clean(realtime or {
             "applied": [], "refused": [], "enabled": facts.realtime_enabled,
