@@ -30,20 +30,21 @@ THRESHOLD = LimitSettings().oscillation.value
 BOUND = round(0.25 / T)  # cycles from the onset
 
 
-def mass2_plant(tmp_path: Path) -> Path:
-    """The shipped bench plant with twice its moving mass, as a plant TOML."""
+def mass2_plant(tmp_path: Path, factor: int = 2) -> Path:
+    """The shipped bench plant with `factor` times its moving mass, as a plant TOML."""
     text = (resources.files("rig") / "data" / "plants" / "bench.toml").read_text()
     mass = tomllib.loads(text)["m"]
-    lines = [f"m = {2 * mass}" if line.startswith("m =") else line
+    lines = [f"m = {factor * mass}" if line.startswith("m =") else line
              for line in text.splitlines()]
-    assert f"m = {2 * mass}" in lines
-    path = tmp_path / "mass2.toml"
-    path.write_text("\n".join(lines).replace('name = "bench"', 'name = "bench-mass2"') + "\n")
+    assert f"m = {factor * mass}" in lines
+    path = tmp_path / f"mass{factor}.toml"
+    path.write_text("\n".join(lines).replace('name = "bench"', f'name = "bench-mass{factor}"')
+                    + "\n")
     return path
 
 
-def mass2_rig(tmp_path: Path, channel: str, oscillation: str = "") -> Path:
-    plant = mass2_plant(tmp_path)
+def mass2_rig(tmp_path: Path, channel: str, oscillation: str = "", factor: int = 2) -> Path:
+    plant = mass2_plant(tmp_path, factor)
     path = tmp_path / "rig.toml"
     path.write_text(
         f'name = "mass2"\n[bus]\ninterface = "virtual"\nchannel = "{channel}"\n'
@@ -76,6 +77,28 @@ def test_the_mass_x2_limit_cycle_is_stopped_within_the_bound(tmp_path, capsys, c
     assert len(rec) == i_trip + 1 and rec["u"][-1] == 0.0  # the tripping cycle sent 0 V
     # The recorded arrays give the very same trip through the array function.
     assert first_trip(rec["xd"] - rec["y"], rec["xd"]) == i_trip
+
+
+def test_a_slow_limit_cycle_of_a_far_heavier_plant_is_stopped_by_the_slow_band(
+        tmp_path, capsys, channel):
+    # Five times the mass: on the held step the bench ABSMC runs a ~±20 mm, 2.5 Hz limit cycle,
+    # half of it saturated. The 4 Hz band passes ~15 % of it: with the slow band moved up to
+    # 3.9 Hz (nearly the high band alone) the run ends "completed"; the 1 Hz band stops it.
+    runs = {}
+    for name, oscillation in (("default", ""), ("high band only", "{ slow_highpass_hz = 3.9 }")):
+        folder, out = tmp_path / name.replace(" ", "-"), tmp_path / f"run-{len(runs)}"
+        folder.mkdir()
+        cli(capsys, "run", "step", "--lockstep", "--no-dashboard", "--rig",
+            str(mass2_rig(folder, channel, oscillation, factor=5)), "--duration", "4",
+            "--out", str(out))
+        runs[name] = json.loads((out / "summary.json").read_text()), np.load(out / "cycles.npy")
+    assert runs["high band only"][0]["exit"] == "completed"
+    y, xd = (runs["high band only"][1][k] for k in ("y", "xd"))
+    assert np.sqrt(np.mean((xd - y)[2000:] ** 2)) > 0.01  # the limit cycle ran on, > 10 mm rms
+    summary, rec = runs["default"]
+    assert summary["exit"].startswith(f"stopped: {OSCILLATION}")
+    (trip,) = [t for t in summary["safety"]["trips"] if t["name"] == OSCILLATION]
+    assert first_trip(rec["xd"] - rec["y"], rec["xd"]) == round(trip["time_s"] / T)
 
 
 def test_indicate_reports_the_limit_cycle_and_lets_the_run_go_on(tmp_path, capsys, channel):
@@ -161,6 +184,13 @@ def test_a_bad_parameter_is_refused(key, bad):
 def test_an_unknown_action_or_key_is_refused(table, needle):
     with pytest.raises(ConfigError, match=needle):
         parse_rig(rig_with(table), "<t>")
+
+
+@pytest.mark.parametrize("slow", [4.0, 10.0])
+def test_a_slow_band_not_below_the_high_band_is_refused(slow):
+    with pytest.raises(ConfigError, match=r"limits\.oscillation\.slow_highpass_hz: .* below "
+                                          r"highpass_hz \(4 Hz\)"):
+        parse_rig(rig_with({"value": 0.002, "slow_highpass_hz": slow}), "<t>")
 
 
 def test_a_high_pass_the_cycle_cannot_carry_is_refused():

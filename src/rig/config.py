@@ -86,10 +86,11 @@ class OscillationLimit(Limit):
     window_s: float = OscillationParams.window_s
     allowance: float = OscillationParams.allowance
     hold_s: float = OscillationParams.hold_s
+    slow_highpass_hz: float = OscillationParams.slow_highpass_hz
 
     def params(self) -> OscillationParams:
         return OscillationParams(self.value, self.highpass_hz, self.window_s, self.allowance,
-                                 self.hold_s)
+                                 self.hold_s, self.slow_highpass_hz)
 
 
 @dataclass(frozen=True)
@@ -193,6 +194,7 @@ _OSC_DOC = {
     "window_s": ("s", "time constant of the power estimates"),
     "allowance": ("", "how much of the reference's own high-band motion is allowed"),
     "hold_s": ("s", "how long the statistic must stay above the threshold"),
+    "slow_highpass_hz": ("Hz", "the slow band's high-pass (below highpass_hz): slow limit cycles"),
 }
 _OSCILLATION = register("rig.limits.oscillation", section(
     number("value", "m", *OSCILLATION_RANGES["threshold_m"],
@@ -253,7 +255,11 @@ def _oscillation(t: Table) -> OscillationLimit:
     sub = Table(raw, t.source, f"{t.prefix}.{key}")
     values = sub.fields(_OSCILLATION)
     sub.done()
-    return OscillationLimit(**values)
+    limit = OscillationLimit(**values)
+    if not limit.slow_highpass_hz < limit.highpass_hz:
+        raise sub.error("slow_highpass_hz", f"{limit.slow_highpass_hz:g} Hz must be below "
+                        f"highpass_hz ({limit.highpass_hz:g} Hz)")
+    return limit
 
 
 def _relative(base: Path | None, value: str) -> Path:

@@ -17,6 +17,17 @@ there:
 
 and trips when the statistic has stayed above `threshold_m` for longer than `hold_s`.
 
+Two bands. The statistic is computed twice, above `highpass_hz` (4 Hz) and above
+`slow_highpass_hz` (1 Hz), and the detector trips when either band does. The high band sees a
+limit cycle on a slow reference (a 60 mm, 1 Hz sine fills the slow band's allowance). The slow
+band sees the slow limit cycles of a plant far heavier than the gains were made for: the
+bench plant with 5× its mass runs the bench ABSMC into a ±20 mm, 2.5 Hz limit cycle, 55 %
+saturated, on a held step (the high band, 4th order at 4 Hz, passed 15 % of it: 3.7 mm rms
+for moments, no trip), and with 10× its mass the same at 1.5 Hz. On the references of the
+`rig compare` study a tracking loop's motion is what the reference asks for in both bands;
+their clean runs peak at 2.1 mm rms in the slow band (PID, bench gains, paper plant, its own
+14.5 Hz wobble) and 1.8 mm in the high band.
+
 Why these signals. The valve command u carries the reference's own high-frequency content
 (feedforward; rail-to-rail saturation on the paper's 10 Hz quasi-sine, which the valve cannot
 follow) and a healthy fast loop's small chatter: a power limit on u alone trips on clean runs.
@@ -25,8 +36,9 @@ the piston moves LESS than asked (excess < 0); a broadband reference tracked wel
 El Centro) moves it as much as asked, which the allowance covers; a limit cycle moves it at its
 own frequency whatever the reference does. The 4th-order high-pass keeps the large slow part of
 a reference (60 mm at 1 Hz leaks 0.2 mm at 4 Hz) out of the allowance. What it cannot see: a
-valve chattering so fast that the piston does not follow it (the chatter and saturation
-interlocks of rig.host.safety and the recorded SATURATED flags are for that).
+limit cycle below the slow band (the tracking-error limit is for those), and a valve chattering
+so fast that the piston does not follow it (the chatter and saturation interlocks of
+rig.host.safety and the recorded SATURATED flags are for that).
 
 Bound. For a limit cycle of rms a (after the high-pass) on a quiet reference, P_y reaches
 threshold² after −window_s·ln(1 − threshold²/a²) (≤ 0.29·window_s for a ≥ 2·threshold), then
@@ -36,10 +48,11 @@ onset (tests/test_oscillation.py).
 
 API (stable; `rig tune`'s margins use `first_trip` to see the limit cycle as this interlock does):
 
-    OscillationParams(threshold_m, highpass_hz, window_s, allowance, hold_s)  frozen, checked
+    OscillationParams(threshold_m, highpass_hz, window_s, allowance, hold_s, slow_highpass_hz)
+                                                   frozen, checked
     OscillationDetector(params, period)
         .update(error, reference) -> bool   True from the cycle it trips in (latched)
-        .statistic() -> float               m rms, the current value
+        .statistic() -> float               m rms, the current value (the larger band's)
         .peak() -> float                    m rms, the largest value since the start
         .tripped, .trip_cycle               latched state, index of the tripping update
     first_trip(error, reference, period=1e-3, params=OscillationParams()) -> int | None
@@ -68,6 +81,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "window_s": (0.005, 0.5),
     "allowance": (0.0, 10.0),
     "hold_s": (0.0, 0.2),
+    "slow_highpass_hz": (0.1, 50.0),
 }
 
 
@@ -81,6 +95,8 @@ class OscillationParams:
     allowance: float = 2.0
     hold_s: float = 0.05
 
+    slow_highpass_hz: float = 1.0
+
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
@@ -89,13 +105,17 @@ class OscillationParams:
                     and low <= value <= high):
                 raise ValueError(f"oscillation {f.name}: must be a finite number in "
                                  f"[{low:g}, {high:g}], got {value!r}")
+        if not self.slow_highpass_hz < self.highpass_hz:
+            raise ValueError(f"oscillation slow_highpass_hz: must be below highpass_hz "
+                             f"({self.highpass_hz:g} Hz), got {self.slow_highpass_hz!r}")
 
 
 class OscillationDetector:
     """The per-cycle detector; see the module docstring for what it computes and why.
 
     `update` is a closure over its state, not a method: on the 1 ms path its ~40 float
-    operations read and write cell variables instead of instance attributes (2.0 vs 2.5 µs).
+    operations per band read and write cell variables instead of instance attributes (2.0 vs
+    2.5 µs for one band).
     """
 
     def __init__(self, params: OscillationParams, period: float) -> None:
@@ -104,36 +124,48 @@ class OscillationDetector:
                              f"below {0.25 / params.highpass_hz:g} s, got {period!r}")
         self.params = params
         self.period = period
-        # 4th-order Butterworth high-pass as two biquads (Q = 0.541, 1.307), bilinear transform
-        # with the cut-off prewarped: b = n·(1, −2, 1), a = (1, a1, a2) per section.
-        k = math.tan(math.pi * params.highpass_hz * period)
-        sections = [_section(k, 1.0 / (2.0 * math.cos(math.pi * j / 8.0))) for j in (1, 3)]
-        self._constants = (*sections[0], *sections[1], min(1.0, period / params.window_s),
-                           params.allowance**2, params.threshold_m**2,
-                           math.floor(params.hold_s / period + 1e-9))
+        rest = (min(1.0, period / params.window_s), params.allowance**2,
+                params.threshold_m**2, math.floor(params.hold_s / period + 1e-9))
+        self._constants = [(*_highpass(cut_hz, period), *rest)
+                           for cut_hz in (params.highpass_hz, params.slow_highpass_hz)]
         self.reset()
 
     def reset(self) -> None:
         """Back to the state before the first update (filters primed by the next sample)."""
-        self.update, self._read = _detector(*self._constants)
+        (high, self._read_high), (slow, self._read_slow) = (
+            _detector(*c) for c in self._constants)
+
+        def update(error: float, reference: float) -> bool:
+            """One cycle's tracking error and reference [m]; True once either band tripped."""
+            tripped = high(error, reference)
+            return slow(error, reference) or tripped
+
+        self.update = update
+
+    def _reads(self) -> tuple[tuple, tuple]:
+        return self._read_high(), self._read_slow()
 
     @property
     def tripped(self) -> bool:
-        return self._read()[2]
+        return any(r[2] for r in self._reads())
 
     @property
     def trip_cycle(self) -> int:
-        """Index of the update that tripped (0 = the first), −1 before."""
-        return self._read()[3]
+        """Index of the update that tripped (0 = the first, the earlier band's), −1 before."""
+        cycles = [r[3] for r in self._reads() if r[2]]
+        return min(cycles) if cycles else -1
 
     def statistic(self) -> float:
-        """The piston's oscillation beyond the allowance now [m rms]."""
-        excess = self._read()[0]
-        return math.sqrt(excess) if excess > 0.0 else (excess if excess != excess else 0.0)
+        """The piston's oscillation beyond the allowance now, the larger band's [m rms]."""
+        excess = [r[0] for r in self._reads()]
+        if any(x != x for x in excess):  # a NaN sample poisoned the filters
+            return math.nan
+        top = max(excess)
+        return math.sqrt(top) if top > 0.0 else 0.0
 
     def peak(self) -> float:
-        """The largest statistic since the start [m rms]."""
-        return math.sqrt(self._read()[1])
+        """The largest statistic since the start, either band's [m rms]."""
+        return math.sqrt(max(r[1] for r in self._reads()))
 
 
 def _detector(b: float, a1: float, a2: float, c: float, d1: float, d2: float, alpha: float,
@@ -189,6 +221,14 @@ def _detector(b: float, a1: float, a2: float, c: float, d1: float, d2: float, al
         return excess, peak, tripped, trip_cycle
 
     return update, read
+
+
+def _highpass(cut_hz: float, period: float) -> tuple[float, ...]:
+    """A 4th-order Butterworth high-pass as two biquads (Q = 0.541, 1.307), bilinear transform
+    with the cut-off prewarped: b = n·(1, −2, 1), a = (1, a1, a2) per section."""
+    k = math.tan(math.pi * cut_hz * period)
+    sections = [_section(k, 1.0 / (2.0 * math.cos(math.pi * j / 8.0))) for j in (1, 3)]
+    return (*sections[0], *sections[1])
 
 
 def _section(k: float, q: float) -> tuple[float, float, float]:
