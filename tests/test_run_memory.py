@@ -7,6 +7,7 @@ really allocated, not on RSS (noisy); the RSS figures are in the commit that bou
 
 from __future__ import annotations
 
+import signal
 from contextlib import ExitStack
 from functools import partial
 
@@ -34,7 +35,7 @@ def test_a_24_h_run_allocates_the_buffers_of_a_1_min_run(tmp_path, channel):
         run = Run(RunRequest(rig=rig_profile, experiment=exp, lockstep=True,
                              out_dir=tmp_path / f"run-{duration:g}", record=True, quiet=True))
         # asks the run to stop in step 200, as SIGINT would
-        run.controller = At(run.controller, 200, partial(setattr, run, "_signal", "SIGINT"))
+        run.controller = At(run.controller, 200, partial(setattr, run, "_signal", signal.SIGINT))
         summary = run.execute()
         assert summary["exit"] == "stopped: SIGINT received", summary["exit"]
         assert summary["cycles"] == 200 and summary["recording"]["cycles_recorded"] == 200
