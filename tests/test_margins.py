@@ -205,3 +205,7 @@ def test_a_set_only_the_plants_friction_holds_still_fails_the_tuners_check():
     assert not passes(loop, detector, 0.0, 0.0)
     assert passes(dataclasses.replace(loop, gains={"kp": 437.0, "ki": 4.17, "kd": 8.85}),
                   detector, 0.0, 0.0)
+    # rig margins says so beside the margins (the linear loop has no friction to lean on)
+    doc = loop_margins(rig, "pid", "bench", loop.gains, steps=1)
+    assert doc["measured"]["stable_without_friction"] is False
+    assert doc["measured"]["gain_db"]["unstable_as_is"] is False

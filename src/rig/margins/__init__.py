@@ -48,20 +48,23 @@ def loop_margins(rig, controller: str, gain_set: str, gains: dict | None = None,
     """Measured and linear margins of one loop, as the JSON-ready dict every report uses
     (`stable_at`: a gain [dB] and delay [s] known stable, rig.margins.measure.measure)."""
     from rig.margins.linear import linear_margins
-    from rig.margins.measure import STEPS, limit_cycle_detector, measure
+    from rig.margins.measure import STEPS, limit_cycle_detector, measure, stable_without_friction
     from rig.margins.probe import Loop, emulator_plant
     from rig.plant import load_plant
 
     plant = emulator_plant(rig)
     loop = Loop(rig, plant, controller, gain_set, gains, observer_hz)
-    measured = measure(loop, limit_cycle_detector(rig), steps or STEPS, stable_at=stable_at)
+    detector = limit_cycle_detector(rig)
+    measured = measure(loop, detector, steps or STEPS, stable_at=stable_at)
     linear = linear_margins(plant, load_plant(rig.model_plant), controller, gain_set,
                             dead_time_s(rig), rig.cycle.period_s, observer_hz, gains)
     lin = {k: (v if not isinstance(v, float) or math.isfinite(v) else None)
            for k, v in asdict(linear).items()}
     lin["delay_ms"] = None if lin.pop("delay_s") is None else linear.delay_s * 1e3
     return {"controller": controller, "gain_set": gain_set, "plant": plant.name,
-            "measured": measured.as_dict(), "linear": {k: _plain(v) for k, v in lin.items()}}
+            "measured": {**measured.as_dict(),
+                         "stable_without_friction": stable_without_friction(loop, detector)},
+            "linear": {k: _plain(v) for k, v in lin.items()}}
 
 
 def _plain(value: Any) -> Any:
@@ -111,6 +114,9 @@ def _cmd_margins(args: argparse.Namespace) -> int:
     meas = doc["measured"]
     table.add_row("gain", f"{g_meas} {_bracket(meas['gain_db'])}", g_lin)
     table.add_row("delay (extra dead time)", f"{d_meas} {_bracket(meas['delay_ms'])}", d_lin)
+    table.add_row("as it is, no Coulomb friction",
+                  "stable" if meas["stable_without_friction"] else "unstable: needs the friction",
+                  "(has no friction)")
     table.add_row("phase", "–", "∞" if lin["phase_deg"] is None
                   else f"{lin['phase_deg']:.1f}°")
     table.add_row("crossover", "–", "–" if lin["crossover_hz"] is None

@@ -128,11 +128,17 @@ def passes(loop: Loop, detector: Detector, gain_db: float, delay_s: float,
     the stack, unstable as they are without friction, as the linear cross-check, which has
     no friction, said); a gain set that needs the bench's friction to be stable is refused.
     """
-    without_friction = replace(loop, plant=replace(loop.plant, coulomb=0.0))
     return not (is_unstable(run(loop), detector)
-                or is_unstable(run(without_friction), detector)
+                or not stable_without_friction(loop, detector, run)
                 or is_unstable(run(loop, gain=10.0 ** (gain_db / 20.0)), detector)
                 or is_unstable(run(loop, extra_delay_s=delay_s), detector))
+
+
+def stable_without_friction(loop: Loop, detector: Detector,
+                            run: Callable[..., Probe] = probe) -> bool:
+    """The loop as it is, on its plant with the Coulomb friction taken away (`passes`)."""
+    return not is_unstable(run(replace(loop, plant=replace(loop.plant, coulomb=0.0))),
+                           detector)
 
 
 def fmt_margin(b: Bracket, unit: str, scale: float = 1.0, digits: int = 1) -> str:
