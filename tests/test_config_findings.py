@@ -92,6 +92,7 @@ def test_a_non_finite_bare_limit_is_refused(world, capsys, bus_spy, key, value):
     ({"sensor_frozen_s": 0.002}, "10 periods"),
     ({"chatter_max_hz": 1000.0}, "could never trip"),
     ({"chatter_max_hz": -1.0}, "limits.chatter_max_hz"),
+    ({"chatter_max_hz": 0.0}, "limits.chatter_max_hz"),
     ({"chatter_max_hz": {"value": 50.0, "action": "off"}}, "limits.chatter_max_hz"),
     ({"supply_min_pa": {"value": 1e30}}, "limits.supply_min_pa"),
     ({"supply_min_pa": 2.0e7}, "supply"),

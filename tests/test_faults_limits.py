@@ -136,16 +136,17 @@ def inverted(gain_set: str = "tuned", duration_s: float = 2.0):
 def test_rail_to_rail_chatter_stops_on_the_reversal_that_passes_its_rate(tmp_path, channel):
     # Inverting a valve model 5x slower than the bench's valve drives it rail to rail at
     # ~100 Hz: the piston barely follows (no oscillation trip) and no saturated run lasts
-    # (no hold trip). The chatter interlock counts the reversals: more than 50/s over 0.25 s,
-    # i.e. the 13th within 250 cycles, stops the run in that cycle.
+    # (no hold trip). The chatter interlock measures the reversals' rate over the last 13
+    # intervals between them (⌈50/s · 0.25 s⌉): above 50/s, i.e. 14 reversals within less
+    # than 260 cycles, stops the run in that cycle.
     summary, run = execute(tmp_path, channel, record=True, experiment=inverted(),
                            model={"plant": slow_valve_model(tmp_path)})
     item = trip(summary, "valve chatter")
     assert summary["exit"].startswith("stopped: valve chatter")
     rec = cycles(run)
     at = rail_reversals(rec)
-    within = at[12:] - at[:-12] < 250
-    assert item["cycle"] == at[12:][np.argmax(within)]
+    within = at[13:] - at[:-13] < 260
+    assert item["cycle"] == at[13:][np.argmax(within)]
     assert item["value"] > item["limit"] == 50.0
     assert rec["seq"][-1] == item["cycle"]
     assert_safe(run)

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from functools import partial
 from pathlib import Path
 
 import can
@@ -448,7 +449,7 @@ def test_an_interrupt_raised_where_python_drops_it_is_taken_again():
                 sys.unraisablehook)
     try:
         signal.signal(signal.SIGINT, cli._interrupt)  # the command's handler outside a run
-        sys.unraisablehook = cli._unraisable  # as main() installs it
+        sys.unraisablehook = partial(cli._unraisable, previous[2])  # as main() installs it
         owner = Owner()
         ref = weakref.ref(owner, lambda _ref: cli._interrupt(signal.SIGINT, None))
         with pytest.raises(Interrupted) as caught:
@@ -463,6 +464,34 @@ def test_an_interrupt_raised_where_python_drops_it_is_taken_again():
         signal.signal(signal.SIGALRM, previous[0])
         signal.signal(signal.SIGINT, previous[1])
         sys.unraisablehook = previous[2]
+
+
+def test_main_hands_other_unraisables_on_and_gives_its_caller_the_hook_back(tmp_path):
+    """A program (or pytest) that embeds main() keeps its own hook, before and after, and an
+    unraisable that is no Interrupted still reaches it."""
+    import weakref
+
+    from rig import cli
+
+    class Owner:
+        pass
+
+    def dropped(_ref) -> None:
+        raise RuntimeError("in a weakref callback")
+
+    seen = []
+    previous = sys.unraisablehook
+    try:
+        sys.unraisablehook = partial(cli._unraisable, seen.append)  # as main() chains it
+        owner = Owner()
+        ref = weakref.ref(owner, dropped)
+        del owner
+        assert ref() is None and [type(a.exc_value) for a in seen] == [RuntimeError]
+        sys.unraisablehook = seen.append
+        main(["runs", str(tmp_path)])
+        assert sys.unraisablehook == seen.append
+    finally:
+        sys.unraisablehook = previous
 
 
 def _blocked_signals(queue) -> None:

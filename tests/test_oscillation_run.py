@@ -121,8 +121,8 @@ def clean_tasks():
 def test_the_studys_clean_runs_are_silent_with_margin(tmp_path, task):
     # Every reference x controller of `rig compare --quick` on the bench plant with the shipped
     # bench gains, through the whole stack: no oscillation trip, and the detector's peak at
-    # less than half its threshold (on the bench plant the full study peaks at 0.32 mm against
-    # 3.5 mm).
+    # less than half its threshold (on the bench plant the full study peaks at 0.61 mm, in the
+    # slow band, against 3.5 mm).
     source = f"test: {task.name}"
     run = Run(RunRequest(rig=parse_rig(task.rig_table(), source),
                          experiment=parse_experiment(task.experiment_table(), source),
@@ -191,6 +191,14 @@ def test_a_slow_band_not_below_the_high_band_is_refused(slow):
     with pytest.raises(ConfigError, match=r"limits\.oscillation\.slow_highpass_hz: .* below "
                                           r"highpass_hz \(4 Hz\)"):
         parse_rig(rig_with({"value": 0.002, "slow_highpass_hz": slow}), "<t>")
+
+
+def test_a_high_band_at_the_slow_bands_default_names_the_key_written():
+    with pytest.raises(ConfigError, match=r"limits\.oscillation\.highpass_hz: 0\.8 Hz must be "
+                                          r"above .*slow_highpass_hz \(1 Hz by default\)"):
+        parse_rig(rig_with({"value": 0.002, "highpass_hz": 0.8}), "<t>")
+    limit = parse_rig(rig_with({"highpass_hz": 0.8, "slow_highpass_hz": 0.5}), "<t>")
+    assert limit.limits.oscillation.params().slow_highpass_hz == 0.5
 
 
 def test_a_high_pass_the_cycle_cannot_carry_is_refused():

@@ -49,6 +49,7 @@ if ((__name__ == "__main__" or os.path.basename(sys.argv[0]) == "rig")
 import argparse  # noqa: E402 - after the handlers, on purpose
 import signal  # noqa: E402
 from collections.abc import Callable  # noqa: E402
+from functools import partial  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from rig import __version__  # noqa: E402
@@ -105,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     """Run one command; every way it can end is one line at most and an exit status."""
     signals = SIGNALS
     previous = install_signal_handlers()
-    sys.unraisablehook = _unraisable
+    hook, sys.unraisablehook = sys.unraisablehook, partial(_unraisable, sys.unraisablehook)
     try:
         return _dispatch(sys.argv[1:] if argv is None else list(argv))
     except KeyboardInterrupt as exc:  # Interrupted (SIGTERM or SIGINT) or Python's own SIGINT
@@ -125,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rig: internal error: {_one_line(exc)} ({_saved(exc)})", file=sys.stderr)
         return EXIT_INTERNAL
     finally:
-        sys.unraisablehook = sys.__unraisablehook__
+        sys.unraisablehook = hook
         for s, handler in previous.items():
             signal.signal(s, handler)
 
@@ -169,7 +170,7 @@ def _interrupt(signum: int, frame) -> None:
     raise Interrupted(signum)
 
 
-def _unraisable(args) -> None:
+def _unraisable(previous: Callable, args) -> None:
     """An exception raised where Python cannot pass it on (a weakref callback, a finalizer,
     anywhere the collector runs) is printed as "Exception ignored" and dropped: an Interrupted
     of `_interrupt` there would lose the Ctrl-C, and the command went on (`rig tune --jobs`, in
@@ -177,7 +178,7 @@ def _unraisable(args) -> None:
     if isinstance(args.exc_value, Interrupted):
         _defer(args.exc_value.signum)
     else:
-        sys.__unraisablehook__(args)
+        previous(args)
 
 
 def _ignore(signals: tuple[signal.Signals, ...]) -> None:

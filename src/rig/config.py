@@ -184,7 +184,8 @@ _LIMITS = register("rig.limits", section(
     limit("tracking_error_max_m", "m", 0.0, 1.0, "|xd − y| (within the stroke)", above=True),
     count("feedback_missing_max", "periods", 1, 100_000, "periods in a row without FEEDBACK"),
     limit("saturation_max_s", "s", 0.0, 100.0, "valve held at ±u_max this long", above=True),
-    limit("chatter_max_hz", "1/s", 0.0, 1000.0, "valve reversals from one rail to the other"),
+    limit("chatter_max_hz", "1/s", 0.0, 1000.0, "valve reversals from one rail to the other",
+          above=True),
     limit("supply_min_pa", "Pa", 0.0, 1e8, "supply pressure (within the sensor and Ps)"),
     limit("sensor_frozen_s", "s", 0.0, 60.0, "a channel repeating its exact code", above=True),
     positive("u_max_v", "V", U_MAX, "valve voltage limit", default=U_MAX),
@@ -256,9 +257,12 @@ def _oscillation(t: Table) -> OscillationLimit:
     values = sub.fields(_OSCILLATION)
     sub.done()
     limit = OscillationLimit(**values)
-    if not limit.slow_highpass_hz < limit.highpass_hz:
-        raise sub.error("slow_highpass_hz", f"{limit.slow_highpass_hz:g} Hz must be below "
-                        f"highpass_hz ({limit.highpass_hz:g} Hz)")
+    if limit.slow_highpass_hz >= limit.highpass_hz:
+        if sub.has("slow_highpass_hz"):
+            raise sub.error("slow_highpass_hz", f"{limit.slow_highpass_hz:g} Hz must be below "
+                            f"highpass_hz ({limit.highpass_hz:g} Hz)")
+        raise sub.error("highpass_hz", f"{limit.highpass_hz:g} Hz must be above the slow "
+                        f"band's slow_highpass_hz ({limit.slow_highpass_hz:g} Hz by default)")
     return limit
 
 

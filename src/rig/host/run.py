@@ -126,7 +126,8 @@ def sigint_blocked_for_children():
 def stopped_by_signal(doc: Any) -> int | None:
     """The signal that stopped a run, read from its summary (None: no signal stopped it)."""
     safety = summary.RunSummary.from_dict(doc).safety
-    return None if safety is None else safety.stop_signal
+    signum = None if safety is None else safety.stop_signal
+    return signum if isinstance(signum, int) and not isinstance(signum, bool) else None
 
 
 def raise_if_interrupted(doc: dict[str, Any]) -> None:

@@ -21,8 +21,9 @@ if TYPE_CHECKING:
 
 OSCILLATION = "oscillation (m rms)"
 CHATTER = "valve chatter (rail-to-rail reversals/s)"
-# The window the chatter interlock counts reversals in: long enough that the paper's 10 Hz
-# quasi-sine, which the valve follows rail to rail (20 reversals/s), shows 5 or 6 of them.
+# The window the chatter interlock measures the reversal rate over (as many intervals between
+# reversals as the limit allows in it): long enough that the paper's 10 Hz quasi-sine, which
+# the valve follows rail to rail (20 reversals/s), shows 5 or 6 of them.
 CHATTER_WINDOW_S = 0.25
 # The trip of a fault the conditioner latched: the safe stop names its cause once STATUS says.
 FAULT_TRIP = "conditioner fault"
@@ -68,10 +69,11 @@ class Interlocks:
         self._missing_max = limits.feedback_missing_max.value
         self._saturated_max = limits.saturation_max_s.value
         # Rail-to-rail chatter: the rail the valve was last saturated at (+1, -1; 0 before the
-        # first) and the cycles of the last reversals, a ring as long as the count that trips.
+        # first) and the cycles of the last reversals, a ring of as many intervals as
+        # chatter_max_hz has in CHATTER_WINDOW_S (at least one).
         self._rail = 0
-        self._window_cycles = CHATTER_WINDOW_S / period
-        self._reversals = [-math.inf] * (int(limits.chatter_max_hz.value * CHATTER_WINDOW_S) + 1)
+        intervals = max(1, math.ceil(limits.chatter_max_hz.value * CHATTER_WINDOW_S))
+        self._reversals = [-math.inf] * (intervals + 1)
         self._reversal_i = 0
         self._y_min = limits.position_min_m.value
         self._y_max = limits.position_max_m.value
@@ -125,18 +127,8 @@ class Interlocks:
                 return stop
         if not saturated:
             self.saturated_run = 0
-        else:
-            self.saturated_run += 1
-            held = self.saturated_run * self.period
-            if held > self._saturated_max and (stop := self._trip(
-                    "saturation held (s)", cycle, t, held, self._saturated_max,
-                    lim.saturation_max_s.action)):
-                return stop
-            rail = 1 if u > 0.0 else -1
-            if rail != self._rail:
-                last, self._rail = self._rail, rail
-                if last and (stop := self._reversed(cycle, t)):
-                    return stop
+        elif stop := self._saturated(cycle, t, u):
+            return stop
         if not feedback_ok:
             return None
         # Frozen sensors: a live 16-bit channel with noise does not repeat its exact value.
@@ -166,9 +158,24 @@ class Interlocks:
                               lim.oscillation.action)
         return None
 
+    def _saturated(self, cycle: int, t: float, u: float) -> StopReason | None:
+        """A saturated cycle: the hold interlock, and the chatter interlock when the valve
+        reached the rail opposite to the one it was last saturated at."""
+        self.saturated_run += 1
+        held = self.saturated_run * self.period
+        if held > self._saturated_max and (stop := self._trip(
+                "saturation held (s)", cycle, t, held, self._saturated_max,
+                self.limits.saturation_max_s.action)):
+            return stop
+        rail = 1 if u > 0.0 else -1
+        if rail == self._rail:
+            return None
+        last, self._rail = self._rail, rail
+        return self._reversed(cycle, t) if last else None
+
     def _reversed(self, cycle: int, t: float) -> StopReason | None:
-        """The valve went from one rail to the other in `cycle`: a trip if this and the ring's
-        older reversals all fall inside CHATTER_WINDOW_S, more than chatter_max_hz allows.
+        """The valve went from one rail to the other in `cycle`: a trip if the rate over the
+        last ⌈chatter_max_hz · CHATTER_WINDOW_S⌉ intervals between reversals is above it.
 
         A loop whose valve chatters rail to rail faster than the piston can follow (a valve
         model far slower than the bench's, inverted) moves the piston too little for the
@@ -177,12 +184,13 @@ class Interlocks:
         ring, i = self._reversals, self._reversal_i
         ring[i] = cycle
         self._reversal_i = i = (i + 1) % len(ring)
-        span = cycle - ring[i]  # from the oldest of the ring's reversals to this one
-        if span >= self._window_cycles:
-            return None
+        span = cycle - ring[i]  # cycles from the oldest of the ring's reversals to this one
+        intervals = len(ring) - 1
         limit = self.limits.chatter_max_hz
-        return self._trip(CHATTER, cycle, t, len(ring) / ((span + 1) * self.period),
-                          limit.value, limit.action)
+        if span * self.period * limit.value >= intervals:  # also for -inf: not yet filled
+            return None
+        return self._trip(CHATTER, cycle, t, intervals / (span * self.period), limit.value,
+                          limit.action)
 
     def _conditioner_trips(self, cycle: int, t: float, heartbeat_age: float,
                            c: ConditionerClient) -> StopReason | None:

@@ -63,7 +63,8 @@ def loop_margins(rig, controller: str, gain_set: str, gains: dict | None = None,
     lin["delay_ms"] = None if lin.pop("delay_s") is None else linear.delay_s * 1e3
     return {"controller": controller, "gain_set": gain_set, "plant": plant.name,
             "measured": {**measured.as_dict(),
-                         "stable_without_friction": stable_without_friction(loop, detector)},
+                         "stable_without_friction": stable_without_friction(
+                             loop, detector, not measured.gain.unstable_at_zero)},
             "linear": {k: _plain(v) for k, v in lin.items()}}
 
 

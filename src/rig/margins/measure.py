@@ -129,14 +129,21 @@ def passes(loop: Loop, detector: Detector, gain_db: float, delay_s: float,
     no friction, said); a gain set that needs the bench's friction to be stable is refused.
     """
     return not (is_unstable(run(loop), detector)
-                or not stable_without_friction(loop, detector, run)
+                or not stable_without_friction(loop, detector, True, run)
                 or is_unstable(run(loop, gain=10.0 ** (gain_db / 20.0)), detector)
                 or is_unstable(run(loop, extra_delay_s=delay_s), detector))
 
 
-def stable_without_friction(loop: Loop, detector: Detector,
+def stable_without_friction(loop: Loop, detector: Detector, stable_as_is: bool,
                             run: Callable[..., Probe] = probe) -> bool:
-    """The loop as it is, on its plant with the Coulomb friction taken away (`passes`)."""
+    """The loop as it is, on its plant with the Coulomb friction taken away (`passes`).
+
+    The controllers still believe their model, its friction included: this is the bench
+    with far less friction than identified (warm oil, new seals), so a law that leans on
+    its model's friction terms is tried too. On a plant without friction the answer is the
+    loop as it is (`stable_as_is`, probed by the caller)."""
+    if loop.plant.coulomb == 0.0:
+        return stable_as_is
     return not is_unstable(run(replace(loop, plant=replace(loop.plant, coulomb=0.0))),
                            detector)
 

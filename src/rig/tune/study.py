@@ -110,9 +110,10 @@ def require_optuna():
         from rig.errors import RigError
 
         raise RigError(TUNE_EXTRA) from None
-    # ERROR: optuna warns, with a traceback, of every trial that raised, and the one trial
-    # that raises here is the one a Ctrl-C or SIGTERM ends (Interrupted); anything else ends
-    # the tune as rig's own error. Trials that trip are scored, not raised (Objective).
+    # ERROR, for the whole process: optuna warns, with a traceback, of every trial that
+    # raised, and the one trial that raises here is the one a Ctrl-C or SIGTERM ends
+    # (Interrupted); anything else ends the tune as rig's own error. Trials that trip are
+    # scored, not raised (Objective). Its other warnings go too; none is the operator's.
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     return optuna
 
