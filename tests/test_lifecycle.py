@@ -421,7 +421,7 @@ def test_a_signal_inside_the_import_system_is_taken_again_just_after():
     previous = signal.getsignal(signal.SIGALRM), signal.getsignal(signal.SIGTERM)
     try:
         signal.signal(signal.SIGTERM, cli._interrupt)  # the command's handler outside a run
-        importing = types.SimpleNamespace(f_code=code)
+        importing = types.SimpleNamespace(f_code=code, f_back=None)
         cli._interrupt(signal.SIGTERM, importing)  # no raise here
         signal.getsignal(signal.SIGALRM)(signal.SIGALRM, importing)  # still importing:
         assert signal.getitimer(signal.ITIMER_REAL)[0] > 0.0  # deferred once more, no raise
@@ -492,6 +492,34 @@ def test_main_hands_other_unraisables_on_and_gives_its_caller_the_hook_back(tmp_
         assert sys.unraisablehook == seen.append
     finally:
         sys.unraisablehook = previous
+
+
+def test_a_signal_in_code_a_module_import_runs_is_deferred_too():
+    """CI: SIGINT landed in dataclasses' __set_name__ while chardet was imported (by
+    python-can's import of asammdf); Python wrapped the Interrupted in a RuntimeError and
+    `rig goto` ended as an internal error, exit 70. Any frame under an import defers."""
+    import types
+
+    from rig import cli
+
+    importing = types.SimpleNamespace(
+        f_code=types.SimpleNamespace(co_filename="<frozen importlib._bootstrap>"), f_back=None)
+    inner = types.SimpleNamespace(
+        f_code=types.SimpleNamespace(co_filename="/usr/lib/python3.11/dataclasses.py"),
+        f_back=types.SimpleNamespace(
+            f_code=types.SimpleNamespace(co_filename="chardet/pipeline/__init__.py"),
+            f_back=importing))
+    assert cli._in_import_system(inner)
+    assert not cli._in_import_system(inner.f_back.f_back.f_back)
+    assert not cli._in_import_system(types.SimpleNamespace(
+        f_code=types.SimpleNamespace(co_filename="/x/rig/host/run.py"), f_back=None))
+    previous = signal.getsignal(signal.SIGALRM)
+    try:
+        cli._interrupt(signal.SIGINT, inner)  # no raise: deferred
+        assert signal.getitimer(signal.ITIMER_REAL)[0] > 0.0
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
 
 
 def _blocked_signals(queue) -> None:

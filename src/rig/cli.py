@@ -139,15 +139,21 @@ def _dispatch(argv: list[str]) -> int:
     return func(args)
 
 
-# A signal taken while the import system runs (a module lock's weakref callback, above all)
-# must not raise there: an exception in a callback is printed as "Exception ignored" with its
-# traceback and dropped, and the command goes on. It is raised again this much later, to
-# whatever handler is then in place (a run that has started since stops safely on it).
+# A signal taken while a module is imported must not raise there: in a module lock's weakref
+# callback it is printed as "Exception ignored" and dropped, and the command goes on; in a
+# class body's __set_name__ (a dataclass field of a library being imported) Python wraps it
+# in a RuntimeError, an internal error. It is raised again this much later, to whatever
+# handler is then in place (a run that has started since stops safely on it).
 DEFER_S = 0.005
 
 
 def _in_import_system(frame) -> bool:
-    return frame is not None and frame.f_code.co_filename.startswith("<frozen importlib")
+    """Whether a module is being imported anywhere up the stack from `frame`."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib"):
+            return True
+        frame = frame.f_back
+    return False
 
 
 def _defer(signum: int) -> None:
