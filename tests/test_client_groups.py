@@ -188,6 +188,28 @@ def test_the_probe_asks_again_only_while_unanswered_and_after_its_retry_time() -
     assert not probe.ask(5.0, send) and len(asked) == 2
 
 
+def test_a_conditioner_slower_than_the_retry_is_still_heard() -> None:
+    # Each reply comes 70 ms after its question, 3.5x the first wait: with a fixed 20 ms
+    # wait every reply came after the next question had superseded it (CI's vcan VM).
+    probe = FingerprintProbe(retry_s=0.02)
+    pending: list[tuple[float, int]] = []  # (due, counter)
+    asked_at = []
+    t = 0.0
+    while probe.fingerprint is None and t < 2.0:
+        if probe.ask(t, lambda op, param, value: len(asked_at)):
+            asked_at.append(t)
+            pending.append((t + 0.070, probe.counter))
+        for due, counter in [p for p in pending if p[0] <= t]:
+            pending.remove((due, counter))
+            probe.on_reply(CONFIG_OK, CONTRACT_FINGERPRINT, as_config_value(0xBEEF), counter,
+                           str)
+        t = round(t + 0.001, 3)
+    assert probe.fingerprint == 0xBEEF
+    waits = [b - a for a, b in itertools.pairwise(asked_at)]
+    assert waits == pytest.approx([0.02, 0.04, 0.08][:len(waits)], abs=1.5e-3)
+    assert t < 0.3  # the third question (at 0.06 s) is answered at 0.13 s, before a fourth
+
+
 def test_a_refusal_answers_the_probe_and_is_asked_again() -> None:
     probe = FingerprintProbe(retry_s=0.02)
     probe.ask(0.0, lambda op, param, value: 9)

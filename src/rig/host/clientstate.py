@@ -25,8 +25,11 @@ from rig.protocol.fingerprint import describe, from_config_value
 from rig.protocol.frame import Frame
 from rig.protocol.layout import CONFIG_PARAMS, CONFIG_STATUS
 
-# A CONTRACT_FINGERPRINT read unanswered this long is asked again (the reply is due in 10 ms).
+# A CONTRACT_FINGERPRINT read unanswered this long is asked again (the reply is due in 10 ms),
+# each wait twice the one before, up to FINGERPRINT_RETRY_MAX_S: only the reply to the last
+# question counts, so a conditioner slower to answer than the wait must still be heard.
 FINGERPRINT_RETRY_S = 0.02
+FINGERPRINT_RETRY_MAX_S = 0.32
 CONFIG_READ = 0
 CONTRACT_FINGERPRINT = CONFIG_PARAMS.index("CONTRACT_FINGERPRINT")
 CONFIG_OK = CONFIG_STATUS.index("OK")
@@ -151,7 +154,10 @@ class FrameErrors:
 
 class FingerprintProbe:
     """The pre-roll's question for the conditioner's frame contract fingerprint
-    (CONFIG read of CONTRACT_FINGERPRINT), asked again every `retry_s` while unanswered.
+    (CONFIG read of CONTRACT_FINGERPRINT), asked again while unanswered: after `retry_s`,
+    then after twice as long each time, up to FINGERPRINT_RETRY_MAX_S. With a fixed wait, a
+    conditioner whose round trip was longer (CI's vcan VM once: no reply in 15 s of
+    pre-roll) answered every question only after the next had superseded it.
 
     `fingerprint` is None until a reply with the asked counter says it; a refusal keeps its
     status name in `refusal` (and the question is asked again, in case it was transient).
@@ -159,6 +165,7 @@ class FingerprintProbe:
 
     def __init__(self, retry_s: float = FINGERPRINT_RETRY_S) -> None:
         self.retry_s = retry_s
+        self.wait_s = retry_s  # before the next question: doubles with each one asked again
         self.fingerprint: int | None = None
         self.refusal: str | None = None
         self.counter = -1
@@ -170,9 +177,12 @@ class FingerprintProbe:
         return self.fingerprint is not None or self.refusal is not None
 
     def ask(self, now: float, send_config: Callable[[int, int, int], int]) -> bool:
-        """Send the question unless it is answered or was asked less than `retry_s` ago."""
-        if self.fingerprint is not None or now - self.asked < self.retry_s:
+        """Send the question unless it is answered or was asked less than `wait_s` ago; each
+        time it is asked again, the wait for the next doubles (up to the cap)."""
+        if self.fingerprint is not None or now - self.asked < self.wait_s:
             return False
+        if self.asked != float("-inf"):
+            self.wait_s = min(2.0 * self.wait_s, max(self.retry_s, FINGERPRINT_RETRY_MAX_S))
         self.asked = now
         self.counter = send_config(CONFIG_READ, CONTRACT_FINGERPRINT, 0)
         return True
