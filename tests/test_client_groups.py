@@ -179,18 +179,18 @@ def test_the_probe_asks_again_only_while_unanswered_and_after_its_retry_time() -
     assert probe.ask(1.000, send) and not probe.ask(1.015, send)
     assert probe.ask(1.021, send)
     assert asked == [(CONFIG_READ, CONTRACT_FINGERPRINT, 0)] * 2
-    probe.on_reply(CONFIG_OK, CONTRACT_FINGERPRINT, as_config_value(0x1234), 0, str)
-    assert probe.fingerprint is None and not probe.answered  # the first question's: superseded
+    probe.on_reply(CONFIG_OK, CONTRACT_FINGERPRINT, as_config_value(0x1234), 7, str)
+    assert probe.fingerprint is None and not probe.answered  # a counter never asked with
     probe.on_reply(CONFIG_OK, CONTRACT_FINGERPRINT - 1, as_config_value(0x1234), 1, str)
     assert probe.fingerprint is None  # another parameter's reply
-    probe.on_reply(CONFIG_OK, CONTRACT_FINGERPRINT, as_config_value(0xDEADBEEF), 1, str)
-    assert probe.fingerprint == 0xDEADBEEF and probe.answered
+    probe.on_reply(CONFIG_OK, CONTRACT_FINGERPRINT, as_config_value(0xDEADBEEF), 0, str)
+    assert probe.fingerprint == 0xDEADBEEF and probe.answered  # the first question's counts
     assert not probe.ask(5.0, send) and len(asked) == 2
 
 
 def test_a_conditioner_slower_than_the_retry_is_still_heard() -> None:
-    # Each reply comes 70 ms after its question, 3.5x the first wait: with a fixed 20 ms
-    # wait every reply came after the next question had superseded it (CI's vcan VM).
+    # Each reply comes 70 ms after its question, 3.5x the first wait: when only the last
+    # question's reply counted, every reply came after the next question had superseded it.
     probe = FingerprintProbe(retry_s=0.02)
     pending: list[tuple[float, int]] = []  # (due, counter)
     asked_at = []
@@ -207,7 +207,7 @@ def test_a_conditioner_slower_than_the_retry_is_still_heard() -> None:
     assert probe.fingerprint == 0xBEEF
     waits = [b - a for a, b in itertools.pairwise(asked_at)]
     assert waits == pytest.approx([0.02, 0.04, 0.08][:len(waits)], abs=1.5e-3)
-    assert t < 0.3  # the third question (at 0.06 s) is answered at 0.13 s, before a fourth
+    assert t < 0.08  # the first question's reply, 70 ms after it
 
 
 def test_a_refusal_answers_the_probe_and_is_asked_again() -> None:

@@ -26,8 +26,8 @@ from rig.protocol.frame import Frame
 from rig.protocol.layout import CONFIG_PARAMS, CONFIG_STATUS
 
 # A CONTRACT_FINGERPRINT read unanswered this long is asked again (the reply is due in 10 ms),
-# each wait twice the one before, up to FINGERPRINT_RETRY_MAX_S: only the reply to the last
-# question counts, so a conditioner slower to answer than the wait must still be heard.
+# each wait twice the one before, up to FINGERPRINT_RETRY_MAX_S: fewer questions on the bus
+# while a slow conditioner works through them.
 FINGERPRINT_RETRY_S = 0.02
 FINGERPRINT_RETRY_MAX_S = 0.32
 CONFIG_READ = 0
@@ -155,11 +155,12 @@ class FrameErrors:
 class FingerprintProbe:
     """The pre-roll's question for the conditioner's frame contract fingerprint
     (CONFIG read of CONTRACT_FINGERPRINT), asked again while unanswered: after `retry_s`,
-    then after twice as long each time, up to FINGERPRINT_RETRY_MAX_S. With a fixed wait, a
-    conditioner whose round trip was longer (CI's vcan VM once: no reply in 15 s of
-    pre-roll) answered every question only after the next had superseded it.
+    then after twice as long each time, up to FINGERPRINT_RETRY_MAX_S. The reply to any of
+    the questions asked counts (they are the same read): when only the last one's did, a
+    conditioner whose round trip was longer than the wait answered each question after the
+    next had superseded it, for good (CI's vcan VM: no reply in 15 s of pre-roll).
 
-    `fingerprint` is None until a reply with the asked counter says it; a refusal keeps its
+    `fingerprint` is None until a reply with an asked counter says it; a refusal keeps its
     status name in `refusal` (and the question is asked again, in case it was transient).
     """
 
@@ -169,6 +170,7 @@ class FingerprintProbe:
         self.fingerprint: int | None = None
         self.refusal: str | None = None
         self.counter = -1
+        self.counters: set[int] = set()  # of every question asked
         self.asked = float("-inf")
 
     @property
@@ -185,12 +187,13 @@ class FingerprintProbe:
             self.wait_s = min(2.0 * self.wait_s, max(self.retry_s, FINGERPRINT_RETRY_MAX_S))
         self.asked = now
         self.counter = send_config(CONFIG_READ, CONTRACT_FINGERPRINT, 0)
+        self.counters.add(self.counter)
         return True
 
     def on_reply(self, status: int, param: int, value: int, counter: int,
                  status_name: Callable[[int], str]) -> None:
-        """Take a CONFIG_REPLY: only the answer to the question last asked counts."""
-        if param != CONTRACT_FINGERPRINT or counter != self.counter:
+        """Take a CONFIG_REPLY to one of the questions asked (another's counter: not ours)."""
+        if param != CONTRACT_FINGERPRINT or counter not in self.counters:
             return
         if status == CONFIG_OK:
             self.fingerprint = from_config_value(value)
