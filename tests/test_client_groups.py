@@ -197,8 +197,8 @@ def test_a_conditioner_slower_than_the_retry_is_still_heard() -> None:
     t = 0.0
     while probe.fingerprint is None and t < 2.0:
         if probe.ask(t, lambda op, param, value: len(asked_at)):
+            pending.append((t + 0.070, len(asked_at)))  # the counter the question was sent with
             asked_at.append(t)
-            pending.append((t + 0.070, probe.counter))
         for due, counter in [p for p in pending if p[0] <= t]:
             pending.remove((due, counter))
             probe.on_reply(CONFIG_OK, CONTRACT_FINGERPRINT, as_config_value(0xBEEF), counter,

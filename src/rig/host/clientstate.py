@@ -169,7 +169,6 @@ class FingerprintProbe:
         self.wait_s = retry_s  # before the next question: doubles with each one asked again
         self.fingerprint: int | None = None
         self.refusal: str | None = None
-        self.counter = -1
         self.counters: set[int] = set()  # of every question asked
         self.asked = float("-inf")
 
@@ -186,8 +185,7 @@ class FingerprintProbe:
         if self.asked != float("-inf"):
             self.wait_s = min(2.0 * self.wait_s, max(self.retry_s, FINGERPRINT_RETRY_MAX_S))
         self.asked = now
-        self.counter = send_config(CONFIG_READ, CONTRACT_FINGERPRINT, 0)
-        self.counters.add(self.counter)
+        self.counters.add(send_config(CONFIG_READ, CONTRACT_FINGERPRINT, 0))
         return True
 
     def on_reply(self, status: int, param: int, value: int, counter: int,
