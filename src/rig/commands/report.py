@@ -14,8 +14,8 @@ present) and writes into the run directory:
 - ``timing.png``     loop timing histograms on log scales with the period and the feedback and
   command deadlines marked
 - ``report.md``      the indices M_e, μ_e, σ_e (paper eq. 34) over the summary's scoring window,
-  step indices (settling time, overshoot, steady-state error; Table 5), timing percentiles,
-  counters and the summary.
+  step indices (settling time, overshoot, steady-state error; Table 5), how near the run came
+  to each interlock (rig.commands.headroom), timing percentiles, counters and the summary.
 
 matplotlib is an optional extra (``rig[report]``): it is imported only here, on use, with the
 non-interactive Agg backend so the report also works on a headless CI machine.
@@ -31,15 +31,18 @@ from typing import Any
 
 import numpy as np
 
+from rig.commands.headroom import approaches, headroom_lines
 from rig.host.rundir import RunFolder
 
 CYCLES_FILE = RunFolder.CYCLES
 SUMMARY_FILE = RunFolder.SUMMARY
+CONFIG_FILE = RunFolder.CONFIG
 REPORT_FILE = RunFolder.REPORT
 SETTLING_BAND = 0.02  # ±2 % of the step size
 U_MAX = 24.0
 _MAX_STEPS = 20  # more level changes than this is not a step reference
 _REQUIRED = ("t", "xd", "y", "u")
+_HEADROOM_FIELDS = {"seq", "flags", "sat", "u_raw", "pA", "pB"}
 
 
 class ReportError(ValueError):
@@ -95,17 +98,21 @@ def load_cycles(run_dir: Path) -> np.ndarray:
 
 def load_summary(run_dir: Path) -> dict[str, Any]:
     """The host's summary.json ({} when the run has none)."""
-    path = run_dir / SUMMARY_FILE
+    return _load_object(run_dir / SUMMARY_FILE)
+
+
+def _load_object(path: Path) -> dict[str, Any]:
+    """A JSON object of the run folder ({} when the file is not there)."""
     try:
         with open(path) as f:
-            summary = json.load(f)
+            doc = json.load(f)
     except FileNotFoundError:
         return {}
     except json.JSONDecodeError as exc:
         raise ReportError(f"{path}: invalid JSON at line {exc.lineno}: {exc.msg}") from None
-    if not isinstance(summary, dict):
+    if not isinstance(doc, dict):
         raise ReportError(f"{path}: expected a JSON object")
-    return summary
+    return doc
 
 
 def error_indices(cycles: np.ndarray) -> dict[str, float]:
@@ -511,6 +518,21 @@ def _timing_section(cycles: np.ndarray) -> list[str]:
     return [*lines, ""]
 
 
+def _headroom_section(cycles: np.ndarray, run_dir: Path) -> list[str]:
+    """How near the run came to each interlock, with the limits of its config.json (nothing
+    for a recording without one, or without the fields the interlocks read)."""
+    path = run_dir / CONFIG_FILE
+    rig = _load_object(path).get("rig")
+    if not isinstance(rig, dict) or not set(cycles.dtype.names) >= _HEADROOM_FIELDS:
+        return []
+    try:
+        rows = approaches(cycles, rig["limits"], float(rig["cycle"]["period_s"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ReportError(f"{path}: rig.limits or rig.cycle.period_s unreadable "
+                          f"({type(exc).__name__}: {exc})") from None
+    return headroom_lines(rows)
+
+
 def _counters_section(cycles: np.ndarray) -> list[str]:
     """The last cycle's running counters and the share of saturated cycles."""
     counters = [n for n in _END_COUNTERS if n in cycles.dtype.names]
@@ -549,6 +571,7 @@ def _markdown(
     lines = [f"# Run report: {run_dir.name}", "", span, ""]
     lines += _tracking_section(cycles, summary)
     lines += _step_section(steps)
+    lines += _headroom_section(cycles, run_dir)
     lines += _timing_section(cycles)
     lines += _counters_section(cycles)
     lines += _summary_section(summary)
