@@ -128,6 +128,8 @@ def passes(loop: Loop, detector: Detector, gain_db: float, delay_s: float,
     the stack, unstable as they are without friction, as the linear cross-check, which has
     no friction, said); a gain set that needs the bench's friction to be stable is refused.
     """
+    # `or` stops at the first failed probe, so the friction probe is reached only with the
+    # loop as it is stable: hence its stable_as_is=True.
     return not (is_unstable(run(loop), detector)
                 or not stable_without_friction(loop, detector, True, run)
                 or is_unstable(run(loop, gain=10.0 ** (gain_db / 20.0)), detector)
