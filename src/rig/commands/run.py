@@ -86,6 +86,7 @@ def _print_summary(summary: RunSummary, quiet: bool) -> None:
     comp = timing.compute_us or typed.Percentiles()
     saturation = (summary.saturation or typed.Saturation()).fraction or 0
     recording = summary.recording or typed.Recording()
+    safety = summary.safety or typed.Safety()
     table = Table(title=f"rig run: {summary.experiment} / {summary.controller}",
                   show_header=False)
     rows = [
@@ -96,6 +97,7 @@ def _print_summary(summary: RunSummary, quiet: bool) -> None:
         ("M_e / μ_e / σ_e", "{} / {} / {} mm".format(*(
             _fmt(v) for v in (m.m_e_mm, m.mu_e_mm, m.sigma_e_mm)))),
         ("saturation", f"{100 * saturation:.2f} %"),
+        ("oscillation peak", f"{_fmt(_mm(safety.oscillation_peak_m))} mm rms"),
         ("lateness p50/p99/max", "{} / {} / {} µs".format(*(
             _fmt(v) for v in (lat.p50, lat.p99, lat.max)))),
         ("compute p50/p99/max", "{} / {} / {} µs".format(*(
@@ -105,10 +107,15 @@ def _print_summary(summary: RunSummary, quiet: bool) -> None:
         ("feedback missing", str(timing.feedback_missing)),
         ("recorded cycles", str(recording.cycles_recorded)),
         ("run folder", summary.run_dir or ""),
+        *(("warning", text) for text in summary.warnings or ()),
     ]
     for key, value in rows:
         table.add_row(key, value)
     Console(stderr=True).print(table)
+
+
+def _mm(metres: float | None) -> float | None:
+    return None if metres is None else metres * 1e3
 
 
 def _fmt(value: object) -> str:

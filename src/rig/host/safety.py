@@ -25,6 +25,10 @@ CHATTER = "valve chatter (rail-to-rail reversals/s)"
 # reversals as the limit allows in it): long enough that the paper's 10 Hz quasi-sine, which
 # the valve follows rail to rail (20 reversals/s), shows 5 or 6 of them.
 CHATTER_WINDOW_S = 0.25
+# A loop whose oscillation statistic came above this share of its limit without tripping is
+# named in the summary's warnings: the study's clean runs peak at 59 % (PID, bench gains,
+# paper plant), a plant the gains were not made for can run a limit cycle just below it.
+NEAR_MISS = 0.75
 # The trip of a fault the conditioner latched: the safe stop names its cause once STATUS says.
 FAULT_TRIP = "conditioner fault"
 
@@ -238,6 +242,17 @@ class Interlocks:
                 reason = self._trip(f"{name} sensor frozen (s)", cycle, t, run * self.period,
                                     limit.value, limit.action) or reason
         return reason
+
+    def near_misses(self) -> list[str]:
+        """The summary's warning for a limit cycle that came near the oscillation interlock
+        without tripping it (the run's other measures are in rig report's headroom table)."""
+        osc = self.oscillation
+        peak, limit = osc.peak(), osc.params.threshold_m
+        if OSCILLATION in self.tripped or not peak >= NEAR_MISS * limit:
+            return []
+        return [f"oscillation reached {peak / limit:.0%} of its limit ({peak * 1e3:.3g} of "
+                f"{limit * 1e3:.3g} mm rms) without tripping it: a loop near a limit cycle "
+                f"(rig report RUN_DIR shows every interlock's headroom)"]
 
     def summary(self) -> list[dict]:
         return [

@@ -4,8 +4,8 @@
 operator's own scripts), so its keys and words do not change; `RunSummary` is that document
 with attributes: `to_dict()` gives the JSON exactly, `RunSummary.read(path)` / `from_dict()`
 read it back. The only keys this type added are `safety.stop_kind` (a rig.host.outcome.StopKind
-value, or null) and `safety.stop_signal` (the number of the signal that stopped the run, or
-null).
+value, or null), `safety.stop_signal` (the number of the signal that stopped the run, or
+null) and `safety.oscillation_peak_m` (the oscillation detector's largest statistic).
 
 Reading is tolerant: a summary cut short (the minimal one a run writes when building the full
 one failed, one of an older version, a nested table missing keys) reads without error, every
@@ -310,6 +310,9 @@ class Safety(_Doc):
     stop_kind: str | None = None  # a rig.host.outcome.StopKind value
     trips: list[Trip] | None = None
     stop_signal: int | None = None  # SIGINT, SIGTERM: what stopped a "signal" stop
+    # The oscillation detector's largest statistic in the run [m rms]: how near a loop that
+    # completed came to the limit-cycle interlock, which no other figure of a run shows.
+    oscillation_peak_m: float | None = None
 
 
 @dataclass
@@ -490,8 +493,10 @@ def build_summary(facts: RunFacts, *, started: datetime, scheduler: Scheduler, c
         contract=Contract(str(driver.protocol.path), driver.protocol.version,
                           describe(driver.protocol.fingerprint)),
         safety=Safety(stop_reason, None if stop_kind is None else stop_kind.value,
-                      [Trip.from_dict(clean(t)) for t in interlocks.summary()], stop_signal),
-        warnings=list(warnings), recording=Recording.from_dict(clean(recording)),
+                      [Trip.from_dict(clean(t)) for t in interlocks.summary()], stop_signal,
+                      clean(interlocks.oscillation.peak())),
+        warnings=[*warnings, *interlocks.near_misses()],
+        recording=Recording.from_dict(clean(recording)),
         realtime=Realtime.from_dict(clean(realtime or {
             "applied": [], "refused": [], "enabled": facts.realtime_enabled,
             **({"skipped": "lockstep"} if facts.lockstep and facts.realtime_enabled else {})})),
