@@ -23,8 +23,10 @@ import pytest
 from rig.cli import main
 from rig.control.pid import PID
 from rig.identify.excitation import ExcitedController, excitation_buffer, multisine, prbs
-from rig.identify.fit import PARAMS, simulate_segment
+from rig.identify.fit import PARAMS, Recording, fit, simulate_segment
+from rig.identify.render import Context, write_plant
 from rig.identify.runner import load_recording, read_summary
+from rig.identify.simulate import chamber_pressures, simulate
 from rig.plant import load_plant, load_plant_file
 
 TOLERANCE = 0.10  # relative error to the truth of every fitted parameter (the goal; 1 s fitted)
@@ -272,3 +274,51 @@ def test_a_bad_standard_error_is_one_line_and_exit_2(bench_fit, tmp_path, capsys
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "error" in err[0], err
     assert str(bad) in err[0] and "standard_error.A" in err[0] and "outside" in err[0]
+
+
+def _synthetic_recording(truth, seconds: float, seed: int) -> Recording:
+    """The model's own response to a multisine on a slow sine that moves the piston by ~10 mm
+    (no stack run), with the sensors' noise."""
+    rng = np.random.default_rng(seed)
+    n = round(seconds / PERIOD)
+    u = multisine(n, PERIOD, 2.0, 100.0, 0.6, 1.0) + 0.2 * np.sin(np.pi * PERIOD * np.arange(n))
+    y, pl = simulate(truth, u.tolist(), 0.0, 0.0, 0.0, 0.0, PERIOD, 3e-4)
+    y = np.concatenate([[0.0], y[:-1]]) + rng.normal(0.0, 4e-6, n)
+    pa, pb = (p + rng.normal(0.0, 400.0, n)
+              for p in chamber_pressures(truth, np.concatenate([[0.0], pl[:-1]])))
+    return Recording(u=u, y=y, pa=pa, pb=pb, v=np.gradient(y, PERIOD), period=PERIOD,
+                     actuation_s=3e-4)
+
+
+def _fit_spring(truth_k: float, prior_k: float):
+    truth = dataclasses.replace(load_plant("bench"), K=truth_k)
+    rec = _synthetic_recording(truth, 1.2, seed=5)
+    prior = dataclasses.replace(truth, K=prior_k, B=1.2e3)
+    return truth, fit(rec, prior, ["K", "B"], (100, 1100), (1100, 1199), 500, 100)
+
+
+def test_a_prior_value_near_zero_is_still_fitted():
+    # The prior may hold a value found as ~0 before (a plant.toml of an earlier
+    # identification: K = 3e-13 N/m). A Jacobian step relative to the value alone (1e-3 of
+    # it) vanished there: K got a zero column and was never moved from the prior.
+    truth, result = _fit_spring(6.0e3, 3e-13)
+    k = result.estimates[0]
+    assert k.identified and abs(k.value - truth.K) <= TOLERANCE * truth.K, k
+
+
+def test_a_spring_at_zero_gets_the_same_estimate_and_error_from_any_prior(tmp_path):
+    # Found as ~0, the spring's estimate and standard error are the data's, whatever the
+    # prior's value (0: the parameter's default first guess; 3e-13: an earlier fit's ~0),
+    # and the standard error is one a plant file accepts (at 0 it came out ~1e12 N/m).
+    results = [_fit_spring(0.0, prior)[1] for prior in (0.0, 3e-13)]
+    (k0, b0), (k1, _) = (r.estimates for r in results)
+    assert k0.identified and k1.identified and k0.se < 10.0
+    assert k1.value == pytest.approx(k0.value, abs=1.0)
+    assert k1.se == pytest.approx(k0.se, rel=0.05)
+    assert abs(b0.value - load_plant("bench").B) <= TOLERANCE * load_plant("bench").B
+    context = Context(rig="t", experiment="t", run_dir=tmp_path, mode="lockstep", prior="bench",
+                      actuation_s=3e-4, ps_measured=results[1].plant.Ps, fit_s=(0.1, 1.1),
+                      validate_s=(1.1, 1.2), truth=None, elapsed_s=0.0)
+    write_plant(tmp_path / "plant.toml", results[1], context)
+    _, errors = load_plant_file(str(tmp_path / "plant.toml"))
+    assert errors["K"] == pytest.approx(k1.se, rel=1e-5)

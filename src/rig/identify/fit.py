@@ -8,13 +8,18 @@ from the measured state (position, its smoothed derivative, the measured load pr
 integrating plant simulated open loop for seconds drifts away with the smallest flow-gain
 error, which would make the cost a narrow valley; short segments keep it well conditioned and
 still span many periods of every mode. scipy.optimize.least_squares (trust region reflective,
-bounds keep every value physical) minimises it with a forward-difference Jacobian.
+bounds keep every value physical) minimises it with a forward-difference Jacobian whose step
+is DIFF_STEP of the value or of the parameter's floor, whichever is larger: least_squares' own
+step (diff_step) is relative to the value alone and shrinks to nothing as a value nears 0, so
+a spring, leakage or friction at ~0 (the prior's, or where the fit took it) got a zero column:
+the fit could not move it again, and its standard error came out ~1e12 (beyond what a plant
+file accepts) or, with the cut-off of the SVD, ~0.
 
-Uncertainty: cov = s²·(JᵀJ)⁻¹ with s² the residual variance (through the SVD of J, so a
-near-singular direction gives a huge, not a failed, standard error). A parameter whose
-relative standard error exceeds REL_SE_MAX, or that ends on a bound, is reported as not
-identifiable from this data. The residuals are coloured (model error, friction switches), so
-these standard errors are lower bounds.
+Uncertainty: cov = s²·(JᵀJ)⁻¹ with s² the residual variance (through the SVD of J with its
+columns scaled to unit norm, so a near-singular direction gives a huge, not a failed, standard
+error, whatever the units of θ). A parameter whose relative standard error exceeds REL_SE_MAX,
+or that ends on a bound, is reported as not identifiable from this data. The residuals are
+coloured (model error, friction switches), so these standard errors are lower bounds.
 """
 
 from __future__ import annotations
@@ -150,6 +155,8 @@ class Problem:
         self.index = idx = np.concatenate([np.arange(i0 + 1, i1 + 1) for i0, i1 in pieces])
         self.measured = [rec.y[idx], rec.pa[idx], rec.pb[idx]]
         self.sigma = [max(float(np.std(m)), 1e-12) for m in self.measured]
+        self.floor = np.array([BY_NAME[n].floor for n in names]) / self.scale
+        self._last: tuple[np.ndarray, np.ndarray] | None = None  # θ and its residual
 
     def params(self, theta: np.ndarray) -> PlantParams:
         values = {n: float(s * t) for n, s, t in zip(self.names, self.scale, theta, strict=True)}
@@ -163,8 +170,27 @@ class Problem:
 
     def residual(self, theta: np.ndarray) -> np.ndarray:
         sim = self.simulated(theta)
-        return np.concatenate([(s - m) / sg for s, m, sg in
-                               zip(sim, self.measured, self.sigma, strict=True)])
+        r = np.concatenate([(s - m) / sg for s, m, sg in
+                            zip(sim, self.measured, self.sigma, strict=True)])
+        self._last = (theta.copy(), r)
+        return r
+
+    def jacobian(self, theta: np.ndarray, upper: np.ndarray) -> np.ndarray:
+        """d residual / dθ by forward differences with steps of DIFF_STEP of the value or of
+        its floor, whichever is larger, so that a value at or near 0 still gets a step that
+        moves the model; backwards where forwards would cross the upper bound. least_squares
+        asks for J at the θ whose residual it has just had, which is reused."""
+        last = self._last
+        same = last is not None and np.array_equal(last[0], theta)
+        r0 = last[1] if same else self.residual(theta)
+        h = DIFF_STEP * np.maximum(np.abs(theta), self.floor)
+        h = np.where(theta + h > upper, -h, h)
+        columns = []
+        for i, step in enumerate(h):
+            moved = theta.copy()
+            moved[i] += step
+            columns.append((self.residual(moved) - r0) / step)
+        return np.column_stack(columns)
 
 
 def _start(base: PlantParams, name: str) -> float:
@@ -189,8 +215,8 @@ def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[in
     lower = np.array([BY_NAME[n].lower for n in names]) / problem.scale
     upper = np.array([BY_NAME[n].upper for n in names]) / problem.scale
     theta0 = np.clip(np.ones(len(names)), lower + 1e-9, upper - 1e-9)
-    res = least_squares(problem.residual, theta0, bounds=(lower, upper), method="trf",
-                        diff_step=DIFF_STEP, x_scale="jac", max_nfev=MAX_NFEV)
+    res = least_squares(problem.residual, theta0, jac=lambda t: problem.jacobian(t, upper),
+                        bounds=(lower, upper), method="trf", x_scale="jac", max_nfev=MAX_NFEV)
     plant = problem.params(res.x)
     se, condition, weakest = _uncertainty(res.jac, res.fun, names)
     estimates = []
@@ -231,19 +257,21 @@ def _classify(est: Estimate, active: int) -> None:
 
 def _uncertainty(jac: np.ndarray, fun: np.ndarray,
                  names: list[str]) -> tuple[np.ndarray, float, str]:
-    """Standard errors of θ from s²·(JᵀJ)⁻¹, J's condition number (columns scaled to unit
-    norm) and the weakest direction written as a combination of the parameters."""
+    """Standard errors of θ from s²·(JᵀJ)⁻¹, J's condition number and the weakest direction
+    written as a combination of the parameters, all from J with its columns scaled to unit
+    norm: θ's units differ by many orders (a value near 0 has a tiny first guess as its
+    unit), and a cut-off on J's own singular values would cap such a column's error at
+    nothing."""
     dof = max(1, len(fun) - len(names))
     s2 = float(fun @ fun) / dof
-    _, sv, vt = np.linalg.svd(jac, full_matrices=False)
+    norms = np.linalg.norm(jac, axis=0)
+    norms = np.where(norms > 0, norms, 1.0)
+    _, sv, vt = np.linalg.svd(jac / norms, full_matrices=False)
     inv = np.where(sv > sv[0] * 1e-12, 1.0 / np.maximum(sv, 1e-300) ** 2, 1e24)
     cov = (vt.T * inv) @ vt * s2
-    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    norms = np.linalg.norm(jac, axis=0)
-    scaled = jac / np.where(norms > 0, norms, 1.0)
-    _, sv_n, vt_n = np.linalg.svd(scaled, full_matrices=False)
-    condition = float(sv_n[0] / sv_n[-1]) if sv_n[-1] > 0 else math.inf
-    weak = vt_n[-1]
+    se = np.sqrt(np.maximum(np.diag(cov), 0.0)) / norms
+    condition = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
+    weak = vt[-1]
     order = np.argsort(-np.abs(weak))[:3]
     weakest = " ".join(f"{weak[i]:+.2f}·{names[i]}" for i in order if abs(weak[i]) > 0.1)
     return se, condition, weakest
