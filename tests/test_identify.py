@@ -322,3 +322,16 @@ def test_a_spring_at_zero_gets_the_same_estimate_and_error_from_any_prior(tmp_pa
     write_plant(tmp_path / "plant.toml", results[1], context)
     _, errors = load_plant_file(str(tmp_path / "plant.toml"))
     assert errors["K"] == pytest.approx(k1.se, rel=1e-5)
+
+
+def test_a_fit_that_does_not_reproduce_the_data_identifies_nothing():
+    # A fit that ends far from the data (here: the flow gain held 30 % off, as a stalled
+    # fit leaves a parameter) has standard errors as small as a good one's; what tells it
+    # apart is that it does not reproduce the recording.
+    truth = load_plant("bench")
+    rec = _synthetic_recording(truth, 1.2, seed=5)
+    prior = dataclasses.replace(truth, w=0.7 * truth.w)
+    result = fit(rec, prior, ["beta_e", "coulomb"], (100, 1100), (1100, 1199), 500, 100)
+    assert max(result.nrmse_fit.values()) > 0.05
+    for est in result.estimates:
+        assert not est.identified and "does not reproduce the recording" in est.reason, est

@@ -35,6 +35,12 @@ from rig.identify.simulate import FIT_PLANT_DT, chamber_pressures, simulate
 from rig.plant import PlantParams
 
 REL_SE_MAX = 0.10  # relative standard error above which a parameter is not identified
+# NRMSE on the fitted window (any channel) above which the fit did not reproduce the data, and
+# no estimate is called identified: the emulator's own model reproduces its recordings to
+# <= 0.3 % on every channel (ten plants far from the bench's); a fit that stalled far from the
+# optimum (the trust region stops where friction switches make the cost a staircase) was at
+# 13 % with its standard errors as small as a good fit's.
+NRMSE_FIT_MAX = 0.05
 DIFF_STEP = 1e-3  # relative step of the finite-difference Jacobian (friction is not smooth)
 MAX_NFEV = 60  # residual evaluations of least_squares (Jacobian columns not counted)
 CHANNELS = ("position", "pA", "pB")
@@ -227,11 +233,13 @@ def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[in
         _classify(est, int(res.active_mask[i]))
         estimates.append(est)
     fit_sim = problem.simulated(res.x)
+    fit_nrmse = nrmse(fit_sim, problem.measured)
+    _reproduced(estimates, fit_nrmse)
     v_sim = simulate_segment(plant, rec, *validate_range, dt, burn)
     i0, i1 = validate_range
     v_meas = [rec.y[i0 + 1:i1 + 1], rec.pa[i0 + 1:i1 + 1], rec.pb[i0 + 1:i1 + 1]]
     return FitResult(
-        plant=plant, estimates=estimates, nrmse_fit=nrmse(fit_sim, problem.measured),
+        plant=plant, estimates=estimates, nrmse_fit=fit_nrmse,
         nrmse_validation=nrmse(list(v_sim), v_meas), iterations=int(res.njev or 0),
         evaluations=int(res.nfev), status=str(res.message), condition=condition,
         weakest=weakest, traces={"fit": (problem.index, fit_sim, problem.measured),
@@ -253,6 +261,18 @@ def _classify(est: Estimate, active: int) -> None:
     elif not est.rel_se <= REL_SE_MAX:
         est.identified = False
         est.reason = f"relative standard error {_pct(est.rel_se)} > {REL_SE_MAX:.0%}"
+
+
+def _reproduced(estimates: list[Estimate], fit_nrmse: dict[str, float]) -> None:
+    """Mark every estimate not identified if the fitted model does not reproduce the fitted
+    data: its standard errors describe a point that is not the optimum."""
+    channel, worst = max(fit_nrmse.items(), key=lambda kv: kv[1])
+    if not worst > NRMSE_FIT_MAX:
+        return
+    for est in estimates:
+        est.identified = False
+        est.reason = (f"the fit does not reproduce the recording ({channel} NRMSE "
+                      f"{_pct(worst)} > {NRMSE_FIT_MAX:.0%} on the fitted window)")
 
 
 def _uncertainty(jac: np.ndarray, fun: np.ndarray,
