@@ -25,7 +25,7 @@ from rig.control.pid import PID
 from rig.identify.excitation import ExcitedController, excitation_buffer, multisine, prbs
 from rig.identify.fit import PARAMS, Recording, fit, simulate_segment
 from rig.identify.render import Context, write_plant
-from rig.identify.runner import load_recording, read_summary
+from rig.identify.runner import in_prior_terms, load_recording, read_summary
 from rig.identify.simulate import chamber_pressures, simulate
 from rig.plant import load_plant, load_plant_file
 
@@ -335,3 +335,18 @@ def test_a_fit_that_does_not_reproduce_the_data_identifies_nothing():
     assert max(result.nrmse_fit.values()) > 0.05
     for est in result.estimates:
         assert not est.identified and "does not reproduce the recording" in est.reason, est
+
+
+def test_a_valve_with_another_gain_per_volt_is_scored_on_the_flow_gain_the_fit_can_see():
+    # The fit takes ksv (and Cd, ρ) from the prior and fits w: on an emulated valve with 15 %
+    # less spool travel per volt it finds the same flow, as a w 15 % lower. That is the truth
+    # the estimate is scored on; the emulator's own w would call the right flow gain wrong.
+    bench = load_plant("bench")
+    truth = dataclasses.replace(bench, ksv=0.85 * bench.ksv)
+    rec = _synthetic_recording(truth, 1.2, seed=5)
+    result = fit(rec, bench, ["w", "B"], (100, 1100), (1100, 1199), 500, 100)
+    w = result.estimates[0]
+    seen = in_prior_terms(truth, bench)
+    assert seen.ksv == bench.ksv and seen.w == pytest.approx(0.85 * bench.w)
+    assert w.identified and w.value == pytest.approx(seen.w, rel=0.01), w
+    assert abs(w.value - truth.w) > TOLERANCE * truth.w

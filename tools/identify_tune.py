@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -51,6 +52,11 @@ CASES = {
     "beta-e-40pct": {"beta_e": 0.6 * BENCH.beta_e},
     "valve-80hz-delay-0.4ms-friction-200n": {"valve_bw_hz": 80.0, "delay_s": 4e-4,
                                              "coulomb": 200.0},
+    # nine changed at once, none of them a value the other cases or the tests use
+    "mixed-valve-70hz-delay-0.6ms": {
+        "m": 0.8 * BENCH.m, "beta_e": 1.2 * BENCH.beta_e, "B": 2.0 * BENCH.B, "Ct": 0.0,
+        "K": 2.0e4, "coulomb": 300.0, "ksv": 0.85 * BENCH.ksv, "valve_bw_hz": 70.0,
+        "valve_zeta": 0.9, "delay_s": 6e-4},
 }
 CONTROLLERS = ("absmc", "smc", "pid")
 SCORED = ("sine", "multisine", "step", "stochastic", "el-centro")
@@ -119,10 +125,11 @@ def run_case(name: str, changes: dict[str, float], args, paper: dict[str, float]
     model = folder / "identify" / "plant.toml"
     for controller in CONTROLLERS:
         tuned = folder / f"tune-{controller}"
+        # tune.md is written either way: gains.toml only when some candidate met the constraints
         _step(f"tune {controller}", ["tune", "--rig", str(rig_path), "--model", str(model),
                                      "--controller", controller, "--trials", str(args.trials),
                                      "--jobs", str(args.jobs), "--seed", "1", "--out",
-                                     str(tuned)], tuned / "gains.toml")
+                                     str(tuned)], tuned / "tune.md")
     result = folder / "result.json"
     if result.exists():
         print(f"  score: {result} is there, not run again", flush=True)
@@ -131,17 +138,21 @@ def run_case(name: str, changes: dict[str, float], args, paper: dict[str, float]
     run_rig = dataclasses.replace(lockstep_rig(load_rig(str(rig_path)), truth.resolve(),
                                                f"identify-tune-{name}"),
                                   model_plant=str(model.resolve()))
-    gains = {c: str((folder / f"tune-{c}" / "gains.toml").resolve()) for c in CONTROLLERS}
+    gains = {c: str(path.resolve()) for c in CONTROLLERS
+             if (path := folder / f"tune-{c}" / "gains.toml").exists()}
     doc = {"changes": changes, "identified": _identified(folder / "identify"),
-           "scores": {c: _score(run_rig, c, gains[c], paper) for c in CONTROLLERS},
+           "scores": {c: _score(run_rig, c, gains[c], paper) for c in gains},
            "margins": {c: loop_margins(run_rig, c, gains[c], steps=COARSE_STEPS)
-                       for c in CONTROLLERS}}
+                       for c in gains}}
     quiet = dataclasses.replace(run_rig, emulator={**run_rig.emulator, "position_noise_m": 0.0})
-    for c in CONTROLLERS:
+    for c in gains:
         step = run_reference(quiet, c, resolve_gains(c, gains[c]), _reference("step"), paper)
         doc["scores"][c]["noise_free_step"] = step.indices
     result.write_text(json.dumps(doc, indent=2, default=str) + "\n")
     return doc
+
+
+NO_GAINS = "no gains met the constraints"
 
 
 def _cell(value: float | None, paper: float) -> str:
@@ -164,13 +175,15 @@ def _resolution(label: str) -> float:
 
 def _ordered(scores: dict, label: str, where: str = "indices") -> str:
     """The three figures, ABSMC / SMC / PID, and whether they are in the paper's order (to
-    the measurement's resolution)."""
-    values = [scores[c][where].get(label) for c in CONTROLLERS]
+    the measurement's resolution). A law for which no gains met the tuner's constraints
+    ranks last ("none"): it cannot be run safely on the plant at all."""
+    values = [scores[c][where].get(label) if c in scores else math.inf for c in CONTROLLERS]
     if any(v is None for v in values):
         return "—"
     tol = _resolution(label)
     ordered = values[0] <= values[1] + tol and values[1] <= values[2] + tol
-    return " / ".join(f"{v:.3g}" for v in values) + (" ✓" if ordered else " ✗")
+    return " / ".join("none" if v == math.inf else f"{v:.3g}" for v in values) + (
+        " ✓" if ordered else " ✗")
 
 
 def markdown(results: dict[str, dict], paper: dict[str, float], args) -> str:
@@ -193,13 +206,14 @@ def markdown(results: dict[str, dict], paper: dict[str, float], args) -> str:
         for n in names) + " |")
     for c in CONTROLLERS:
         lines.append(f"| tuned {c.upper()}'s margins | " + " | ".join(
-            _margin_cell(row[n]["margins"][c]) for n in names) + " |")
+            _margin_cell(row[n]["margins"][c]) if c in row[n]["margins"] else NO_GAINS
+            for n in names) + " |")
     for label, key, _, _ in INDICES:
         if key not in SCORED:
             continue
         lines.append(f"| ABSMC {label} (paper {paper[label]:g}) | " + " | ".join(
-            _cell(row[n]["scores"]["absmc"]["indices"].get(label), paper[label])
-            for n in names) + " |")
+            _cell(row[n]["scores"].get("absmc", {"indices": {}})["indices"].get(label),
+                  paper[label]) for n in names) + " |")
     for label, key, _, _ in INDICES:
         if key in ORDERED:
             lines.append(f"| ABSMC ≤ SMC ≤ PID, {label} (ABSMC / SMC / PID) | " + " | ".join(
@@ -209,7 +223,7 @@ def markdown(results: dict[str, dict], paper: dict[str, float], args) -> str:
             lines.append(f"| the same, noise-free position sensor, {label} | " + " | ".join(
                 _ordered(row[n]["scores"], label, "noise_free_step") for n in names) + " |")
     lines.append("| trips | " + " | ".join(
-        "; ".join(f"{c}: {t}" for c in ("absmc", "smc", "pid")
+        "; ".join(f"{c}: {t}" for c in row[n]["scores"]
                   for t in row[n]["scores"][c]["trips"]) or "none" for n in names) + " |")
     return "\n".join(lines) + "\n"
 

@@ -24,6 +24,7 @@ from rig.identify.runner import (
     IdentifyError,
     build_run,
     emulator_truth,
+    in_prior_terms,
     load_recording,
     prior_plant,
     read_summary,
@@ -72,6 +73,8 @@ def identify(opts: Options) -> tuple[FitResult, Path]:
     if opts.mass is not None:
         prior = dataclasses.replace(prior, m=opts.mass)
     truth = emulator_truth(rig, experiment)
+    if truth is not None:
+        truth = (in_prior_terms(truth[0], prior), truth[1])
     if opts.from_run is not None:
         out = opts.from_run
         summary = read_summary(out)

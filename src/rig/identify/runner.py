@@ -9,6 +9,7 @@ run's controller becomes an ExcitedController around the experiment's own before
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 from typing import Any
 
@@ -83,6 +84,20 @@ def emulator_truth(rig: RigProfile, experiment: Experiment) -> tuple[PlantParams
         return None
     embedded = EmbeddedRig.from_profile(rig, experiment, True)
     return load_plant(embedded.config.plant), embedded.config.dead_time_s
+
+
+def in_prior_terms(truth: PlantParams, prior: PlantParams) -> PlantParams:
+    """The emulated plant in the terms the fit can tell apart, to score the estimates on.
+
+    The valve's flow is Cd·w·ksv·u·√(Δp/ρ) (its spool limit ksv·u_max scales the same way):
+    the fit takes Cd, ksv and ρ from the prior and fits w, so the w it can find is the
+    truth's flow gain over the prior's Cd·ksv/√ρ. An emulator whose valve has another ksv
+    (less gain per volt) behaves exactly as this plant does; scoring w against the
+    truth's own w would call a right flow gain 15 % wrong.
+    """
+    gain = truth.Cd * truth.w * truth.ksv / math.sqrt(truth.rho)
+    return dataclasses.replace(truth, Cd=prior.Cd, ksv=prior.ksv, rho=prior.rho,
+                               w=gain * math.sqrt(prior.rho) / (prior.Cd * prior.ksv))
 
 
 def read_summary(run_dir: Path) -> dict[str, Any]:
