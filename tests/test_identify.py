@@ -344,9 +344,11 @@ def test_a_valve_with_another_gain_per_volt_is_scored_on_the_flow_gain_the_fit_c
     bench = load_plant("bench")
     truth = dataclasses.replace(bench, ksv=0.85 * bench.ksv)
     rec = _synthetic_recording(truth, 1.2, seed=5)
-    result = fit(rec, bench, ["w", "B"], (100, 1100), (1100, 1199), 500, 100)
+    prior = dataclasses.replace(bench, w=1.2 * bench.w)  # the fit's start: 20 % off the truth
+    result = fit(rec, prior, ["w", "B"], (100, 1100), (1100, 1199), 500, 100)
     w = result.estimates[0]
-    seen = in_prior_terms(truth, bench)
-    assert seen.ksv == bench.ksv and seen.w == pytest.approx(0.85 * bench.w)
+    seen = in_prior_terms(truth, prior)
+    assert seen.ksv == prior.ksv and seen.w == pytest.approx(0.85 * truth.w)
+    assert seen.flow_gain == pytest.approx(truth.flow_gain)
     assert w.identified and w.value == pytest.approx(seen.w, rel=0.01), w
     assert abs(w.value - truth.w) > TOLERANCE * truth.w

@@ -113,7 +113,7 @@ def test_indicate_reports_the_limit_cycle_and_lets_the_run_go_on(tmp_path, capsy
     assert trip["action"] == "indicate" and 0.5 < trip["time_s"] < 1.5
 
 
-def test_a_loop_near_the_oscillation_limit_is_named_in_the_warnings(tmp_path, capsys,
+def test_a_loop_near_the_oscillation_limit_is_named_in_the_summary(tmp_path, capsys,
                                                                      channel):
     # The mass x2 limit cycle's peak p, learnt with the interlock at indicate: with the limit
     # at p / 0.9 the loop runs the same and never trips, and the summary names how near it
@@ -126,14 +126,16 @@ def test_a_loop_near_the_oscillation_limit_is_named_in_the_warnings(tmp_path, ca
 
     first = run('{ value = 0.0035, action = "indicate" }', "indicate")
     peak = first["safety"]["oscillation_peak_m"]
-    assert peak > THRESHOLD and not any("oscillation reached" in w for w in first["warnings"])
+    assert peak > THRESHOLD and first["safety"]["near_misses"] == []
     near = run(f"{peak / 0.9:.9f}", "near")
     assert near["safety"]["oscillation_peak_m"] == pytest.approx(peak)
     assert not any(t["name"] == OSCILLATION for t in near["safety"]["trips"])
-    (warning,) = [w for w in near["warnings"] if w.startswith("oscillation reached 90% of")]
-    assert f"{peak * 1e3:.3g} of {peak / 0.9 * 1e3:.3g} mm rms" in warning
+    (line,) = near["safety"]["near_misses"]
+    assert line.startswith("oscillation reached 90% of its limit")
+    assert f"{peak * 1e3:.3g} of {peak / 0.9 * 1e3:.3g} mm rms" in line
+    assert not any("oscillation" in w for w in near["warnings"])  # the feasibility's list
     far = run(f"{peak / 0.5:.9f}", "far")
-    assert not any(w.startswith("oscillation reached") for w in far["warnings"])
+    assert far["safety"]["near_misses"] == []
 
 
 def clean_tasks():

@@ -8,10 +8,12 @@ For each case (the bench plant with some parameters changed) this
 3. runs `rig tune --model plant.toml` (the emulator runs the identified plant and draws around
    it, the controllers believe it) for each of ABSMC, SMC and PID, with the same budget: the
    paper's ordering is a claim about the laws, so each is compared at its best on the plant;
-4. scores the three tuned sets on the TRUE plant with the identified plant as the controllers'
+4. scores the tuned sets on the TRUE plant with the identified plant as the controllers'
    model (what the bench would run): the study's references at their full lengths (rig
    compare's), every index of Tables 2, 3, 5 and Fig. 16's σ_e against the paper's ABSMC
-   figure, and each set's margins through the stack (and python-control's linear ones);
+   figure, and each set's margins through the stack (and python-control's linear ones); a
+   law for which `rig tune` found no gains meeting its constraints is reported so and ranks
+   last in the ordering;
 5. writes OUT/identify-tune.md: per case the parameters identify got within 10 %, the
    margins, and each index with the paper's figure and whether ours is at or below it, and
    ABSMC ≤ SMC ≤ PID on the sine, multisine and step, and the step's indices once more with
@@ -62,6 +64,7 @@ CONTROLLERS = ("absmc", "smc", "pid")
 SCORED = ("sine", "multisine", "step", "stochastic", "el-centro")
 ORDERED = ("sine", "multisine", "step")  # ABSMC <= SMC <= PID on these
 IDENTIFIED_WITHIN = 0.10
+NO_GAINS = "no gains met the constraints"  # rig tune found none for the law on the plant
 PERIOD_S = 1e-3  # the cycle of every rig here
 
 
@@ -152,9 +155,6 @@ def run_case(name: str, changes: dict[str, float], args, paper: dict[str, float]
     return doc
 
 
-NO_GAINS = "no gains met the constraints"
-
-
 def _cell(value: float | None, paper: float) -> str:
     if value is None:
         return "—"
@@ -176,14 +176,17 @@ def _resolution(label: str) -> float:
 def _ordered(scores: dict, label: str, where: str = "indices") -> str:
     """The three figures, ABSMC / SMC / PID, and whether they are in the paper's order (to
     the measurement's resolution). A law for which no gains met the tuner's constraints
-    ranks last ("none"): it cannot be run safely on the plant at all."""
+    ranks last ("none"): it cannot be run safely on the plant at all; two such laws are not
+    ordered among themselves, so then there is no mark."""
     values = [scores[c][where].get(label) if c in scores else math.inf for c in CONTROLLERS]
-    if any(v is None for v in values):
+    if any(v is None for v in values) or all(v == math.inf for v in values):
         return "—"
+    shown = " / ".join("none" if v == math.inf else f"{v:.3g}" for v in values)
+    if values.count(math.inf) > 1:
+        return shown
     tol = _resolution(label)
     ordered = values[0] <= values[1] + tol and values[1] <= values[2] + tol
-    return " / ".join("none" if v == math.inf else f"{v:.3g}" for v in values) + (
-        " ✓" if ordered else " ✗")
+    return shown + (" ✓" if ordered else " ✗")
 
 
 def markdown(results: dict[str, dict], paper: dict[str, float], args) -> str:
@@ -212,8 +215,8 @@ def markdown(results: dict[str, dict], paper: dict[str, float], args) -> str:
         if key not in SCORED:
             continue
         lines.append(f"| ABSMC {label} (paper {paper[label]:g}) | " + " | ".join(
-            _cell(row[n]["scores"].get("absmc", {"indices": {}})["indices"].get(label),
-                  paper[label]) for n in names) + " |")
+            _cell(row[n]["scores"]["absmc"]["indices"].get(label), paper[label])
+            if "absmc" in row[n]["scores"] else NO_GAINS for n in names) + " |")
     for label, key, _, _ in INDICES:
         if key in ORDERED:
             lines.append(f"| ABSMC ≤ SMC ≤ PID, {label} (ABSMC / SMC / PID) | " + " | ".join(

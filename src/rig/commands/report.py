@@ -520,17 +520,18 @@ def _timing_section(cycles: np.ndarray) -> list[str]:
 
 def _headroom_section(cycles: np.ndarray, run_dir: Path) -> list[str]:
     """How near the run came to each interlock, with the limits of its config.json (nothing
-    for a recording without one, or without the fields the interlocks read)."""
+    for a recording without one, or without the fields the interlocks read). Read before any
+    figure is written: a config.json that cannot be read writes nothing."""
     path = run_dir / CONFIG_FILE
     rig = _load_object(path).get("rig")
     if not isinstance(rig, dict) or not set(cycles.dtype.names) >= _HEADROOM_FIELDS:
         return []
     try:
-        rows = approaches(cycles, rig["limits"], float(rig["cycle"]["period_s"]))
+        headroom = approaches(cycles, rig["limits"], float(rig["cycle"]["period_s"]))
     except (KeyError, TypeError, ValueError) as exc:
         raise ReportError(f"{path}: rig.limits or rig.cycle.period_s unreadable "
                           f"({type(exc).__name__}: {exc})") from None
-    return headroom_lines(rows)
+    return headroom_lines(headroom)
 
 
 def _counters_section(cycles: np.ndarray) -> list[str]:
@@ -564,6 +565,7 @@ def _markdown(
     summary: dict[str, Any],
     steps: list[StepResponse],
     figures: list[Path],
+    headroom: list[str],
 ) -> str:
     """report.md: a heading, then one section per kind of figure the run has."""
     t = cycles["t"]
@@ -571,7 +573,7 @@ def _markdown(
     lines = [f"# Run report: {run_dir.name}", "", span, ""]
     lines += _tracking_section(cycles, summary)
     lines += _step_section(steps)
-    lines += _headroom_section(cycles, run_dir)
+    lines += headroom
     lines += _timing_section(cycles)
     lines += _counters_section(cycles)
     lines += _summary_section(summary)
@@ -584,11 +586,13 @@ def write_report(run_dir: str | Path) -> list[Path]:
     run_dir = Path(run_dir)
     cycles = load_cycles(run_dir)
     summary = load_summary(run_dir)
+    headroom = _headroom_section(cycles, run_dir)
     plt = _pyplot()
     steps = step_responses(cycles)
     figures = _plots(plt, cycles, steps, run_dir, summary)
     report = run_dir / REPORT_FILE
-    report.write_text(_markdown(run_dir, cycles, summary, steps, figures), encoding="utf-8")
+    report.write_text(_markdown(run_dir, cycles, summary, steps, figures, headroom),
+                      encoding="utf-8")
     return [*figures, report]
 
 

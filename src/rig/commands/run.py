@@ -107,7 +107,7 @@ def _print_summary(summary: RunSummary, quiet: bool) -> None:
         ("feedback missing", str(timing.feedback_missing)),
         ("recorded cycles", str(recording.cycles_recorded)),
         ("run folder", summary.run_dir or ""),
-        *(("warning", text) for text in summary.warnings or ()),
+        *(("near miss", text) for text in safety.near_misses or ()),
     ]
     for key, value in rows:
         table.add_row(key, value)

@@ -26,11 +26,17 @@ CHATTER = "valve chatter (rail-to-rail reversals/s)"
 # the valve follows rail to rail (20 reversals/s), shows 5 or 6 of them.
 CHATTER_WINDOW_S = 0.25
 # A loop whose oscillation statistic came above this share of its limit without tripping is
-# named in the summary's warnings: the study's clean runs peak at 59 % (PID, bench gains,
+# named in the summary's near_misses: the study's clean runs peak at 59 % (PID, bench gains,
 # paper plant), a plant the gains were not made for can run a limit cycle just below it.
 NEAR_MISS = 0.75
 # The trip of a fault the conditioner latched: the safe stop names its cause once STATUS says.
 FAULT_TRIP = "conditioner fault"
+
+
+def chatter_intervals(limit_hz: float) -> int:
+    """How many intervals between reversals the chatter interlock measures their rate over:
+    as many as the limit allows in CHATTER_WINDOW_S, at least one."""
+    return max(1, math.ceil(limit_hz * CHATTER_WINDOW_S))
 
 
 @dataclass
@@ -76,8 +82,7 @@ class Interlocks:
         # first) and the cycles of the last reversals, a ring of as many intervals as
         # chatter_max_hz has in CHATTER_WINDOW_S (at least one).
         self._rail = 0
-        intervals = max(1, math.ceil(limits.chatter_max_hz.value * CHATTER_WINDOW_S))
-        self._reversals = [-math.inf] * (intervals + 1)
+        self._reversals = [-math.inf] * (chatter_intervals(limits.chatter_max_hz.value) + 1)
         self._reversal_i = 0
         self._y_min = limits.position_min_m.value
         self._y_max = limits.position_max_m.value
@@ -244,7 +249,7 @@ class Interlocks:
         return reason
 
     def near_misses(self) -> list[str]:
-        """The summary's warning for a limit cycle that came near the oscillation interlock
+        """The summary's line for a limit cycle that came near the oscillation interlock
         without tripping it (the run's other measures are in rig report's headroom table)."""
         osc = self.oscillation
         peak, limit = osc.peak(), osc.params.threshold_m
@@ -252,7 +257,7 @@ class Interlocks:
             return []
         return [f"oscillation reached {peak / limit:.0%} of its limit ({peak * 1e3:.3g} of "
                 f"{limit * 1e3:.3g} mm rms) without tripping it: a loop near a limit cycle "
-                f"(rig report RUN_DIR shows every interlock's headroom)"]
+                f"(rig report of a recorded run shows every interlock's headroom)"]
 
     def summary(self) -> list[dict]:
         return [

@@ -5,7 +5,8 @@ operator's own scripts), so its keys and words do not change; `RunSummary` is th
 with attributes: `to_dict()` gives the JSON exactly, `RunSummary.read(path)` / `from_dict()`
 read it back. The only keys this type added are `safety.stop_kind` (a rig.host.outcome.StopKind
 value, or null), `safety.stop_signal` (the number of the signal that stopped the run, or
-null) and `safety.oscillation_peak_m` (the oscillation detector's largest statistic).
+null), `safety.oscillation_peak_m` (the oscillation detector's largest statistic) and
+`safety.near_misses` (the interlocks the run came near without tripping them).
 
 Reading is tolerant: a summary cut short (the minimal one a run writes when building the full
 one failed, one of an older version, a nested table missing keys) reads without error, every
@@ -313,6 +314,9 @@ class Safety(_Doc):
     # The oscillation detector's largest statistic in the run [m rms]: how near a loop that
     # completed came to the limit-cycle interlock, which no other figure of a run shows.
     oscillation_peak_m: float | None = None
+    # Interlocks the run came near without tripping them (rig.host.safety.NEAR_MISS), one
+    # line each; kept apart from `warnings`, which readers take as the pre-run feasibility.
+    near_misses: list[str] | None = None
 
 
 @dataclass
@@ -494,8 +498,8 @@ def build_summary(facts: RunFacts, *, started: datetime, scheduler: Scheduler, c
                           describe(driver.protocol.fingerprint)),
         safety=Safety(stop_reason, None if stop_kind is None else stop_kind.value,
                       [Trip.from_dict(clean(t)) for t in interlocks.summary()], stop_signal,
-                      clean(interlocks.oscillation.peak())),
-        warnings=[*warnings, *interlocks.near_misses()],
+                      clean(interlocks.oscillation.peak()), interlocks.near_misses()),
+        warnings=list(warnings),
         recording=Recording.from_dict(clean(recording)),
         realtime=Realtime.from_dict(clean(realtime or {
             "applied": [], "refused": [], "enabled": facts.realtime_enabled,

@@ -119,6 +119,10 @@ def _table(result: FitResult, truth: PlantParams | None) -> list[str]:
             row += f" {_num(t)} | {'–' if err is None else f'{100 * err:+.2f} %'} |"
         note = f" ({e.reason})" if e.reason else ""
         rows.append(row + (f" yes{note} |" if e.identified else f" **no**: {e.reason} |"))
+    if truth and "w" in {e.name for e in result.estimates}:
+        rows += ["", "The truth of `w` is the emulator's flow gain Cd·w·ksv/√ρ in the prior's "
+                 "Cd, ksv and ρ, which the fit takes as known (rig.identify.runner."
+                 "in_prior_terms): the fit can tell the product, not the split."]
     return rows
 
 

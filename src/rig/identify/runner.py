@@ -9,7 +9,6 @@ run's controller becomes an ExcitedController around the experiment's own before
 from __future__ import annotations
 
 import dataclasses
-import math
 from pathlib import Path
 from typing import Any
 
@@ -95,9 +94,8 @@ def in_prior_terms(truth: PlantParams, prior: PlantParams) -> PlantParams:
     (less gain per volt) behaves exactly as this plant does; scoring w against the
     truth's own w would call a right flow gain 15 % wrong.
     """
-    gain = truth.Cd * truth.w * truth.ksv / math.sqrt(truth.rho)
     return dataclasses.replace(truth, Cd=prior.Cd, ksv=prior.ksv, rho=prior.rho,
-                               w=gain * math.sqrt(prior.rho) / (prior.Cd * prior.ksv))
+                               w=prior.w * truth.flow_gain / prior.flow_gain)
 
 
 def read_summary(run_dir: Path) -> dict[str, Any]:

@@ -103,6 +103,12 @@ class PlantParams:
         """Upper end stop [m]."""
         return 0.5 * self.stroke
 
+    @property
+    def flow_gain(self) -> float:
+        """Cd·w·ksv/√ρ [m³/(s·V·√Pa)]: the valve's flow per volt per √(pressure drop), all
+        that Cd, w, ksv and ρ do in the model (rig.identify fits it as w)."""
+        return self.Cd * self.w * self.ksv / math.sqrt(self.rho)
+
     def a1(self) -> float:
         """Stiffness term of x3' = −a1·x2 − a2·x3 + b0·u + F [1/s²] (positive, corrected sign)."""
         return self.K / self.m + 4.0 * self.A**2 * self.beta_e / (self.m * self.Vt)
@@ -118,8 +124,7 @@ class PlantParams:
         by it) when the measured load pressure approaches the supply.
         """
         drop = max(self.Ps - sgn_u * PL, floor * self.Ps)
-        return (4.0 * self.A * self.beta_e * self.Cd * self.w * self.ksv * math.sqrt(drop)
-                / (self.m * self.Vt * math.sqrt(self.rho)))
+        return 4.0 * self.A * self.beta_e * self.flow_gain * math.sqrt(drop) / (self.m * self.Vt)
 
     def omega_h(self) -> float:
         """Hydraulic natural frequency sqrt(4·βe·A²/(Vt·m)) [rad/s]."""

@@ -69,7 +69,7 @@ def reference_envelope(ref: Reference, plant_params: object, duration: float,
     p = plant_params
     env = Envelope()
     friction = getattr(p, "coulomb", 0.0) or 0.0
-    kq_per_volt = p.Cd * p.w * p.ksv / math.sqrt(p.rho)
+    kq_per_volt = p.flow_gain
     for start, end in _windows(ref, duration, dt):
         n_total = round((end - start) / dt) + 1
         for first in range(0, n_total, CHUNK):
@@ -114,8 +114,7 @@ def feasibility_warnings(env: Envelope, p: object) -> list[str]:
             f"force: peak m·ẍ+B·ẋ+K·x = {env.f_peak / 1e3:.1f} kN exceeds the stall force "
             f"A·Ps = {stall / 1e3:.2f} kN (load pressure {env.f_peak / area / 1e5:.0f} bar > Ps)"
         )
-    kq_per_volt = p.Cd * p.w * p.ksv / math.sqrt(p.rho)
-    v_max = kq_per_volt * p.u_max * math.sqrt(p.Ps) / area
+    v_max = p.flow_gain * p.u_max * math.sqrt(p.Ps) / area
     if env.v_peak > v_max:
         warnings.append(
             f"velocity: peak |ẋd| = {env.v_peak:.2f} m/s exceeds the no-load valve limit "
