@@ -25,7 +25,7 @@ RULES = {
     "rig.record": ("rig.record",),
     "rig.plant": ("rig.plant", *FOUNDATION),
     "rig.emulator": ("rig.emulator", "rig.protocol", "rig.plant", *FOUNDATION),
-    **{m: (*FOUNDATION, "rig.protocol.errors") for m in FOUNDATION},
+    **{m: (*FOUNDATION, "rig.protocol.errors", "rig.protocol.files") for m in FOUNDATION},
 }
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from rig.errors import ConfigError
+from rig.protocol.files import NotARegularFile, read_regular
 from rig.schema import REQUIRED, Field
 
 try:
@@ -28,15 +29,17 @@ MAX_TOML_BYTES = 4 * 1024 * 1024
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
-    """Parse a TOML file; missing, unreadable or malformed files are a one-line ConfigError."""
+    """Parse a TOML file; missing, unreadable, special (FIFO, device) or malformed files are a
+    one-line ConfigError."""
     p = Path(path)
     try:
-        with p.open("rb") as fh:
-            data = fh.read(MAX_TOML_BYTES + 1)
+        data = read_regular(p, MAX_TOML_BYTES)
     except FileNotFoundError:
         raise ConfigError(f"{p}: no such file") from None
     except IsADirectoryError:
         raise ConfigError(f"{p}: is a directory, expected a TOML file") from None
+    except NotARegularFile as exc:  # a FIFO would block the command for good; a device
+        raise ConfigError(f"{p}: {exc}, expected a TOML file") from None
     except (OSError, ValueError) as exc:
         raise ConfigError(f"{p}: cannot read: {' '.join(str(exc).split())[:200]}") from None
     if len(data) > MAX_TOML_BYTES:

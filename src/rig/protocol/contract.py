@@ -21,12 +21,15 @@ import cantools
 from cantools.database.can import Database, Message, Signal
 
 from rig.protocol.errors import DbcError
+from rig.protocol.files import NotARegularFile, read_regular
 from rig.protocol.layout import CODE, COUNTER, FLAG, INTEGER, LAYOUT, PHYSICAL, Field
 
 # Every message and signal of the contract (the CRC included), for tests and tools.
 REQUIRED: dict[str, tuple[str, ...]] = {
     name: (*(f.name for f in fields), "CRC") for name, fields in LAYOUT.items()
 }
+# The contract's DBC is a few kB; a file far larger is not it (and cantools would parse it all).
+MAX_DBC_BYTES = 4 * 1024 * 1024
 
 
 def default_dbc_path() -> Path:
@@ -48,15 +51,20 @@ class _Collect(logging.Handler):
 
 def _read(path: Path) -> str:
     try:
-        # cantools' own encoding for DBC files: every byte decodes, so a binary file is a
-        # syntax error below rather than a UnicodeDecodeError here.
-        text = path.read_text(encoding="cp1252", errors="replace")
+        data = read_regular(path, MAX_DBC_BYTES)
     except FileNotFoundError:
         raise DbcError(path, "no such file") from None
     except IsADirectoryError:
         raise DbcError(path, "is a directory, not a DBC file") from None
-    except OSError as exc:
-        raise DbcError(path, f"cannot read: {exc.strerror or exc}") from None
+    except NotARegularFile as exc:  # a FIFO would block for good, /dev/zero never end
+        raise DbcError(path, f"{exc}, not a DBC file") from None
+    except (OSError, ValueError) as exc:
+        raise DbcError(path, f"cannot read: {getattr(exc, 'strerror', None) or exc}") from None
+    if len(data) > MAX_DBC_BYTES:
+        raise DbcError(path, f"larger than {MAX_DBC_BYTES // 1024} kB: not this contract's DBC")
+    # cantools' own encoding for DBC files: every byte decodes, so a binary file is a syntax
+    # error below rather than a UnicodeDecodeError here.
+    text = data.decode("cp1252", errors="replace")
     if not text.strip():
         raise DbcError(path, "empty file, not a DBC")
     return text

@@ -1,0 +1,74 @@
+"""A hostile user's inputs the schema fuzzers do not reach: what a file argument is, and paths.
+
+Each case here was a hang, a wrong file or a silent acceptance on 180ffcf; now each is one line
+`rig: error: ...`, exit 2, before python-can constructs a bus (`bus_spy`).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+from pathlib import Path
+
+import pytest
+
+from rig.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+SINE = ROOT / "hil" / "experiments" / "sine.toml"
+RUN = ("--lockstep", "--duration", "0.05", "--no-record", "--no-dashboard", "--quiet")
+
+
+class _Hung(Exception):
+    pass
+
+
+@pytest.fixture
+def no_hang():
+    """A command that blocks (open() on a FIFO waits for a writer) fails the test after 20 s
+    instead of hanging the suite; not a timing assertion."""
+    def hung(_signum, _frame):
+        raise _Hung("the command blocked")
+
+    previous = signal.signal(signal.SIGALRM, hung)
+    signal.alarm(20)
+    yield
+    signal.alarm(0)
+    signal.signal(signal.SIGALRM, previous)
+
+
+def _refused(capsys, argv: list[str]) -> str:
+    try:
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("rig"), (code, err)
+    assert ": error: " in err[0] and "Traceback" not in err[0]
+    return err[0]
+
+
+@pytest.fixture
+def fifo(tmp_path) -> Path:
+    path = tmp_path / "named.toml"
+    os.mkfifo(path)
+    return path
+
+
+@pytest.mark.parametrize("where", ["experiment", "rig", "calibration", "dbc"])
+def test_a_fifo_or_a_device_named_as_a_file_is_refused_without_reading_it(
+        tmp_path, channel, capsys, bus_spy, no_hang, fifo, where):
+    # open() on a FIFO with no writer blocked the command for good; /dev/null read as an empty
+    # rig profile (every default, the bus of another node) and ran.
+    for special, kind in ((fifo, "FIFO"), (Path("/dev/null"), "character device")):
+        rig = tmp_path / "rig.toml"
+        rig.write_text(f'[bus]\ninterface = "virtual"\nchannel = "{channel}"\n'
+                       + (f'[protocol]\ndbc = "{special}"\n' if where == "dbc" else ""))
+        argv = {"experiment": ["run", str(special), "--rig", str(rig)],
+                "rig": ["run", str(SINE), "--rig", str(special)],
+                "calibration": ["run", str(SINE), "--rig", str(rig), "--calibration",
+                                str(special)],
+                "dbc": ["run", str(SINE), "--rig", str(rig)]}[where]
+        line = _refused(capsys, [*argv, *RUN, "--out", str(tmp_path / "run")])
+        assert f"{special}: is a {kind}" in line, line
+        assert bus_spy == []
