@@ -243,3 +243,11 @@ def test_with_two_workers_the_shipped_set_is_scored_once_before_they_start(tmp_p
     assert len(shipped) == 1 and shipped[0].number == 0
     assert all(shipped[0].datetime_complete <= t.datetime_start for t in trials[1:])
     assert (out / "gains.toml").exists()
+
+
+def test_a_relative_out_folder_is_the_working_folders(tmp_path, monkeypatch):
+    # The plant draws written to a relative --out were read from the rig profile's folder
+    # (relative [emulator] plant paths are the profile's): "draws/draw-0.toml: no such file".
+    monkeypatch.chdir(tmp_path)
+    assert main([*QUICK, "--controller", "absmc", "--out", "rel", "--trials", "1"]) in (0, 1)
+    assert (tmp_path / "rel" / "tune.md").exists()

@@ -127,11 +127,13 @@ def plant_toml(params: PlantParams) -> str:
 
 def lockstep_rig(rig: RigProfile, plant_path: Path, channel: str) -> RigProfile:
     """The emulated rig in lockstep on its own virtual channel, its emulator running the plant
-    in `plant_path`; real-time set-up off (lockstep never sleeps)."""
+    in `plant_path`; real-time set-up off (lockstep never sleeps). The path is made absolute:
+    a relative one in [emulator] plant is read from the profile's folder, not the working one
+    (`rig tune --out DIR` with a relative DIR refused its own plant draws)."""
     return dataclasses.replace(
         rig, realtime=RealtimeSettings(enabled=False),
         bus=dataclasses.replace(rig.bus, channel=channel),
-        emulator={**rig.emulator, "plant": str(plant_path), "mode": "lockstep"})
+        emulator={**rig.emulator, "plant": str(Path(plant_path).resolve()), "mode": "lockstep"})
 
 
 def lockstep_experiment(name: str, controller: str, gain_set: str, gains: dict | None,
