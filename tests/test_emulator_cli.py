@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import can
+import pytest
 
 from rig.emulator import main
 from rig.protocol import load_protocol
@@ -154,3 +155,52 @@ def test_sigterm_and_sigint_end_with_the_tally_and_status_0(tmp_path):
         assert err == ""
         lines = out.read_text().splitlines()
         assert lines[-1].startswith("rig emulate: stopped after"), lines[-3:]
+
+
+def load_text(name: str) -> str:
+    """A shipped plant set's TOML text."""
+    from importlib import resources
+
+    return (resources.files("rig") / "data" / "plants" / f"{name}.toml").read_text("utf-8")
+
+
+def _profile(tmp_path, channel, bus="", emulator=""):
+    rig = tmp_path / "profiles" / "rig.toml"
+    rig.parent.mkdir(exist_ok=True)
+    rig.write_text(f'[bus]\ninterface = "virtual"\nchannel = "{channel}"\n{bus}'
+                   f'[emulator]\nmode = "lockstep"\n{emulator}')
+    return rig
+
+
+def test_a_profile_is_read_as_rig_run_reads_it(tmp_path, channel, capsys, monkeypatch):
+    # `rig emulate --rig` read [emulator] plant from the working folder, not the profile's
+    # (as `rig run` does): "p.toml: no such file".
+    plant = tmp_path / "profiles" / "p.toml"
+    plant.parent.mkdir()
+    plant.write_text(load_text("bench").replace('name = "bench"', 'name = "mine"'))
+    monkeypatch.chdir(tmp_path)
+    rig = _profile(tmp_path, channel, emulator='plant = "p.toml"\n')
+    assert main(["--rig", str(rig.relative_to(tmp_path)), "--duration", "0.05"]) == 0
+    assert ", plant mine, " in capsys.readouterr().out.splitlines()[0]
+
+
+@pytest.mark.parametrize(("bus", "emulator", "where"), [
+    # a misspelt channel put this node on vcan0, whatever the host's profile said
+    ('chanel = "other"\n', "", "rig.toml: bus.chanel: unknown key"),
+    # a step rig run refuses for the plant's 1000 Hz spool (RK4 unstable): accepted here
+    ("", 'plant = "fast.toml"\nplant_dt = 0.001\n', "rig.toml: emulator.plant_dt: "),
+    # refused only after the bus was opened
+    ("", "y0 = 0.2\n", "rig.toml: emulator.y0: 0.2 m is outside"),
+    ("", 'plant = "nosuch"\n', "rig.toml: emulator.plant: nosuch: no shipped plant"),
+])
+def test_what_rig_run_refuses_in_a_profile_is_refused_before_the_bus(
+        tmp_path, channel, capsys, bus_spy, bus, emulator, where):
+    (tmp_path / "profiles").mkdir()
+    (tmp_path / "profiles" / "fast.toml").write_text(
+        load_text("bench").replace("valve_bw_hz = 100.0", "valve_bw_hz = 1000.0"))
+    rig = _profile(tmp_path, channel, bus, emulator)
+    assert main(["--rig", str(rig), "--duration", "0.05"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"rig emulate: error: {rig.parent}/"), err
+    assert where in err[0], err
+    assert bus_spy == []

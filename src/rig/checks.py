@@ -20,9 +20,6 @@ if TYPE_CHECKING:
     from rig.config import RigProfile
     from rig.tomlschema import Table
 
-# 2π·f·dt of the fastest plant mode: RK4 is stable up to 2.8 on the imaginary axis; below 1.0
-# it is also accurate.
-RK4_STEP_MAX = 1.0
 # [bus] keys an option may not repeat (python-can takes them as its own arguments).
 RESERVED_BUS_KEYS = ("interface", "channel", "bitrate", "bustype", "context", "config_context")
 
@@ -172,6 +169,7 @@ def _check_limits(rig: RigProfile, plant: Any, source: str) -> None:
 def check_emulator_table(rig: RigProfile, source: str) -> None:
     """The [emulator] table read by its schema, then against the host's cycle and its plant."""
     from rig.emulator import EmulatorConfigError, emulator_config_from_table
+    from rig.emulator.config import check_against_plant
     from rig.plant import PlantConfigError, load_plant
 
     table = dict(rig.emulator or {})
@@ -203,13 +201,10 @@ def check_emulator_table(rig: RigProfile, source: str) -> None:
         plant = load_plant(plant_name)
     except PlantConfigError as exc:
         raise ConfigError(f"{where}.plant: {exc}") from None
-    # The hydraulic resonance, the spool, and the leakage's pressure decay 4·βe·Ct/Vt.
-    fastest = max(plant.omega_h(), 2 * math.pi * plant.valve_bw_hz,
-                  4.0 * plant.beta_e * plant.Ct / plant.Vt)
-    if fastest * config.plant_dt > RK4_STEP_MAX:
-        raise ConfigError(f"{where}.plant_dt: {config.plant_dt:g} s is too long a step for the "
-                          f"plant's fastest mode ({fastest / (2 * math.pi):.0f} Hz): keep "
-                          f"2π·f·plant_dt below {RK4_STEP_MAX:g}")
+    try:
+        check_against_plant(config, plant, where)
+    except EmulatorConfigError as exc:
+        raise ConfigError(str(exc)) from None
     lim = rig.limits
     for key, value, host, outside in (
             ("position_min_m", config.position_min_m, lim.position_min_m.value, "below"),
@@ -218,6 +213,3 @@ def check_emulator_table(rig: RigProfile, source: str) -> None:
             raise ConfigError(f"{where}.{key}: {value:g} m is inside the host's soft limit "
                               f"limits.{key} = {host:g} m: the conditioner's plausibility "
                               f"range must lie outside it (the host names the cause first)")
-    if not plant.y_min <= config.y0 <= plant.y_max:
-        raise ConfigError(f"{where}.y0: {config.y0:g} m is outside the emulated plant's stroke "
-                          f"[{plant.y_min:g}, {plant.y_max:g}] m ({plant.name})")

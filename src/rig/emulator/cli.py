@@ -23,10 +23,16 @@ from typing import Any
 import can
 
 from rig.emulator.conditioner import Emulator
-from rig.emulator.config import FIELDS, EmulatorConfig, emulator_config_from_table
+from rig.emulator.config import (
+    FIELDS,
+    EmulatorConfig,
+    check_against_plant,
+    emulator_config_from_table,
+)
 from rig.emulator.faults import EmulatorConfigError
 from rig.errors import ConfigError
-from rig.plant import PlantConfigError, load_plant
+from rig.plant import PlantConfigError, PlantParams, load_plant
+from rig.plant.loader import is_name as is_plant_name
 from rig.protocol import DbcError, load_protocol
 from rig.protocol.fingerprint import describe
 from rig.schema import argument, integer, positive, section, text
@@ -42,6 +48,9 @@ BUS_FIELDS = section(
     text("channel", "python-can channel"),
     integer("bitrate", 10_000, 1_000_000, "bit/s"),
 )
+
+# The [bus] key only the host reads (python-can options of its own interface).
+HOST_BUS_KEYS = {"options"}
 
 
 class UsageError(Exception):
@@ -110,7 +119,15 @@ def read_rig(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
                 kept[key] = f.check(bus[key], f"{path}: bus.{key}")
             except ConfigError as exc:
                 raise UsageError(str(exc)) from None
+    unknown = sorted(set(bus) - set(BUS_FIELDS) - HOST_BUS_KEYS)
+    if unknown:  # a misspelt channel would put this node on another bus than the host's
+        raise UsageError(f"{path}: bus.{unknown[0]}: unknown key")
     return kept, emulator
+
+
+def _beside(rig: Path, value: str) -> str:
+    """A path the profile names, relative to the profile's folder."""
+    return str(rig.parent / Path(value).expanduser())
 
 
 def _settings(args: argparse.Namespace) -> tuple[dict[str, Any], EmulatorConfig]:
@@ -120,9 +137,11 @@ def _settings(args: argparse.Namespace) -> tuple[dict[str, Any], EmulatorConfig]
         rig_bus, table = read_rig(args.rig)
         bus.update(rig_bus)
         config = emulator_config_from_table(table, str(args.rig))
-        if config.dbc is not None:  # relative to the profile, as the host's [protocol] dbc
-            config = dataclasses.replace(
-                config, dbc=str(args.rig.parent / Path(config.dbc).expanduser()))
+        # Paths in the profile are relative to it, as `rig run` reads them.
+        if config.dbc is not None:
+            config = dataclasses.replace(config, dbc=_beside(args.rig, config.dbc))
+        if not is_plant_name(config.plant):
+            config = dataclasses.replace(config, plant=_beside(args.rig, config.plant))
     for key in ("interface", "channel", "bitrate"):
         if getattr(args, key) is not None:
             bus[key] = getattr(args, key)
@@ -136,6 +155,18 @@ def _settings(args: argparse.Namespace) -> tuple[dict[str, Any], EmulatorConfig]
     if args.duration is not None and not args.duration > 0:
         raise UsageError("--duration: must be > 0 seconds")
     return bus, dataclasses.replace(config, **changes)
+
+
+def _plant(args: argparse.Namespace, config: EmulatorConfig) -> PlantParams:
+    """The plant the emulator runs, checked against its settings (step, start) before any bus
+    is opened; an error names where the plant was given (--plant, or the profile's key)."""
+    profile = "emulator" if args.rig is None else f"{args.rig}: emulator"
+    try:
+        params = load_plant(config.plant)
+    except PlantConfigError as exc:
+        raise UsageError(f"{'--plant' if args.plant else profile + '.plant'}: {exc}") from None
+    check_against_plant(config, params, profile)
+    return params
 
 
 def _line(emu: Emulator) -> str:
@@ -163,7 +194,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = _parser().parse_args(argv)
         bus_args, config = _settings(args)
-        params = load_plant(config.plant)
+        params = _plant(args, config)
         protocol = load_protocol(config.dbc)
     except SystemExit as exc:  # --help
         return int(exc.code or 0)

@@ -7,14 +7,21 @@ plant loader: a misspelt key would silently give a different emulator than the o
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rig.emulator.faults import EmulatorConfigError, FaultEvent, fault_event
 from rig.errors import ConfigError
 from rig.schema import integer, number, path, positive, register, section, text
 
+if TYPE_CHECKING:
+    from rig.plant import PlantParams
+
 MODES = ("lockstep", "realtime")
+# 2π·f·dt of the fastest plant mode: RK4 is stable up to 2.8 on the imaginary axis; below 1.0
+# it is also accurate.
+RK4_STEP_MAX = 1.0
 
 
 @dataclass(frozen=True)
@@ -126,3 +133,22 @@ def emulator_config_from_table(table: dict[str, Any], source: str) -> EmulatorCo
     except EmulatorConfigError as exc:
         raise EmulatorConfigError(str(exc).replace("EmulatorConfig:", f"{where}.", 1)
                                   .replace(f"{where}. ", f"{where}.")) from None
+
+
+def check_against_plant(config: EmulatorConfig, plant: PlantParams, where: str) -> None:
+    """The settings that depend on the plant the emulator runs: a step short enough for its
+    fastest mode, a start inside its stroke. `rig run` and `rig emulate` both check them before
+    a bus is opened (EmulatorConfigError `where.key: reason`, where is e.g. "rig.toml: emulator").
+    """
+    # The hydraulic resonance, the spool, and the leakage's pressure decay 4·βe·Ct/Vt.
+    fastest = max(plant.omega_h(), 2 * math.pi * plant.valve_bw_hz,
+                  4.0 * plant.beta_e * plant.Ct / plant.Vt)
+    if fastest * config.plant_dt > RK4_STEP_MAX:
+        raise EmulatorConfigError(
+            f"{where}.plant_dt: {config.plant_dt:g} s is too long a step for the plant's "
+            f"fastest mode ({fastest / (2 * math.pi):.0f} Hz): keep 2π·f·plant_dt below "
+            f"{RK4_STEP_MAX:g}")
+    if not plant.y_min <= config.y0 <= plant.y_max:
+        raise EmulatorConfigError(
+            f"{where}.y0: {config.y0:g} m is outside the emulated plant's stroke "
+            f"[{plant.y_min:g}, {plant.y_max:g}] m ({plant.name})")

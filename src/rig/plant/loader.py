@@ -44,10 +44,16 @@ def load_plant(name_or_path: str) -> PlantParams:
     return load_plant_file(name_or_path)[0]
 
 
+def is_name(name_or_path: str) -> bool:
+    """Whether load_plant takes this as a shipped set's name rather than a file's path."""
+    text = str(name_or_path)
+    return "/" not in text and "\\" not in text and not text.endswith(".toml")
+
+
 def load_plant_file(name_or_path: str) -> tuple[PlantParams, dict[str, float]]:
     """The parameter set and its standard errors by key (empty when the file has none)."""
     text = str(name_or_path)
-    if "/" not in text and "\\" not in text and not text.endswith(".toml"):
+    if is_name(text):
         names = shipped_plants()
         if text not in names:
             raise PlantConfigError(
