@@ -72,3 +72,43 @@ def test_a_fifo_or_a_device_named_as_a_file_is_refused_without_reading_it(
         line = _refused(capsys, [*argv, *RUN, "--out", str(tmp_path / "run")])
         assert f"{special}: is a {kind}" in line, line
         assert bus_spy == []
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> Path:
+    """A short recorded lockstep run on the embedded rig."""
+    out = tmp_path_factory.mktemp("recorded") / "run"
+    assert main(["run", "--lockstep", "--duration", "0.2", "--no-dashboard", "--quiet",
+                 "--out", str(out)]) == 0
+    return out
+
+
+SUMMARIES = {
+    "not UTF-8": b"\xff\xfe{}",
+    "a JSON list": b"[1, 2]",
+    "cycles of another type": b'{"exit": "completed", "cycles": "many", "duration_s": 0.2}',
+    "a FIFO": None,
+}
+
+
+@pytest.mark.parametrize(("command", "summary"), [
+    *(("report", s) for s in SUMMARIES if s != "cycles of another type"),  # report shows it
+    *(("identify", s) for s in SUMMARIES)])
+def test_a_run_folders_summary_that_rig_did_not_write_is_one_line(
+        recorded, tmp_path, capsys, no_hang, command, summary):
+    # A run folder is input too: a FIFO named summary.json blocked `rig report` and
+    # `rig identify --from-run`; invalid UTF-8 (report), a list or a wrongly typed value
+    # (identify) were internal errors (exit 70).
+    folder = tmp_path / "copy"
+    folder.mkdir()
+    for name in ("cycles.npy", "config.json"):
+        (folder / name).write_bytes((recorded / name).read_bytes())
+    path = folder / "summary.json"
+    if SUMMARIES[summary] is None:
+        os.mkfifo(path)
+    else:
+        path.write_bytes(SUMMARIES[summary])
+    argv = {"report": ["report", str(folder)],
+            "identify": ["identify", "--from-run", str(folder), "--quiet"]}[command]
+    line = _refused(capsys, argv)
+    assert str(path) in line, line

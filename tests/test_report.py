@@ -193,7 +193,7 @@ def test_missing_recording_is_a_one_line_error(tmp_path):
 def test_bad_summary_is_a_one_line_error(tmp_path):
     write_run(tmp_path, step_rows(50))
     (tmp_path / "summary.json").write_text("{not json")
-    with pytest.raises(ReportError, match=r"summary\.json: invalid JSON at line 1"):
+    with pytest.raises(ReportError, match=r"summary\.json: not JSON: .*line 1"):
         write_report(tmp_path)
 
 

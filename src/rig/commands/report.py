@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from rig.host.rundir import RunFolder
+from rig.host.rundir import RunFileError, RunFolder
 
 CYCLES_FILE = RunFolder.CYCLES
 SUMMARY_FILE = RunFolder.SUMMARY
@@ -95,17 +95,12 @@ def load_cycles(run_dir: Path) -> np.ndarray:
 
 def load_summary(run_dir: Path) -> dict[str, Any]:
     """The host's summary.json ({} when the run has none)."""
-    path = run_dir / SUMMARY_FILE
     try:
-        with open(path) as f:
-            summary = json.load(f)
+        return RunFolder(run_dir).read_json(SUMMARY_FILE)
     except FileNotFoundError:
         return {}
-    except json.JSONDecodeError as exc:
-        raise ReportError(f"{path}: invalid JSON at line {exc.lineno}: {exc.msg}") from None
-    if not isinstance(summary, dict):
-        raise ReportError(f"{path}: expected a JSON object")
-    return summary
+    except RunFileError as exc:
+        raise ReportError(str(exc)) from None
 
 
 def error_indices(cycles: np.ndarray) -> dict[str, float]:

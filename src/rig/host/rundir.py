@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from rig.errors import RigError
+from rig.protocol.files import read_regular
 from rig.record import recorder as _recorder
 
 RUNS_ROOT = Path("runs")
@@ -103,9 +104,9 @@ class RunFolder:
         """Whether the recorder left anything (cycles or the raw frame log)."""
         return self.cycles.exists() or self.frames_log.exists()
 
-    def read_json(self, name: str) -> Any:
-        """The JSON document `name` of the folder (OSError, ValueError as they come)."""
-        return json.loads((self.path / name).read_text(encoding="utf-8"))
+    def read_json(self, name: str) -> dict[str, Any]:
+        """The JSON object `name` of the folder (see read_json_object)."""
+        return read_json_object(self.path / name)
 
     def reserve_space(self) -> None:
         """Hold RESERVE_BYTES in the folder, released for the summary on a full disk."""
@@ -126,6 +127,42 @@ class RunFolder:
             reserve.unlink()  # a full disk: write into the space kept for this
             error = _write_atomic(path, text)
         return error
+
+
+# rig's JSON files are a few kB; one far larger was not written by rig.
+MAX_JSON_BYTES = 16 * 1024 * 1024
+
+
+class RunFileError(RigError, ValueError):
+    """A run folder's JSON file is not one rig writes (a FIFO or device, not UTF-8, not JSON,
+    not an object). A ValueError too: the readers that degrade on a file cut short still do."""
+
+
+def read_json_object(path: Path) -> dict[str, Any]:
+    """The JSON object in the file at `path`. FileNotFoundError when there is no file; any other
+    reason it is not an object rig wrote is a RunFileError naming the file, on one line.
+
+    A run folder is input too (`rig report`, `export`, `identify --from-run` take any folder):
+    a FIFO named summary.json blocked them, invalid UTF-8 or a JSON list was an internal error.
+    """
+    try:
+        data = read_regular(path, MAX_JSON_BYTES)
+    except FileNotFoundError:
+        raise
+    except (OSError, ValueError) as exc:
+        raise RunFileError(f"{path}: cannot read: {getattr(exc, 'strerror', None) or exc}"
+                           ) from None
+    if len(data) > MAX_JSON_BYTES:
+        raise RunFileError(f"{path}: larger than {MAX_JSON_BYTES // 2**20} MB: not rig's JSON")
+    try:
+        doc = json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise RunFileError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    except ValueError as exc:
+        raise RunFileError(f"{path}: not JSON: {' '.join(str(exc).split())}") from None
+    if not isinstance(doc, dict):
+        raise RunFileError(f"{path}: not a JSON object (a {type(doc).__name__})")
+    return doc
 
 
 def _write_atomic(path: Path, text: str) -> OSError | None:

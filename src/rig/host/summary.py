@@ -20,7 +20,6 @@ the few that appear only when they apply (`_optional`: `helpers`, `exception`, `
 from __future__ import annotations
 
 import functools
-import json
 import math
 import typing
 from collections.abc import Mapping
@@ -33,6 +32,7 @@ import numpy as np
 
 from rig import __version__
 from rig.errors import RigError
+from rig.host.rundir import RunFileError, read_json_object
 from rig.metrics import MetricsError, RunMetrics
 from rig.protocol.fingerprint import describe
 
@@ -432,13 +432,11 @@ class RunSummary(_Doc):
     def read(cls, path: Path) -> RunSummary:
         """The summary file at `path`; SummaryError (one line) when it is not a JSON object."""
         try:
-            doc = json.loads(Path(path).read_text(encoding="utf-8"))
+            doc = read_json_object(Path(path))
         except OSError as exc:
             raise SummaryError(f"{path}: cannot read: {exc.strerror or exc}") from None
-        except ValueError as exc:
-            raise SummaryError(f"{path}: not JSON: {exc}") from None
-        if not isinstance(doc, dict):
-            raise SummaryError(f"{path}: not a JSON object")
+        except RunFileError as exc:
+            raise SummaryError(str(exc)) from None
         return cls.from_dict(doc)
 
 

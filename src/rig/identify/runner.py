@@ -9,6 +9,7 @@ run's controller becomes an ExcitedController around the experiment's own before
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 from typing import Any
 
@@ -85,11 +86,28 @@ def emulator_truth(rig: RigProfile, experiment: Experiment) -> tuple[PlantParams
     return load_plant(embedded.config.plant), embedded.config.dead_time_s
 
 
+# The summary's values the fit reads, and their types (a summary.json from another tool or
+# edited by hand must not become an internal error half-way through the fit).
+_SUMMARY_KINDS = {"exit": (str,), "mode": (str,), "duration_s": (int, float), "cycles": (int,),
+                  "safety": (dict,)}
+
+
 def read_summary(run_dir: Path) -> dict[str, Any]:
+    """The run's summary.json, each value the fit reads checked for its type."""
+    path = RunFolder(run_dir).path / RunFolder.SUMMARY
     try:
-        return RunFolder(run_dir).read_json(RunFolder.SUMMARY)
-    except (OSError, ValueError) as exc:
-        raise ConfigError(f"{run_dir}: {RunFolder.SUMMARY}: cannot read: {exc}") from None
+        summary = RunFolder(run_dir).read_json(RunFolder.SUMMARY)
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    for key, kinds in _SUMMARY_KINDS.items():
+        value = summary.get(key)
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, kinds) or (
+                isinstance(value, float) and not math.isfinite(value)):
+            raise ConfigError(f"{path}: {key}: expected {' or '.join(k.__name__ for k in kinds)},"
+                              f" got {value!r:.40}")
+    return summary
 
 
 def load_recording(run_dir: Path, summary: dict[str, Any],
@@ -107,7 +125,7 @@ def load_recording(run_dir: Path, summary: dict[str, Any],
                if f not in (cycles.dtype.names or ())]
     if missing:
         raise ConfigError(f"{path}: {missing[0]}: missing column (not a rig recording?)")
-    period = float(summary.get("duration_s", 0.0)) / max(1, int(summary.get("cycles", 1)))
+    period = float(summary.get("duration_s") or 0.0) / max(1, summary.get("cycles") or 1)
     if not period > 0.0:
         period = float(np.median(np.diff(cycles["t"]))) if len(cycles) > 1 else 1e-3
     if summary.get("mode") == "lockstep" and dead_time_s is not None:
