@@ -112,3 +112,22 @@ def test_a_run_folders_summary_that_rig_did_not_write_is_one_line(
             "identify": ["identify", "--from-run", str(folder), "--quiet"]}[command]
     line = _refused(capsys, argv)
     assert str(path) in line, line
+
+
+@pytest.mark.parametrize("argv", [
+    # each of these ran as if the argument were not there (a run folder under runs/, the
+    # default SQLite study, no JSON file written, the emulator on channel '')
+    ["run", "sine", *RUN, "--out", ""],
+    ["tune", "--quick", "--trials", "1", "--draws", "1", "--no-margins", "--storage", ""],
+    ["tune", "--quick", "--trials", "1", "--model", ""],  # two lines: the bar, then '.'
+    ["margins", "--steps", "1", "--json", ""],
+    ["export", "RUN", "--format", "csv", "--out", ""],
+    ["emulate", "--interface", "virtual", "--duration", "0.05", "--channel", ""],
+])
+def test_an_empty_argument_is_refused_not_taken_for_its_default(
+        tmp_path, capsys, bus_spy, monkeypatch, argv):
+    monkeypatch.chdir(tmp_path)
+    line = _refused(capsys, argv)
+    assert "an empty value" in line, line
+    assert bus_spy == []
+    assert not any(tmp_path.iterdir())  # nothing written where the default would be

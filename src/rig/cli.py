@@ -135,8 +135,22 @@ def _dispatch(argv: list[str]) -> int:
     known = {name for _, names in COMMANDS for name in names}
     parser = build_parser(argv[0] if argv and argv[0] in known else None)
     args = parser.parse_args(argv)
+    _refuse_empty(parser, args)
     func: Callable[[argparse.Namespace], int] = args.func
     return func(args)
+
+
+def _refuse_empty(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """An empty argument (`--out ''`, `--storage "$UNSET"`) is refused: taken as absent it
+    silently gave the default (a run folder under runs/, the study's SQLite, no --json file),
+    and as a path it meant the working folder. No argument of rig's takes an empty text."""
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    command = sub.choices[args.command]
+    for action in command._actions:
+        if getattr(args, action.dest, None) == "":
+            name = "/".join(action.option_strings) or action.dest
+            command.error(f"argument {name}: an empty value (leave the argument out for "
+                          "its default)")
 
 
 # A signal taken while a module is imported must not raise there: in a module lock's weakref

@@ -193,6 +193,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv = argv[1:]
     try:
         args = _parser().parse_args(argv)
+        empty = [key for key, value in vars(args).items() if value == ""]
+        if empty:  # as `rig`'s own commands: taken as absent, '' gave the default silently
+            raise UsageError(f"argument --{empty[0]}: an empty value (leave the argument out "
+                             "for its default)")
         bus_args, config = _settings(args)
         params = _plant(args, config)
         protocol = load_protocol(config.dbc)
