@@ -34,6 +34,7 @@ channel = "{channel}"
 plant = "bench"
 mode = "lockstep"
 {emulator}
+{limits}
 """
 
 
@@ -46,6 +47,10 @@ POSITION_HALVED = _edit("(4E-006,-0.131072) [-0.131072|0.131068]",
                         "(2E-006,-0.065536) [-0.065536|0.065534]")
 VALVE_X2 = _edit("(0.00075,0) [-24|24]", "(0.0015,0) [-24|24]")
 VALVE_HALVED = _edit("(0.00075,0) [-24|24]", "(0.000375,0) [-12|12]")
+# Limits the halved ranges above can carry (a soft limit beyond the position signal's range,
+# or a u_max_v beyond the valve voltage's, is refused before the run).
+HALVED_LIMITS = ("[limits]\nposition_min_m = -0.065\nposition_max_m = 0.065\n"
+                 "u_max_v = 12.0\n")
 
 
 @pytest.fixture
@@ -63,7 +68,7 @@ def bus_constructions(monkeypatch) -> list[str]:
 
 
 def _profile(tmp_path: Path, channel: str, host: str | None = None,
-             emulator: str | None = None) -> Path:
+             emulator: str | None = None, limits: str = "") -> Path:
     def key(table: str, text: str | None) -> str:
         if text is None:
             return ""
@@ -75,7 +80,7 @@ def _profile(tmp_path: Path, channel: str, host: str | None = None,
     rig = tmp_path / "rig.toml"
     rig.write_text(RIG.format(channel=channel,
                               protocol=f"[protocol]\n{protocol}" if protocol else "",
-                              emulator=key("emulator", emulator)))
+                              emulator=key("emulator", emulator), limits=limits))
     return rig
 
 
@@ -111,7 +116,7 @@ def test_missing_and_unreadable_host_dbc(tmp_path, capsys, channel, bus_construc
                                 ("folder", tmp_path / "folder", "is a directory")):
         (tmp_path / "folder").mkdir(exist_ok=True)
         rig.write_text(RIG.format(channel=channel, protocol=f'[protocol]\ndbc = "{name}"',
-                                  emulator=""))
+                                  emulator="", limits=""))
         code = main(["run", "--rig", str(rig), "--lockstep", "--no-dashboard", "--no-record"])
         _one_line_exit_2(code, capsys.readouterr().err, named, needle)
     assert bus_constructions == []
@@ -182,7 +187,7 @@ MISMATCHES = {
 @pytest.mark.parametrize("case", list(MISMATCHES), ids=list(MISMATCHES))
 def test_contract_mismatch_is_refused_before_enabling(tmp_path, capsys, channel, case) -> None:
     host, emulator = MISMATCHES[case]
-    rig = _profile(tmp_path, channel, host=host, emulator=emulator)
+    rig = _profile(tmp_path, channel, host=host, emulator=emulator, limits=HALVED_LIMITS)
     host_dbc = tmp_path / "host.dbc" if host else default_dbc_path()
     emulator_dbc = tmp_path / "emulator.dbc" if emulator else default_dbc_path()
     listener = can.Bus(interface="virtual", channel=channel)

@@ -131,3 +131,32 @@ def test_an_empty_argument_is_refused_not_taken_for_its_default(
     assert "an empty value" in line, line
     assert bus_spy == []
     assert not any(tmp_path.iterdir())  # nothing written where the default would be
+
+
+SHIPPED_DBC = (ROOT / "dbc" / "conditioner.dbc").read_text(encoding="cp1252")
+
+
+@pytest.mark.parametrize(("old", "new", "key"), [
+    # the codec refuses every command above 5 V: sent as 0 V, disabled, counted, no more
+    ('[-24|24] "V"', '[-5|5] "V"', "limits.u_max_v: 24 V is beyond COMMAND.ValveVoltage"),
+    # the position sensor ends at ±10 mm: the ±120 mm soft limits could never trip
+    ("(4E-006,-0.131072) [-0.131072|0.131068]", "(4E-006,-0.131072) [-0.01|0.01]",
+     "limits.position_min_m: -0.12 m is not inside FEEDBACK.Position"),
+    # chamber A reads up to 10 bar: a 250 bar pressure limit could never trip
+    ('(400,0) [0|26214000] "Pa" HOST\n SG_ PressureB', '(400,0) [0|1000000] "Pa" HOST\n SG_ '
+     'PressureB', "limits.pressure_max_pa: 2.5e+07 Pa is beyond the pressure sensors' range"),
+])
+def test_a_limit_beyond_what_the_profiles_dbc_can_carry_is_refused(
+        tmp_path, channel, capsys, bus_spy, old, new, key):
+    # The limits were checked against the shipped DBC's ranges, whatever [protocol] dbc said,
+    # and the position limits not at all: each of these ran ("completed").
+    assert SHIPPED_DBC.count(old) == 1
+    (tmp_path / "host.dbc").write_text(SHIPPED_DBC.replace(old, new), encoding="cp1252")
+    rig = tmp_path / "rig.toml"
+    rig.write_text(f'[bus]\ninterface = "virtual"\nchannel = "{channel}"\n'
+                   '[protocol]\ndbc = "host.dbc"\n[emulator]\nplant = "bench"\n'
+                   'mode = "lockstep"\ndbc = "host.dbc"\n')
+    line = _refused(capsys, ["run", str(SINE), "--rig", str(rig), *RUN,
+                             "--out", str(tmp_path / "run")])
+    assert line.startswith(f"rig: error: {rig}: {key}") and "host.dbc" in line, line
+    assert bus_spy == []

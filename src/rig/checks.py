@@ -127,14 +127,16 @@ def check_rig(rig: RigProfile) -> None:
         check_emulator_table(rig, source)
 
 
-def sensor_ranges() -> dict[str, tuple[float, float]]:
-    """(min, max) of the position and pressure channels, from the DBC's FEEDBACK and AUX."""
+def sensor_ranges(dbc: Path | None = None) -> dict[str, tuple[float, float]]:
+    """(min, max) of the position, pressure and valve-voltage signals in the host's DBC (the
+    profile's [protocol] dbc, else the shipped one): what the interlocks can ever see."""
     from rig.protocol import load_protocol
 
-    protocol = load_protocol()
+    protocol = load_protocol(dbc)
     out = {}
     for message, signal in ((protocol.feedback, "Position"), (protocol.feedback, "PressureA"),
-                            (protocol.aux, "SupplyPressure")):
+                            (protocol.feedback, "PressureB"), (protocol.aux, "SupplyPressure"),
+                            (protocol.command, "ValveVoltage")):
         spec = message.signals[signal]
         out[signal] = (float(spec.minimum), float(spec.maximum))
     return out
@@ -151,19 +153,40 @@ def _check_limits(rig: RigProfile, plant: Any, source: str) -> None:
     if lim.tracking_error_max_m.value > plant.stroke:
         raise ConfigError(f"{where}.tracking_error_max_m: {lim.tracking_error_max_m.value:g} m"
                           f" is more than {stroke}")
-    sensors = sensor_ranges()
-    p_top = sensors["PressureA"][1]
-    if lim.pressure_max_pa.value > p_top:
-        raise ConfigError(f"{where}.pressure_max_pa: {lim.pressure_max_pa.value:g} Pa is beyond "
-                          f"the pressure sensors' range (0 to {p_top:g} Pa)")
-    supply_top = min(sensors["SupplyPressure"][1], plant.Ps)
-    if lim.supply_min_pa.value >= supply_top:
+    _check_signal_ranges(rig, sensor_ranges(rig.dbc_file), where)
+    if lim.supply_min_pa.value >= plant.Ps:
         raise ConfigError(f"{where}.supply_min_pa: {lim.supply_min_pa.value:g} Pa is not below "
-                          f"the supply Ps = {plant.Ps:g} Pa and the sensor's "
-                          f"{sensors['SupplyPressure'][1]:g} Pa")
+                          f"the supply Ps = {plant.Ps:g} Pa")
     if lim.u_max_v > plant.u_max:
         raise ConfigError(f"{where}.u_max_v: {lim.u_max_v:g} V is beyond the plant's valve "
                           f"limit u_max = {plant.u_max:g} V")
+
+
+def _check_signal_ranges(rig: RigProfile, ranges: dict[str, tuple[float, float]],
+                         where: str) -> None:
+    """Each limit within what its signal in the DBC can carry: a soft limit or a pressure
+    limit beyond the sensor's range could never trip, and a voltage beyond COMMAND's range is
+    refused by the codec (sent as 0 V, disabled) whenever the controller asks for it."""
+    lim = rig.limits
+    dbc = rig.dbc_file or "the shipped DBC"
+    y_lo, y_hi = ranges["Position"]
+    for key in ("position_min_m", "position_max_m"):
+        value = getattr(lim, key).value
+        if not y_lo < value < y_hi:
+            raise ConfigError(f"{where}.{key}: {value:g} m is not inside FEEDBACK.Position's "
+                              f"range ({y_lo:g} to {y_hi:g} m in {dbc}): it could never trip")
+    p_top = min(ranges["PressureA"][1], ranges["PressureB"][1])
+    if lim.pressure_max_pa.value > p_top:
+        raise ConfigError(f"{where}.pressure_max_pa: {lim.pressure_max_pa.value:g} Pa is beyond "
+                          f"the pressure sensors' range (0 to {p_top:g} Pa in {dbc})")
+    supply_top = ranges["SupplyPressure"][1]
+    if lim.supply_min_pa.value >= supply_top:
+        raise ConfigError(f"{where}.supply_min_pa: {lim.supply_min_pa.value:g} Pa is not below "
+                          f"the supply sensor's top {supply_top:g} Pa (in {dbc})")
+    u_lo, u_hi = ranges["ValveVoltage"]
+    if lim.u_max_v > min(-u_lo, u_hi):
+        raise ConfigError(f"{where}.u_max_v: {lim.u_max_v:g} V is beyond COMMAND.ValveVoltage's "
+                          f"range ({u_lo:g} to {u_hi:g} V in {dbc})")
 
 
 def check_emulator_table(rig: RigProfile, source: str) -> None:
