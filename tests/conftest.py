@@ -3,6 +3,7 @@ the emulator tests' hosts."""
 
 from __future__ import annotations
 
+import functools
 import itertools
 import os
 
@@ -26,6 +27,7 @@ def bus_spy(monkeypatch) -> list[dict]:
     made: list[dict] = []
     original = can.interfaces.virtual.VirtualBus.__init__
 
+    @functools.wraps(original)  # its signature too: rig checks [bus] options against it
     def spy(self, *args, **kwargs):
         made.append(kwargs)
         original(self, *args, **kwargs)

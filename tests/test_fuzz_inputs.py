@@ -160,3 +160,18 @@ def test_a_limit_beyond_what_the_profiles_dbc_can_carry_is_refused(
                              "--out", str(tmp_path / "run")])
     assert line.startswith(f"rig: error: {rig}: {key}") and "host.dbc" in line, line
     assert bus_spy == []
+
+
+@pytest.mark.parametrize(("option", "reason"), [
+    ("rx_queue_size = 2.5", "expected a whole number"),  # an int option took a float
+    ("rx_queue_size = 3", "can deadlock"),  # the in-process rig hung, deaf to SIGTERM
+])
+def test_a_bus_option_that_would_hang_the_rig_is_refused(tmp_path, channel, capsys, bus_spy,
+                                                         no_hang, option, reason):
+    rig = tmp_path / "rig.toml"
+    rig.write_text(f'[bus]\ninterface = "virtual"\nchannel = "{channel}"\n'
+                   f'options = {{ {option} }}\n[emulator]\nmode = "lockstep"\n')
+    line = _refused(capsys, ["run", str(SINE), "--rig", str(rig), *RUN,
+                             "--out", str(tmp_path / "run")])
+    assert f"{rig}: bus.options.rx_queue_size: " in line and reason in line, line
+    assert bus_spy == []

@@ -67,6 +67,13 @@ def check_bus_options(interface: str, options: dict[str, Any], bus: Table) -> No
             raise bus.error(f"{where}.{key}", f"not an option of python-can's {interface} "
                             f"interface (known: {known})")
         _check_option_type(bus, f"{where}.{key}", value, params[key].default)
+    if interface == "virtual" and options.get("rx_queue_size", 0) != 0:
+        # python-can's virtual bus then blocks a sender while the queue is full; host and
+        # emulator share one thread on it: a burst larger than the queue deadlocked the rig
+        # (3 did, at the first DIAG; SIGTERM did not end it, only SIGKILL).
+        raise bus.error(f"{where}.rx_queue_size", "a bounded queue can deadlock the in-process "
+                        "rig (the emulator's send waits for a host that cannot read): leave it "
+                        "out (0, unbounded)")
 
 
 def _check_option_type(bus: Table, key: str, value: Any, default: Any) -> None:
@@ -91,6 +98,9 @@ def _check_option_type(bus: Table, key: str, value: Any, default: Any) -> None:
     elif isinstance(default, (int, float)) and not hasattr(default, "name"):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise bus.error(key, f"expected a number, got {value!r}")
+        if isinstance(default, int) and not isinstance(value, int):
+            raise bus.error(key, f"expected a whole number (python-can's default is {default}), "
+                            f"got {value!r}")
         if not math.isfinite(value) or value < 0 or value > 1e9:
             raise bus.error(key, f"{value!r} is not a finite number in [0, 1e9]")
     elif isinstance(default, str) and not isinstance(value, str):
