@@ -175,3 +175,22 @@ def test_a_bus_option_that_would_hang_the_rig_is_refused(tmp_path, channel, caps
                              "--out", str(tmp_path / "run")])
     assert f"{rig}: bus.options.rx_queue_size: " in line and reason in line, line
     assert bus_spy == []
+
+
+def test_an_identification_stopped_in_its_first_cycle_says_so_in_one_line(tmp_path, capsys):
+    # A window that excludes the piston's start ([20, 40] mm; the emulated piston starts at 0)
+    # stops the run in its first cycle; the fit's set-up then took the derivative of one
+    # sample: exit 70, "Shape of array too small to calculate a numerical gradient".
+    text = (ROOT / "hil" / "experiments" / "identify.toml").read_text()
+    for old, new in (("position_min_m = -0.04", "position_min_m = 0.02"),
+                     ("amplitude_m = 0.015", "amplitude_m = 0.005\noffset_m = 0.03")):
+        assert text.count(old) == 1
+        text = text.replace(old, new)
+    experiment = tmp_path / "window.toml"
+    experiment.write_text(text)
+    code = main(["identify", str(experiment), "--lockstep", "--no-dashboard", "--quiet",
+                 "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1 and len(err) == 1, (code, err)
+    assert err[0].startswith("rig: error: ") and "nothing fitted" in err[0]
+    assert "position below soft limit" in err[0]

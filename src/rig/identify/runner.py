@@ -132,11 +132,15 @@ def load_recording(run_dir: Path, summary: dict[str, Any],
         actuation = dead_time_s
     else:
         offsets = cycles["cmd_offset"] - cycles["lateness"]
-        actuation = float(np.clip(np.median(offsets[np.isfinite(offsets)]), 0.0, 0.9 * period))
+        offsets = offsets[np.isfinite(offsets)]
+        actuation = (float(np.clip(np.median(offsets), 0.0, 0.9 * period)) if len(offsets)
+                     else 0.0)
     y = np.asarray(cycles["y"], float)
     window = min(SMOOTH_WINDOW, len(y) - (1 - len(y) % 2))
+    # A run stopped in its first cycles (a window that excludes the start) leaves one or two
+    # samples: too few for a derivative, and the caller says it is too short to fit.
     v = (savgol_filter(y, window, 2, deriv=1, delta=period) if window >= 5
-         else np.gradient(y, period))
+         else np.gradient(y, period) if len(y) >= 2 else np.zeros_like(y))
     return Recording(u=np.asarray(cycles["u"], float), y=y, pa=np.asarray(cycles["pA"], float),
                      pb=np.asarray(cycles["pB"], float), v=v, period=period,
                      actuation_s=actuation)
