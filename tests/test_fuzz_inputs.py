@@ -194,3 +194,20 @@ def test_an_identification_stopped_in_its_first_cycle_says_so_in_one_line(tmp_pa
     assert code == 1 and len(err) == 1, (code, err)
     assert err[0].startswith("rig: error: ") and "nothing fitted" in err[0]
     assert "position below soft limit" in err[0]
+
+
+def test_rig_runs_lists_a_summary_whose_start_has_no_utc_offset(recorded, tmp_path, capsys):
+    # rig writes "started" with its offset; one without (another tool's, edited by hand)
+    # could not be sorted among the others: exit 70, "can't compare offset-naive and
+    # offset-aware datetimes".
+    import json
+
+    for name, started in (("aware", None), ("naive", "2026-01-02T03:04:05")):
+        folder = tmp_path / "runs" / name
+        folder.mkdir(parents=True)
+        summary = json.loads((recorded / "summary.json").read_text())
+        summary["started"] = started or summary["started"]
+        (folder / "summary.json").write_text(json.dumps(summary))
+    assert main(["runs", str(tmp_path / "runs")]) == 0
+    out = capsys.readouterr().out
+    assert "aware" in out and "naive" in out

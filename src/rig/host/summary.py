@@ -418,11 +418,14 @@ class RunSummary(_Doc):
 
     @property
     def started_at(self) -> datetime | None:
-        """`started` as a time (None when missing or not an ISO time)."""
+        """`started` as an aware time (None when missing or not an ISO time). rig writes it
+        with its UTC offset; one without (another tool's, or edited by hand) is taken as local
+        time: naive and aware times cannot be compared, and `rig runs` sorts by it."""
         try:
-            return datetime.fromisoformat(self.started) if self.started else None
+            started = datetime.fromisoformat(self.started) if self.started else None
         except (TypeError, ValueError):
             return None
+        return started if started is None or started.tzinfo else started.astimezone()
 
     def warn(self, *texts: str) -> None:
         """Add warnings (after the ones it has)."""
