@@ -211,3 +211,11 @@ def test_rig_runs_lists_a_summary_whose_start_has_no_utc_offset(recorded, tmp_pa
     assert main(["runs", str(tmp_path / "runs")]) == 0
     out = capsys.readouterr().out
     assert "aware" in out and "naive" in out
+
+
+def test_export_names_the_mf4_file_it_wrote(recorded, tmp_path, capsys):
+    # asammdf writes `--out run.bin` as run.mf4; rig printed run.bin, a file that is not there.
+    assert main(["export", str(recorded), "--format", "mf4", "--out",
+                 str(tmp_path / "run.bin")]) == 0
+    printed = Path(capsys.readouterr().out.strip())
+    assert printed.is_file() and printed.suffix == ".mf4", printed

@@ -103,8 +103,9 @@ def _bus_records(messages: list[can.Message], t0: float) -> tuple[np.ndarray, ..
     return frames, times(data), err, times(errors)
 
 
-def write_mf4(run_dir: Path, out: Path) -> None:
-    """Cycle channels and the raw CAN frames in one ASAM MDF 4.10 file."""
+def write_mf4(run_dir: Path, out: Path) -> Path:
+    """Cycle channels and the raw CAN frames in one ASAM MDF 4.10 file; returns the file
+    asammdf wrote (it makes the suffix .mf4: `--out run.bin` is written as run.mf4)."""
     try:
         from asammdf import MDF, Signal
         from asammdf.blocks.source_utils import Source
@@ -128,8 +129,9 @@ def write_mf4(run_dir: Path, out: Path) -> None:
         if len(samples):
             mdf.append(Signal(samples, times, name=name, source=bus), acq_name="CAN",
                        acq_source=bus)
-    mdf.save(out, overwrite=True, compression=2)
+    written = Path(mdf.save(out, overwrite=True, compression=2))
     mdf.close()
+    return written
 
 
 def write_frames(run_dir: Path, out: Path, fmt: str) -> None:
@@ -160,8 +162,8 @@ def export_run(run_dir: Path, fmt: str, out: Path | None = None) -> Path:
         raise ExportError(f"{run_dir}: not a run folder")
     target = out if out is not None else run_dir / f"{run_dir.name}{SUFFIX[fmt]}"
     try:
-        if fmt == "mf4":
-            write_mf4(run_dir, target)
+        if fmt == "mf4":  # asammdf gives the file its .mf4 suffix: say the name it wrote
+            target = write_mf4(run_dir, target)
         elif fmt == "csv":
             write_csv(run_dir, target)
         else:
