@@ -20,9 +20,6 @@ if TYPE_CHECKING:
     from rig.config import RigProfile
     from rig.tomlschema import Table
 
-# 2π·f·dt of the fastest plant mode: RK4 is stable up to 2.8 on the imaginary axis; below 1.0
-# it is also accurate.
-RK4_STEP_MAX = 1.0
 # [bus] keys an option may not repeat (python-can takes them as its own arguments).
 RESERVED_BUS_KEYS = ("interface", "channel", "bitrate", "bustype", "context", "config_context")
 
@@ -70,6 +67,13 @@ def check_bus_options(interface: str, options: dict[str, Any], bus: Table) -> No
             raise bus.error(f"{where}.{key}", f"not an option of python-can's {interface} "
                             f"interface (known: {known})")
         _check_option_type(bus, f"{where}.{key}", value, params[key].default)
+    if interface == "virtual" and options.get("rx_queue_size", 0) != 0:
+        # python-can's virtual bus then blocks a sender while the queue is full; host and
+        # emulator share one thread on it: a burst larger than the queue deadlocked the rig
+        # (3 did, at the first DIAG; SIGTERM did not end it, only SIGKILL).
+        raise bus.error(f"{where}.rx_queue_size", "a bounded queue can deadlock the in-process "
+                        "rig (the emulator's send waits for a host that cannot read): leave it "
+                        "out (0, unbounded)")
 
 
 def _check_option_type(bus: Table, key: str, value: Any, default: Any) -> None:
@@ -94,6 +98,9 @@ def _check_option_type(bus: Table, key: str, value: Any, default: Any) -> None:
     elif isinstance(default, (int, float)) and not hasattr(default, "name"):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise bus.error(key, f"expected a number, got {value!r}")
+        if isinstance(default, int) and not isinstance(value, int):
+            raise bus.error(key, f"expected a whole number (python-can's default is {default}), "
+                            f"got {value!r}")
         if not math.isfinite(value) or value < 0 or value > 1e9:
             raise bus.error(key, f"{value!r} is not a finite number in [0, 1e9]")
     elif isinstance(default, str) and not isinstance(value, str):
@@ -130,14 +137,16 @@ def check_rig(rig: RigProfile) -> None:
         check_emulator_table(rig, source)
 
 
-def sensor_ranges() -> dict[str, tuple[float, float]]:
-    """(min, max) of the position and pressure channels, from the DBC's FEEDBACK and AUX."""
+def sensor_ranges(dbc: Path | None = None) -> dict[str, tuple[float, float]]:
+    """(min, max) of the position, pressure and valve-voltage signals in the host's DBC (the
+    profile's [protocol] dbc, else the shipped one): what the interlocks can ever see."""
     from rig.protocol import load_protocol
 
-    protocol = load_protocol()
+    protocol = load_protocol(dbc)
     out = {}
     for message, signal in ((protocol.feedback, "Position"), (protocol.feedback, "PressureA"),
-                            (protocol.aux, "SupplyPressure")):
+                            (protocol.feedback, "PressureB"), (protocol.aux, "SupplyPressure"),
+                            (protocol.command, "ValveVoltage")):
         spec = message.signals[signal]
         out[signal] = (float(spec.minimum), float(spec.maximum))
     return out
@@ -154,24 +163,46 @@ def _check_limits(rig: RigProfile, plant: Any, source: str) -> None:
     if lim.tracking_error_max_m.value > plant.stroke:
         raise ConfigError(f"{where}.tracking_error_max_m: {lim.tracking_error_max_m.value:g} m"
                           f" is more than {stroke}")
-    sensors = sensor_ranges()
-    p_top = sensors["PressureA"][1]
-    if lim.pressure_max_pa.value > p_top:
-        raise ConfigError(f"{where}.pressure_max_pa: {lim.pressure_max_pa.value:g} Pa is beyond "
-                          f"the pressure sensors' range (0 to {p_top:g} Pa)")
-    supply_top = min(sensors["SupplyPressure"][1], plant.Ps)
-    if lim.supply_min_pa.value >= supply_top:
+    _check_signal_ranges(rig, sensor_ranges(rig.dbc_file), where)
+    if lim.supply_min_pa.value >= plant.Ps:
         raise ConfigError(f"{where}.supply_min_pa: {lim.supply_min_pa.value:g} Pa is not below "
-                          f"the supply Ps = {plant.Ps:g} Pa and the sensor's "
-                          f"{sensors['SupplyPressure'][1]:g} Pa")
+                          f"the supply Ps = {plant.Ps:g} Pa")
     if lim.u_max_v > plant.u_max:
         raise ConfigError(f"{where}.u_max_v: {lim.u_max_v:g} V is beyond the plant's valve "
                           f"limit u_max = {plant.u_max:g} V")
 
 
+def _check_signal_ranges(rig: RigProfile, ranges: dict[str, tuple[float, float]],
+                         where: str) -> None:
+    """Each limit within what its signal in the DBC can carry: a soft limit or a pressure
+    limit beyond the sensor's range could never trip, and a voltage beyond COMMAND's range is
+    refused by the codec (sent as 0 V, disabled) whenever the controller asks for it."""
+    lim = rig.limits
+    dbc = rig.dbc_file or "the shipped DBC"
+    y_lo, y_hi = ranges["Position"]
+    for key in ("position_min_m", "position_max_m"):
+        value = getattr(lim, key).value
+        if not y_lo < value < y_hi:
+            raise ConfigError(f"{where}.{key}: {value:g} m is not inside FEEDBACK.Position's "
+                              f"range ({y_lo:g} to {y_hi:g} m in {dbc}): it could never trip")
+    p_top = min(ranges["PressureA"][1], ranges["PressureB"][1])
+    if lim.pressure_max_pa.value > p_top:
+        raise ConfigError(f"{where}.pressure_max_pa: {lim.pressure_max_pa.value:g} Pa is beyond "
+                          f"the pressure sensors' range (0 to {p_top:g} Pa in {dbc})")
+    supply_top = ranges["SupplyPressure"][1]
+    if lim.supply_min_pa.value >= supply_top:
+        raise ConfigError(f"{where}.supply_min_pa: {lim.supply_min_pa.value:g} Pa is not below "
+                          f"the supply sensor's top {supply_top:g} Pa (in {dbc})")
+    u_lo, u_hi = ranges["ValveVoltage"]
+    if lim.u_max_v > min(-u_lo, u_hi):
+        raise ConfigError(f"{where}.u_max_v: {lim.u_max_v:g} V is beyond COMMAND.ValveVoltage's "
+                          f"range ({u_lo:g} to {u_hi:g} V in {dbc})")
+
+
 def check_emulator_table(rig: RigProfile, source: str) -> None:
     """The [emulator] table read by its schema, then against the host's cycle and its plant."""
     from rig.emulator import EmulatorConfigError, emulator_config_from_table
+    from rig.emulator.config import check_against_plant
     from rig.plant import PlantConfigError, load_plant
 
     table = dict(rig.emulator or {})
@@ -203,13 +234,10 @@ def check_emulator_table(rig: RigProfile, source: str) -> None:
         plant = load_plant(plant_name)
     except PlantConfigError as exc:
         raise ConfigError(f"{where}.plant: {exc}") from None
-    # The hydraulic resonance, the spool, and the leakage's pressure decay 4·βe·Ct/Vt.
-    fastest = max(plant.omega_h(), 2 * math.pi * plant.valve_bw_hz,
-                  4.0 * plant.beta_e * plant.Ct / plant.Vt)
-    if fastest * config.plant_dt > RK4_STEP_MAX:
-        raise ConfigError(f"{where}.plant_dt: {config.plant_dt:g} s is too long a step for the "
-                          f"plant's fastest mode ({fastest / (2 * math.pi):.0f} Hz): keep "
-                          f"2π·f·plant_dt below {RK4_STEP_MAX:g}")
+    try:
+        check_against_plant(config, plant, where)
+    except EmulatorConfigError as exc:
+        raise ConfigError(str(exc)) from None
     lim = rig.limits
     for key, value, host, outside in (
             ("position_min_m", config.position_min_m, lim.position_min_m.value, "below"),
@@ -218,6 +246,3 @@ def check_emulator_table(rig: RigProfile, source: str) -> None:
             raise ConfigError(f"{where}.{key}: {value:g} m is inside the host's soft limit "
                               f"limits.{key} = {host:g} m: the conditioner's plausibility "
                               f"range must lie outside it (the host names the cause first)")
-    if not plant.y_min <= config.y0 <= plant.y_max:
-        raise ConfigError(f"{where}.y0: {config.y0:g} m is outside the emulated plant's stroke "
-                          f"[{plant.y_min:g}, {plant.y_max:g}] m ({plant.name})")

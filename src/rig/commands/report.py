@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from rig.commands.headroom import approaches, headroom_lines
-from rig.host.rundir import RunFolder
+from rig.host.rundir import RunFileError, RunFolder
 
 CYCLES_FILE = RunFolder.CYCLES
 SUMMARY_FILE = RunFolder.SUMMARY
@@ -98,21 +98,17 @@ def load_cycles(run_dir: Path) -> np.ndarray:
 
 def load_summary(run_dir: Path) -> dict[str, Any]:
     """The host's summary.json ({} when the run has none)."""
-    return _load_object(run_dir / SUMMARY_FILE)
+    return _read_object(run_dir, SUMMARY_FILE)
 
 
-def _load_object(path: Path) -> dict[str, Any]:
+def _read_object(run_dir: Path, name: str) -> dict[str, Any]:
     """A JSON object of the run folder ({} when the file is not there)."""
     try:
-        with open(path) as f:
-            doc = json.load(f)
+        return RunFolder(run_dir).read_json(name)
     except FileNotFoundError:
         return {}
-    except json.JSONDecodeError as exc:
-        raise ReportError(f"{path}: invalid JSON at line {exc.lineno}: {exc.msg}") from None
-    if not isinstance(doc, dict):
-        raise ReportError(f"{path}: expected a JSON object")
-    return doc
+    except RunFileError as exc:
+        raise ReportError(str(exc)) from None
 
 
 def error_indices(cycles: np.ndarray) -> dict[str, float]:
@@ -523,12 +519,12 @@ def _headroom_section(cycles: np.ndarray, run_dir: Path) -> list[str]:
     for a recording without one, or without the fields the interlocks read). Read before any
     figure is written: a config.json that cannot be read writes nothing."""
     path = run_dir / CONFIG_FILE
-    rig = _load_object(path).get("rig")
+    rig = _read_object(run_dir, CONFIG_FILE).get("rig")
     if not isinstance(rig, dict) or not set(cycles.dtype.names) >= _HEADROOM_FIELDS:
         return []
     try:
         headroom = approaches(cycles, rig["limits"], float(rig["cycle"]["period_s"]))
-    except (KeyError, TypeError, ValueError) as exc:
+    except (AttributeError, KeyError, TypeError, ValueError) as exc:
         raise ReportError(f"{path}: rig.limits or rig.cycle.period_s unreadable "
                           f"({type(exc).__name__}: {exc})") from None
     return headroom_lines(headroom)
