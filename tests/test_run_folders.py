@@ -99,6 +99,11 @@ def test_existing_run_folder_is_refused_unless_overwrite(tmp_path, capsys, rig_f
     assert (out / "notes.txt").read_text() == "the operator's own file"
 
 
+def _identity(path: Path) -> tuple[int, int]:
+    stat = path.stat()
+    return stat.st_ino, stat.st_mtime_ns
+
+
 def test_sigkilled_rerun_with_overwrite_never_shows_the_old_summary(tmp_path, rig_file):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "rig.cli", "run", "--rig", str(rig_file), "--lockstep",
@@ -107,14 +112,16 @@ def test_sigkilled_rerun_with_overwrite_never_shows_the_old_summary(tmp_path, ri
                           timeout=120)
     assert done.returncode == 0, done.stderr
     assert json.loads((out / "summary.json").read_text())["exit"] == "completed"
-    old_cycles = (out / "cycles.npy").stat().st_ino
+    # The old file's identity: its inode alone is not, the file system may give the new
+    # cycles.npy the inode the removed one had.
+    old_cycles = _identity(out / "cycles.npy")
     proc = subprocess.Popen([*cmd, "--duration", "60", "--overwrite"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             path = out / "cycles.npy"
-            if path.exists() and path.stat().st_ino != old_cycles and path.stat().st_size:
+            if path.exists() and _identity(path) != old_cycles and path.stat().st_size:
                 break
             time.sleep(0.05)
         proc.send_signal(signal.SIGKILL)
@@ -122,7 +129,7 @@ def test_sigkilled_rerun_with_overwrite_never_shows_the_old_summary(tmp_path, ri
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert (out / "cycles.npy").stat().st_ino != old_cycles
+    assert _identity(out / "cycles.npy") != old_cycles
     assert not (out / "summary.json").exists()
     assert not (out / "config.json").exists()
 
