@@ -352,3 +352,17 @@ def test_a_valve_with_another_gain_per_volt_is_scored_on_the_flow_gain_the_fit_c
     assert seen.flow_gain == pytest.approx(truth.flow_gain)
     assert w.identified and w.value == pytest.approx(seen.w, rel=0.01), w
     assert abs(w.value - truth.w) > TOLERANCE * truth.w
+
+
+def test_an_excitation_stopped_by_an_interlock_says_to_lower_the_amplitude(tmp_path, capsys):
+    # A plant that answers the perturbation with more motion than the oscillation limit
+    # allows (here: the limit set far below what the 3 V perturbation moves the bench by)
+    # is stopped safely; the one line says what to change.
+    rig = _rig(tmp_path)
+    rig.write_text(rig.read_text() + '[limits]\noscillation = 1e-5\n')
+    exp = _write(tmp_path / "identify.toml", EXPERIMENT.format(amplitude=3.0))
+    code = main(["identify", str(exp), "--rig", str(rig), "--out", str(tmp_path / "out"),
+                 "--no-dashboard", "--quiet", "--mass", "220"])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert code == 1 and "oscillation (m rms)" in err and "nothing fitted" in err
+    assert err.endswith("try a smaller [identify] amplitude_v than 3 V")

@@ -92,9 +92,16 @@ def identify(opts: Options) -> tuple[FitResult, Path]:
     period = rec.period
     need = round(settings.needed_s / period)
     if len(rec.u) < need:
-        reason = (summary.get("safety") or {}).get("stop_reason") or summary.get("exit")
+        safety = summary.get("safety") or {}
+        reason = safety.get("stop_reason") or summary.get("exit")
+        # An interlock the excitation drove the rig into (a lightly damped plant answers the
+        # perturbation with more motion than the oscillation limit allows): the operator's
+        # next step is a smaller perturbation, which is the experiment's to say.
+        hint = (f"; an interlock stopped the excitation: try a smaller [identify] "
+                f"amplitude_v than {settings.amplitude_v:g} V"
+                if safety.get("stop_kind") == "interlock" else "")
         raise IdentifyError(f"{out}: the run recorded {len(rec.u) * period:.2f} s, the fit "
-                            f"needs {settings.needed_s:g} s ({reason}); nothing fitted")
+                            f"needs {settings.needed_s:g} s ({reason}); nothing fitted{hint}")
     i0 = round(settings.excited_from_s / period)
     i1 = i0 + round(settings.fit_s / period)
     v1 = len(rec.u) - 1
