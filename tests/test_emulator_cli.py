@@ -204,3 +204,30 @@ def test_what_rig_run_refuses_in_a_profile_is_refused_before_the_bus(
     assert len(err) == 1 and err[0].startswith(f"rig emulate: error: {rig.parent}/"), err
     assert where in err[0], err
     assert bus_spy == []
+
+
+def test_a_signal_while_the_emulator_is_built_still_shuts_the_bus(channel, monkeypatch):
+    # CI once sent rig emulate its SIGINT while the Emulator was being constructed, after the
+    # bus had opened: the bus was never shut down (python-can's "VirtualBus was not properly
+    # shut down" came after "rig: interrupted").
+    import signal
+
+    import rig.emulator.cli as cli
+    from rig.errors import Interrupted
+
+    opened: list[can.BusABC] = []
+    real_bus = can.Bus
+
+    def bus(**kwargs):
+        opened.append(real_bus(**kwargs))
+        return opened[-1]
+
+    def interrupted(*args, **kwargs):
+        raise Interrupted(signal.SIGINT)
+
+    monkeypatch.setattr(cli.can, "Bus", bus)
+    monkeypatch.setattr(cli, "Emulator", interrupted)
+    with pytest.raises(Interrupted):
+        main(["--interface", "virtual", "--channel", channel, "--duration", "0.1"])
+    (made,) = opened
+    assert made._is_shutdown

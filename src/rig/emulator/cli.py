@@ -206,22 +206,31 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     where = f"{bus_args['interface']}:{bus_args['channel']}"
+    rate = f" @ {bus_args['bitrate']} bit/s" if "bitrate" in bus_args else ""
     try:
         bus = can.Bus(**bus_args)
     except Exception as exc:  # python-can raises many types for a missing interface or device
         reason = " ".join(str(exc).split()) or type(exc).__name__
         print(f"{PROG}: error: cannot open bus {where}: {reason}", file=sys.stderr)
         return 2
+    try:  # whatever ends the node, a signal while the emulator is being built included
+        return _serve(bus, config, protocol, params, args, where + rate)
+    finally:
+        bus.shutdown()
+
+
+def _serve(bus: can.BusABC, config: EmulatorConfig, protocol, params: PlantParams,
+           args: argparse.Namespace, where: str) -> int:
+    """Run the emulator on the open bus (`where`: its name for the operator) until a signal or
+    --duration, then print its tally; the caller shuts the bus down."""
     try:
         emu = Emulator(bus, config, protocol=protocol, plant_params=params)
     except ValueError as exc:  # e.g. y0 outside the plant's stroke
-        bus.shutdown()
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     stop = _StopRequest()
     previous = stop.install()
-    rate = f" @ {bus_args['bitrate']} bit/s" if "bitrate" in bus_args else ""
-    print(f"{PROG}: bus {where}{rate}, plant {params.name}, mode {config.mode}, "
+    print(f"{PROG}: bus {where}, plant {params.name}, mode {config.mode}, "
           f"seed {config.seed}, watchdog {config.watchdog_s * 1e3:g} ms, "
           f"{len(config.faults)} scheduled faults, contract {describe(protocol.fingerprint)} "
           f"({protocol.path}, protocol {protocol.version})", flush=True)
@@ -242,7 +251,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         pass
     finally:
         emu.stop()
-        bus.shutdown()
     print(_tally(emu, time.monotonic() - start), flush=True)
     stop.restore(previous)
     return 0
