@@ -34,7 +34,7 @@ from typing import Any
 import can
 import pytest
 
-from rig.config import load_rig
+from rig.config import LimitSettings, load_rig
 from rig.protocol import COUNTER_MODULO, Protocol, load_protocol
 
 CHANNEL = "vcan0"  # the channel of this folder's conftest (vcan_channel)
@@ -494,8 +494,10 @@ def test_complete_lockstep_experiment(clean_run: Outcome) -> None:
     assert cond["state"] in ("ENABLED", "DISABLED") and cond["fault"] == "NONE", cond
     assert cond["watchdog_trips"] == 0
     assert (cond["crc_errors_seen"], cond["counter_errors_seen"]) == (0, 0)
-    assert s["safety"] == {"stop_reason": None, "stop_kind": None, "trips": [],
-                           "stop_signal": None}
+    safety = s["safety"]
+    assert safety == {"stop_reason": None, "stop_kind": None, "trips": [], "stop_signal": None,
+                      "oscillation_peak_m": safety["oscillation_peak_m"], "near_misses": []}
+    assert 0.0 <= safety["oscillation_peak_m"] < 0.5 * LimitSettings().oscillation.value
     assert s["recording"]["cycles_recorded"] == s["cycles"]
     # The other process's own account agrees with the host's: every SYNC the host logged
     # arrived, every COMMAND in its cycle, nothing corrupted, no fault.
