@@ -20,11 +20,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import rig.identify.fit as fit_module
 from rig.cli import main
 from rig.control.pid import PID
 from rig.identify.excitation import ExcitedController, excitation_buffer, multisine, prbs
-from rig.identify.fit import PARAMS, Recording, fit, simulate_segment
-from rig.identify.render import Context, write_plant
+from rig.identify.fit import (
+    NRMSE_FIT_MAX,
+    PARAMS,
+    Recording,
+    budget_note,
+    fit,
+    simulate_segment,
+)
+from rig.identify.render import Context, goal_line, write_plant
 from rig.identify.runner import in_prior_terms, load_recording, read_summary
 from rig.identify.simulate import chamber_pressures, simulate
 from rig.plant import load_plant, load_plant_file
@@ -107,6 +115,7 @@ def test_estimates_within_tolerance_of_the_emulators_plant(bench_fit):
         assert abs(est["value"] - expected) <= TOLERANCE * expected, (name, est["value"])
         assert est["truth"] == expected
     assert max(doc["nrmse_validation"].values()) < 0.05
+    assert doc["failure"] is None and max(doc["nrmse_fit"].values()) <= NRMSE_FIT_MAX
     text = (bench_fit / "identify.md").read_text()
     assert "emulator's truth" in text and "**met**" in text
     for png in ("validation.png", "fit.png", "residuals.png"):
@@ -332,9 +341,28 @@ def test_a_fit_that_does_not_reproduce_the_data_identifies_nothing():
     rec = _synthetic_recording(truth, 1.2, seed=5)
     prior = dataclasses.replace(truth, w=0.7 * truth.w)
     result = fit(rec, prior, ["beta_e", "coulomb"], (100, 1100), (1100, 1199), 500, 100)
-    assert max(result.nrmse_fit.values()) > 0.05
+    assert max(result.nrmse_fit.values()) > NRMSE_FIT_MAX
     for est in result.estimates:
         assert not est.identified and "does not reproduce the recording" in est.reason, est
+    # and the emulator's goal is not met by a fit that identified nothing
+    line = goal_line(result, truth)
+    assert "**not met**" in line and "does not reproduce the recording" in line, line
+
+
+def test_a_fit_stopped_at_its_evaluation_budget_says_so(monkeypatch):
+    # Out of evaluations, the fit is wherever it was; the operator is told, and the same fit
+    # with its budget converges and says nothing.
+    truth = load_plant("bench")
+    rec = _synthetic_recording(truth, 1.2, seed=5)
+    prior = dataclasses.replace(truth, beta_e=0.6 * truth.beta_e, B=2.0 * truth.B)
+    names = ["beta_e", "B"]
+    converged = fit(rec, prior, names, (100, 1100), (1100, 1199), 500, 100)
+    assert converged.converged and budget_note(converged) is None
+    assert all(e.identified for e in converged.estimates), converged.estimates
+    monkeypatch.setattr(fit_module, "MAX_NFEV", 2)
+    stopped = fit(rec, prior, names, (100, 1100), (1100, 1199), 500, 100)
+    assert stopped.evaluations <= 2 < converged.evaluations and not stopped.converged
+    assert "budget of 2 evaluations before converging" in budget_note(stopped)
 
 
 def test_a_valve_with_another_gain_per_volt_is_scored_on_the_flow_gain_the_fit_can_see():

@@ -44,9 +44,12 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     for e in result.estimates:
         p = BY_NAME[e.name]
         table.add_row(f"{p.label} ({e.name})", f"{e.value:.5g} {p.unit}", f"{e.se:.2g}",
-                      "yes" if e.identified else f"[bold red]no[/]: {e.reason}")
+                      "yes" if e.identified else
+                      "[bold red]no[/]" + ("" if result.failure else f": {e.reason}"))
     console = Console()
     console.print(table)
+    if result.failure:
+        console.print(f"[bold red]no estimate is identified[/]: {result.failure}")
     held = ", ".join(f"{c} {100 * v:.2f} %" for c, v in result.nrmse_validation.items())
     console.print(f"held-out NRMSE: {held}")
     console.print(f"wrote {out / 'plant.toml'} and {out / 'identify.md'}", highlight=False)

@@ -18,7 +18,7 @@ import numpy as np
 
 from rig.config import load_rig
 from rig.errors import ConfigError
-from rig.identify.fit import PARAMS, FitResult, fit
+from rig.identify.fit import PARAMS, FitResult, budget_note, fit
 from rig.identify.render import Context, write_json, write_markdown, write_plant, write_plots
 from rig.identify.runner import (
     IdentifyError,
@@ -137,6 +137,10 @@ def _write(out: Path, result: FitResult, ctx: Context, period: float, opts: Opti
         note = "No plots: they need matplotlib (pip install 'rig[report]')."
         _say(opts, f"rig: warning: {note}")
     write_markdown(out / "identify.md", result, ctx, plots, note)
-    for e in result.estimates:
+    if result.failure:
+        _say(opts, f"rig: warning: no estimate is identified: {result.failure}")
+    if note := budget_note(result):
+        _say(opts, f"rig: warning: {note}")
+    for e in result.estimates if not result.failure else ():
         if not e.identified:
             _say(opts, f"rig: warning: {e.name}: not identifiable from this data ({e.reason})")

@@ -36,11 +36,14 @@ from rig.plant import PlantParams
 
 REL_SE_MAX = 0.10  # relative standard error above which a parameter is not identified
 # NRMSE on the fitted window (any channel) above which the fit did not reproduce the data, and
-# no estimate is called identified: the emulator's own model reproduces its recordings to
-# <= 0.3 % on every channel (ten plants far from the bench's); a fit that stalled far from the
-# optimum (the trust region stops where friction switches make the cost a staircase) was at
-# 13 % with its standard errors as small as a good fit's.
-NRMSE_FIT_MAX = 0.05
+# no estimate is called identified. The emulator's own model reproduces its recordings to
+# <= 0.3 % on every channel, and every fit that found the truth on the emulated plants of
+# tools/identify_tune.py and tools/identify_sweep.py did to <= 0.74 %. Fits that stopped in a
+# local optimum far from it (friction switches make the cost a staircase; the valve's damping
+# trades against the delay) were at 2.1-14 %, with standard errors as small as a good fit's:
+# 2.1 % had the valve's damping 170 % off. On a real bench, whose dynamics the model does not
+# all have, a fit above it is a best fit of an imperfect model, not an identification.
+NRMSE_FIT_MAX = 0.015
 DIFF_STEP = 1e-3  # relative step of the finite-difference Jacobian (friction is not smooth)
 MAX_NFEV = 60  # residual evaluations of least_squares (Jacobian columns not counted)
 CHANNELS = ("position", "pA", "pB")
@@ -117,6 +120,10 @@ class FitResult:
     status: str
     condition: float
     weakest: str
+    #: Why no estimate is identified when the fit as a whole failed (else None).
+    failure: str | None = None
+    #: False when least_squares ran out of evaluations (MAX_NFEV) before a stopping test held.
+    converged: bool = True
     #: Per window ('fit', 'validation'): sample indices, simulated and measured channels.
     traces: dict[str, tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]] = field(
         default_factory=dict)
@@ -234,7 +241,9 @@ def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[in
         estimates.append(est)
     fit_sim = problem.simulated(res.x)
     fit_nrmse = nrmse(fit_sim, problem.measured)
-    _reproduced(estimates, fit_nrmse)
+    failure = _failure(fit_nrmse)
+    for est in estimates if failure else ():
+        est.identified, est.reason = False, failure
     v_sim = simulate_segment(plant, rec, *validate_range, dt, burn)
     i0, i1 = validate_range
     v_meas = [rec.y[i0 + 1:i1 + 1], rec.pa[i0 + 1:i1 + 1], rec.pb[i0 + 1:i1 + 1]]
@@ -242,8 +251,9 @@ def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[in
         plant=plant, estimates=estimates, nrmse_fit=fit_nrmse,
         nrmse_validation=nrmse(list(v_sim), v_meas), iterations=int(res.njev or 0),
         evaluations=int(res.nfev), status=str(res.message), condition=condition,
-        weakest=weakest, traces={"fit": (problem.index, fit_sim, problem.measured),
-                                 "validation": (np.arange(i0 + 1, i1 + 1), list(v_sim), v_meas)})
+        weakest=weakest, failure=failure, converged=res.status != 0,
+        traces={"fit": (problem.index, fit_sim, problem.measured),
+                "validation": (np.arange(i0 + 1, i1 + 1), list(v_sim), v_meas)})
 
 
 def _classify(est: Estimate, active: int) -> None:
@@ -263,16 +273,25 @@ def _classify(est: Estimate, active: int) -> None:
         est.reason = f"relative standard error {_pct(est.rel_se)} > {REL_SE_MAX:.0%}"
 
 
-def _reproduced(estimates: list[Estimate], fit_nrmse: dict[str, float]) -> None:
-    """Mark every estimate not identified if the fitted model does not reproduce the fitted
-    data: its standard errors describe a point that is not the optimum."""
+def budget_note(result: FitResult) -> str | None:
+    """What to tell the operator about a fit that ran out of evaluations (None if it did
+    not): where the cost is flat the estimates are where it stopped, which their standard
+    errors show; where it is not, the NRMSE test (`failure`) has judged the point."""
+    if result.converged:
+        return None
+    return (f"the fit stopped at its budget of {result.evaluations} evaluations before "
+            "converging: an estimate with a large standard error is where it stopped")
+
+
+def _failure(fit_nrmse: dict[str, float]) -> str | None:
+    """Why no estimate is identified, if the fitted model does not reproduce the fitted data
+    (its NRMSE is above NRMSE_FIT_MAX): its standard errors then describe a point that is not
+    the optimum."""
     channel, worst = max(fit_nrmse.items(), key=lambda kv: kv[1])
-    if not worst > NRMSE_FIT_MAX:
-        return
-    for est in estimates:
-        est.identified = False
-        est.reason = (f"the fit does not reproduce the recording ({channel} NRMSE "
-                      f"{_pct(worst)} > {NRMSE_FIT_MAX:.0%} on the fitted window)")
+    if worst > NRMSE_FIT_MAX:
+        return (f"the fit does not reproduce the recording ({channel} NRMSE {_pct(worst)} > "
+                f"{_pct(NRMSE_FIT_MAX)} on the fitted window)")
+    return None
 
 
 def _uncertainty(jac: np.ndarray, fun: np.ndarray,

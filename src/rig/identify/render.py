@@ -15,7 +15,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from rig.identify.fit import BY_NAME, CHANNELS, FitResult
+from rig.identify.fit import BY_NAME, CHANNELS, FitResult, budget_note
 from rig.plant import PlantParams
 
 GOAL = 0.10  # relative error to the emulator's truth the identification aims at
@@ -86,6 +86,7 @@ def write_json(path: Path, result: FitResult, ctx: Context) -> None:
         "nrmse_fit": result.nrmse_fit, "nrmse_validation": result.nrmse_validation,
         "condition": _finite(result.condition), "weakest_direction": result.weakest,
         "evaluations": result.evaluations, "status": result.status,
+        "converged": result.converged, "failure": result.failure,
         "actuation_s": ctx.actuation_s, "Ps_measured": ctx.ps_measured,
         "fit_window_s": list(ctx.fit_s), "validation_window_s": list(ctx.validate_s),
         "run_dir": str(ctx.run_dir), "prior": ctx.prior, "mode": ctx.mode,
@@ -118,7 +119,8 @@ def _table(result: FitResult, truth: PlantParams | None) -> list[str]:
             err = error(e.value, t)
             row += f" {_num(t)} | {'–' if err is None else f'{100 * err:+.2f} %'} |"
         note = f" ({e.reason})" if e.reason else ""
-        rows.append(row + (f" yes{note} |" if e.identified else f" **no**: {e.reason} |"))
+        why = " (the fit failed: below)" if result.failure else f": {e.reason}"
+        rows.append(row + (f" yes{note} |" if e.identified else f" **no**{why} |"))
     if truth and "w" in {e.name for e in result.estimates}:
         rows += ["", "The truth of `w` is the emulator's flow gain Cd·w·ksv/√ρ in the prior's "
                  "Cd, ksv and ρ, which the fit takes as known (rig.identify.runner."
@@ -133,8 +135,11 @@ def _pct(x: float) -> str:
 def goal_line(result: FitResult, truth: PlantParams) -> str:
     """How many identified parameters are within GOAL of the truth (a true 0 counts as met
     when the estimate is below the parameter's floor, e.g. 100 N/m of spring)."""
+    head = f"Goal (every identifiable parameter within {GOAL:.0%} of the emulator's truth): "
     within, missed = 0, []
     scored = [e for e in result.estimates if e.identified]
+    if result.failure:  # a fit that failed is no evidence that nothing here is identifiable
+        return head + f"**not met**: no estimate is identified: {result.failure}."
     for e in scored:
         err = error(e.value, getattr(truth, e.name))
         ok = abs(e.value) <= BY_NAME[e.name].floor if err is None else abs(err) <= GOAL
@@ -142,8 +147,7 @@ def goal_line(result: FitResult, truth: PlantParams) -> str:
         if not ok:
             missed.append(f"{e.name} ({_num(e.value)})" if err is None
                           else f"{e.name} ({100 * err:+.1f} %)")
-    line = (f"Goal (every identifiable parameter within {GOAL:.0%} of the emulator's truth): "
-            f"{within} of {len(scored)} within")
+    line = head + f"{within} of {len(scored)} within"
     return line + (f"; missed: {', '.join(missed)}." if missed else ": **met**.")
 
 
@@ -160,10 +164,15 @@ def write_markdown(path: Path, result: FitResult, ctx: Context, plots: list[str]
     if ctx.truth:
         lines += [goal_line(result, ctx.truth), ""]
     bad = [e for e in result.estimates if not e.identified]
-    for e in bad:
+    if result.failure:
+        lines.append(f"- **warning**: no estimate is identified: {result.failure}; the values "
+                     "in plant.toml are the fit's, not measurements.")
+    if note := budget_note(result):
+        lines.append(f"- **warning**: {note}.")
+    for e in bad if not result.failure else ():
         lines.append(f"- **warning**: `{e.name}` is not identifiable from this data: "
                      f"{e.reason}; its value in plant.toml is the fit's, not a measurement.")
-    lines += ([""] if bad else []) + [
+    lines += ([""] if bad or not result.converged else []) + [
         f"Standard errors: s²·(JᵀJ)⁻¹ at the optimum; condition number of the column-scaled "
         f"Jacobian {result.condition:.3g}, weakest direction {result.weakest or '–'}. The "
         "residuals are coloured (friction switches, unmodelled dynamics on a real bench), so "
