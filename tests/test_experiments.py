@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import pathlib
+import re
+from importlib import resources
 
 import pytest
 
 from rig.cli import main
 from rig.config import load_experiment
+from rig.control.gains import resolve_gains
 from rig.errors import ConfigError
 from rig.experiments import resolve_experiment, shipped_experiments
 
@@ -52,3 +55,23 @@ def test_rig_run_with_an_unknown_name_is_one_line_and_exit_2(capsys):
     assert main(["run", "sinx", "--lockstep", "--no-dashboard"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("rig: error: sinx:")
+
+
+def test_a_gain_set_path_in_an_experiment_is_relative_to_the_experiment(tmp_path, monkeypatch):
+    # From any working folder the file means the same gains: a relative path read from the
+    # working folder found another gains.toml there, or none.
+    folder = tmp_path / "bench"
+    folder.mkdir()
+    shipped = (resources.files("rig") / "data" / "gains" / "bench.toml").read_text("utf-8")
+    (folder / "gains.toml").write_text(re.sub(r"(?m)^c1 = .*$", "c1 = 80.0", shipped))
+    (folder / "sine.toml").write_text('[controller]\nname = "absmc"\ngain_set = "gains.toml"\n'
+                                      '[trajectory]\nkind = "sine"\n')
+    (tmp_path / "gains.toml").write_text(shipped)  # the decoy in the working folder
+    monkeypatch.chdir(tmp_path)
+    experiment = load_experiment(folder / "sine.toml")
+    assert pathlib.Path(experiment.gain_set) == folder / "gains.toml"
+    assert resolve_gains("absmc", experiment.gain_set)["c1"] == 80.0
+    absolute = tmp_path / "gains.toml"
+    (folder / "abs.toml").write_text(f'[controller]\ngain_set = "{absolute}"\n'
+                                     '[trajectory]\nkind = "sine"\n')
+    assert load_experiment(folder / "abs.toml").gain_set == str(absolute)
