@@ -36,6 +36,7 @@ from rig.identify.render import Context, goal_line, write_plant
 from rig.identify.runner import in_prior_terms, load_recording, read_summary
 from rig.identify.simulate import chamber_pressures, simulate
 from rig.plant import load_plant, load_plant_file
+from rig.tune import SE_WIDTH, SPREAD
 
 TOLERANCE = 0.10  # relative error to the truth of every fitted parameter (the goal; 1 s fitted)
 PERIOD = 1e-3
@@ -333,7 +334,7 @@ def test_a_spring_at_zero_gets_the_same_estimate_and_error_from_any_prior(tmp_pa
     assert errors["K"] == pytest.approx(k1.se, rel=1e-5)
 
 
-def test_a_fit_that_does_not_reproduce_the_data_identifies_nothing():
+def test_a_fit_that_does_not_reproduce_the_data_identifies_nothing(tmp_path):
     # A fit that ends far from the data (here: the flow gain held 30 % off, as a stalled
     # fit leaves a parameter) has standard errors as small as a good one's; what tells it
     # apart is that it does not reproduce the recording.
@@ -347,6 +348,17 @@ def test_a_fit_that_does_not_reproduce_the_data_identifies_nothing():
     # and the emulator's goal is not met by a fit that identified nothing
     line = goal_line(result, truth)
     assert "**not met**" in line and "does not reproduce the recording" in line, line
+    # nor does `rig tune` take its estimates as known: their draws span at least the default
+    # ±20 % of a plant nobody identified, however small the fit's own standard errors
+    context = Context(rig="t", experiment="t", run_dir=tmp_path, mode="lockstep", prior="t",
+                      actuation_s=3e-4, ps_measured=truth.Ps, fit_s=(0.1, 1.1),
+                      validate_s=(1.1, 1.2), truth=None, elapsed_s=0.0)
+    write_plant(tmp_path / "plant.toml", result, context)
+    plant, errors = load_plant_file(str(tmp_path / "plant.toml"))
+    for est in result.estimates:
+        assert est.se < 0.05 * est.value  # the fit's own: small, as a good fit's are
+        assert SE_WIDTH * errors[est.name] == pytest.approx(SPREAD * getattr(plant, est.name),
+                                                            rel=1e-5)
 
 
 def test_a_fit_stopped_at_its_evaluation_budget_says_so(monkeypatch):

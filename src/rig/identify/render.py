@@ -3,8 +3,11 @@
 plant.toml has exactly the keys of the shipped plant files (rig.plant.loader reads it, so it
 goes wherever a plant set does: a rig's [model] plant, the emulator's plant, `rig tune
 --model`), and a [standard_error] table with the standard error of each fitted value (`rig
-tune` draws its robust spread of plants from it). identify.json holds the same figures and the
-fit's diagnostics for programs.
+tune` draws its robust spread of plants from it). An estimate that is not identified gets at
+least the spread `rig tune` gives a plant nobody identified (`unidentified_se`): its own
+standard error may be as small as a good fit's (a fit stopped in a local optimum), and the
+tuner would take a value the data did not determine as known. identify.json holds the same
+figures and the fit's diagnostics for programs.
 """
 
 from __future__ import annotations
@@ -15,8 +18,9 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from rig.identify.fit import BY_NAME, CHANNELS, FitResult, budget_note
+from rig.identify.fit import BY_NAME, CHANNELS, Estimate, FitResult, budget_note
 from rig.plant import PlantParams
+from rig.tune import SE_WIDTH, SPREAD
 
 GOAL = 0.10  # relative error to the emulator's truth the identification aims at
 _UNITS = {"m": "kg", "A": "m²", "B": "N·s/m", "K": "N/m", "beta_e": "Pa", "Vt": "m³",
@@ -62,16 +66,29 @@ def write_plant(path: Path, result: FitResult, ctx: Context) -> None:
         note = _UNITS[f.name]
         if f.name in est:
             e = est[f.name]
-            note = f"{note}, fitted ± {e.se:.3g}" + ("" if e.identified
-                                                     else f" NOT IDENTIFIED: {e.reason}")
+            note = f"{note}, fitted ± {e.se:.3g}" + ("" if e.identified else
+                                                     f" NOT IDENTIFIED: {e.reason}; "
+                                                     f"[standard_error] {_num(_se(e))}")
         elif f.name == "Ps":
             note = f"{note}, measured"
         lines.append(f"{text:<28s} # {note}")
     lines += ["", "# One standard error of each fitted value, same unit (`rig tune --model` draws",
               "# its spread of plants within ±2 of them; the other keys are taken as known).",
               "[standard_error]"]
-    lines += [f"{e.name} = {_num(e.se)}" for e in result.estimates if math.isfinite(e.se)]
+    lines += [f"{e.name} = {_num(_se(e))}" for e in result.estimates if math.isfinite(e.se)]
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def unidentified_se(e: Estimate) -> float:
+    """The standard error that gives a not-identified estimate `rig tune`'s default spread
+    (±SPREAD of its value, or of its floor near 0) within its ±SE_WIDTH draws."""
+    return SPREAD / SE_WIDTH * max(abs(e.value), BY_NAME[e.name].floor)
+
+
+def _se(e: Estimate) -> float:
+    """The standard error plant.toml gives `rig tune`: the fit's, or for an estimate that is
+    not identified at least `unidentified_se`."""
+    return e.se if e.identified else max(e.se, unidentified_se(e))
 
 
 def write_json(path: Path, result: FitResult, ctx: Context) -> None:

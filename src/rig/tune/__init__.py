@@ -15,6 +15,9 @@ from pathlib import Path
 from rig.errors import ConfigError
 
 EXIT_OK, EXIT_NONE = 0, 1
+# The spread of plants a candidate is scored on (rig.tune.draws), here for `rig identify` too:
+SE_WIDTH = 2.0  # draws within ±2 standard errors of an identified plant
+SPREAD = 0.2  # the default ± fraction of each parameter, for a plant nobody identified
 
 
 def _int(minimum: int):
@@ -134,8 +137,8 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--seed", type=_int(0), default=0, help="sampler and plant-draw seed")
     p.add_argument("--draws", type=_int(1), default=3,
                    help="plants per candidate: the model and N-1 draws (default 3)")
-    p.add_argument("--spread", type=_fraction, default=0.2,
-                   help="± fraction per parameter without standard errors (default 0.2)")
+    p.add_argument("--spread", type=_fraction, default=SPREAD,
+                   help=f"± fraction per parameter without standard errors (default {SPREAD})")
     p.add_argument("--max-saturation", type=_fraction, default=0.02,
                    help="largest saturated fraction of cycles (default 0.02)")
     p.add_argument("--out", default="tune", help="out folder (default: tune)")

@@ -5,7 +5,7 @@ Draw 0 is the plant itself. The others perturb parameters independently and unif
   estimates; rig.plant.loader checks it), exactly the parameters it lists, each within ±2 of
   its standard errors: what the identification did not fit (the geometry, a mass the operator
   gave) is taken as known;
-- otherwise each of SPREAD_KEYS within ±spread (20 % by default) of its value.
+- otherwise each of SPREAD_KEYS within ±spread (SPREAD, 20 %, by default) of its value.
 Draws are seeded, written to OUT/draws/ and reused by every trial and every worker, so all
 candidates meet the same plants.
 """
@@ -21,12 +21,12 @@ from rig.errors import ConfigError
 from rig.margins.probe import plant_toml
 from rig.plant import PlantConfigError, PlantParams, load_plant_file
 from rig.plant.params import FIELDS
+from rig.tune import SE_WIDTH
 
 # What a bench does not know to better than a few tens of percent (what identify fits; the
 # valve's flow gain is its area gradient w, as in identify, not also the spool gain ksv).
 SPREAD_KEYS = ("m", "B", "K", "beta_e", "Ct", "w", "coulomb", "valve_bw_hz", "valve_zeta",
                "delay_s")
-SE_WIDTH = 2.0  # draws within ±2 standard errors
 
 
 def load_model(name_or_path: str) -> tuple[PlantParams, dict[str, float]]:
