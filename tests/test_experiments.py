@@ -75,3 +75,21 @@ def test_a_gain_set_path_in_an_experiment_is_relative_to_the_experiment(tmp_path
     (folder / "abs.toml").write_text(f'[controller]\ngain_set = "{absolute}"\n'
                                      '[trajectory]\nkind = "sine"\n')
     assert load_experiment(folder / "abs.toml").gain_set == str(absolute)
+
+
+def test_an_identify_prior_path_is_relative_to_the_experiment(tmp_path, monkeypatch):
+    # The same rule for [identify] prior as for gain_set: the experiment file's folder.
+    from rig.identify.settings import default_experiment_path, load_identify_experiment
+    from rig.plant import load_plant
+
+    folder = tmp_path / "bench"
+    folder.mkdir()
+    shipped = (resources.files("rig") / "data" / "plants" / "bench.toml").read_text("utf-8")
+    (folder / "prior.toml").write_text(re.sub(r"(?m)^m = .*$", "m = 123.0", shipped))
+    text = default_experiment_path().read_text("utf-8")
+    (folder / "ident.toml").write_text(text.replace("[identify]\n", '[identify]\nprior = '
+                                                    '"prior.toml"\n', 1))
+    monkeypatch.chdir(tmp_path)
+    _, settings = load_identify_experiment(folder / "ident.toml", 1e-3, 24.0)
+    assert pathlib.Path(settings.prior) == folder / "prior.toml"
+    assert load_plant(settings.prior).m == 123.0

@@ -266,7 +266,9 @@ def _oscillation(t: Table) -> OscillationLimit:
     return limit
 
 
-def _relative(base: Path | None, value: str) -> Path:
+def file_relative(base: Path | None, value: str) -> Path:
+    """A path named in the file `base`, from that file's folder (as written when absolute or
+    when there is no file), so that the file means the same from any working folder."""
     p = Path(value).expanduser()
     return p if p.is_absolute() or base is None else (base.parent / p)
 
@@ -367,7 +369,7 @@ def parse_rig(data: dict[str, Any], source: str, path: Path | None = None) -> Ri
     if (m := top.table("model")) is not None:
         model_plant = m.field(_MODEL["plant"])
         if model_plant not in ("paper", "bench"):
-            model_plant = str(_relative(path, model_plant))
+            model_plant = str(file_relative(path, model_plant))
         m.done()
     record_blf = False
     if (rec := top.table("record")) is not None:
@@ -375,11 +377,11 @@ def parse_rig(data: dict[str, Any], source: str, path: Path | None = None) -> Ri
         rec.done()
     calibration = None
     if (cal := top.table("calibration")) is not None:
-        calibration = _relative(path, cal.field(_CALIBRATION["file"]))
+        calibration = file_relative(path, cal.field(_CALIBRATION["file"]))
         cal.done()
     dbc_file = None
     if (pr := top.table("protocol")) is not None:
-        dbc_file = _relative(path, pr.field(_PROTOCOL["dbc"]))
+        dbc_file = file_relative(path, pr.field(_PROTOCOL["dbc"]))
         if not dbc_file.exists():
             raise pr.error("dbc", f"{dbc_file}: no such file")
         pr.done()
@@ -438,7 +440,8 @@ _EXPERIMENT = register("experiment", section(
 ))
 _CONTROLLER = register("experiment.controller", section(
     text("name", "controller", default="absmc", choices=CONTROLLERS),
-    text("gain_set", "shipped gain set ('paper', 'bench') or a TOML path", default="bench"),
+    text("gain_set", "shipped gain set ('paper', 'bench') or a TOML path (from this file's "
+         "folder)", default="bench"),
 ))
 _OBSERVER = register("experiment.observer", section(
     text("kind", "state estimator", default="observer", choices=("observer", "ideal")),
@@ -481,7 +484,7 @@ def parse_experiment(data: dict[str, Any], source: str, path: Path | None = None
     duration = values["duration_s"]
     controller, gain_set, gains = _controller(top, source)
     if gain_set.endswith(".toml"):  # a path in a file is the file's, as a rig profile's are
-        gain_set = str(_relative(path, gain_set))
+        gain_set = str(file_relative(path, gain_set))
     trajectory: dict[str, Any] = {"kind": "sine", "amplitude_m": 0.06, "frequency_hz": 1.0}
     if (t := top.table("trajectory")) is not None:
         trajectory = dict(t.data)

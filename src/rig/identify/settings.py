@@ -8,11 +8,12 @@ anything touches the bus, and a bad one is one line naming the file and key.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from rig.config import Experiment, parse_experiment
+from rig.config import Experiment, file_relative, parse_experiment
 from rig.errors import ConfigError
 from rig.identify.excitation import FADE_S
 from rig.schema import flag, number, positive, register, section, text
@@ -73,6 +74,8 @@ def load_identify_experiment(path: str | Path | None, period_s: float,
     raw = data.pop("identify", None)
     experiment = parse_experiment(data, source, p)
     settings = parse_settings(raw if raw is not None else {}, source, period_s, u_max)
+    if settings.prior and settings.prior.endswith(".toml"):  # as gain_set: the file's folder
+        settings = dataclasses.replace(settings, prior=str(file_relative(p, settings.prior)))
     if experiment.duration_s < settings.needed_s - 1e-9:
         raise ConfigError(f"{source}: duration_s: {experiment.duration_s:g} s is shorter than "
                           f"start + fade + fit + validate = {settings.needed_s:g} s")
@@ -98,8 +101,8 @@ FIELDS = register("identify", section(
     number("segment_s", "s", 0.05, 60.0, "length of each simulated segment of the fit",
            default=0.5),
     flag("unknown_mass", "fit the moving mass too", default=False),
-    text("prior", "plant with the known geometry and the first guess ('': the rig's model)",
-         default=None),
+    text("prior", "plant with the known geometry and the first guess: a shipped name or a TOML "
+         "path from this file's folder ('': the rig's model)", default=None),
 ))
 
 
