@@ -28,6 +28,7 @@ from rig.identify.fit import (
     NRMSE_FIT_MAX,
     PARAMS,
     Recording,
+    _failure,
     budget_note,
     fit,
     simulate_segment,
@@ -343,11 +344,11 @@ def test_a_fit_that_does_not_reproduce_the_data_identifies_nothing(tmp_path):
     prior = dataclasses.replace(truth, w=0.7 * truth.w)
     result = fit(rec, prior, ["beta_e", "coulomb"], (100, 1100), (1100, 1199), 500, 100)
     assert max(result.nrmse_fit.values()) > NRMSE_FIT_MAX
-    for est in result.estimates:
-        assert not est.identified and "does not reproduce the recording" in est.reason, est
+    assert "does not reproduce the recording" in result.failure
+    assert not any(est.identified for est in result.estimates)
     # and the emulator's goal is not met by a fit that identified nothing
     line = goal_line(result, truth)
-    assert "**not met**" in line and "does not reproduce the recording" in line, line
+    assert "**not met**: no estimate is identified" in line, line
     # nor does `rig tune` take its estimates as known: their draws span at least the default
     # ±20 % of a plant nobody identified, however small the fit's own standard errors
     context = Context(rig="t", experiment="t", run_dir=tmp_path, mode="lockstep", prior="t",
@@ -359,6 +360,38 @@ def test_a_fit_that_does_not_reproduce_the_data_identifies_nothing(tmp_path):
         assert est.se < 0.05 * est.value  # the fit's own: small, as a good fit's are
         assert SE_WIDTH * errors[est.name] == pytest.approx(SPREAD * getattr(plant, est.name),
                                                             rel=1e-5)
+
+
+def test_the_fit_is_judged_at_nrmse_fit_max_not_at_the_old_five_percent():
+    # 2 % on one channel was 'identified' at the old 5 %: a local optimum on an emulated
+    # plant, whose own model reproduces it to 0.3 %. The bench may set its own limit.
+    assert _failure({"position": 0.01, "pA": 0.02, "pB": 0.02}, NRMSE_FIT_MAX) == (
+        "the fit does not reproduce the recording (pA NRMSE 2 % > 1.5 % on the fitted window)")
+    assert _failure({"position": 0.01, "pA": 0.012, "pB": 0.012}, NRMSE_FIT_MAX) is None
+    assert _failure({"position": 0.01, "pA": 0.02, "pB": 0.02}, 0.03) is None
+
+
+def test_a_failed_fit_exits_1_and_says_once_why_and_what_to_try(bench_fit, tmp_path, capsys):
+    # The bench recording refitted with the mass given 30 % wrong: nothing is identified, the
+    # line names the held mass and the two ways to fix it, once; plant.toml says it once.
+    exp = _write(tmp_path / "identify.toml", EXPERIMENT.format(amplitude=0.6))
+    out = tmp_path / "refit"
+    code = main(["identify", str(exp), "--rig", str(_rig(tmp_path)), "--from-run",
+                 str(bench_fit), "--mass", "150", "--out", str(out), "--no-dashboard"])
+    assert code == 1
+    captured = capsys.readouterr()
+    said = captured.out + captured.err
+    assert said.count("no estimate is identified") == 1, said
+    assert "the mass is held at 150 kg (from --mass)" in " ".join(said.split())
+    assert "not identifiable from this data" not in said  # not ten more lines of it
+    doc = json.loads((out / "identify.json").read_text())
+    assert doc["failure"].startswith("the fit does not reproduce the recording")
+    assert not any(e["identified"] for e in doc["parameters"].values())
+    plant = (out / "plant.toml").read_text()
+    assert plant.count("NOTHING IDENTIFIED") == 1 and "does not reproduce" not in plant.replace(
+        plant.splitlines()[3], "")
+    md = (out / "identify.md").read_text()
+    assert md.count("does not reproduce the recording") == 1 and "**not met**" in md
 
 
 def test_a_fit_stopped_at_its_evaluation_budget_says_so(monkeypatch):

@@ -79,15 +79,17 @@ def markdown(cases: dict[str, dict], results: dict[str, dict], args) -> str:
     lines = ["# rig identify on plants drawn around the bench", "",
              f"`tools/identify_sweep.py --seed {args.seed} --plants {args.plants}`; lockstep, "
              "the default excitation, prior `paper`.", "",
-             "| plant | changed from the bench | mass | within 10 % | worst | held-out NRMSE |",
+             "| plant | changed from the bench | mass | within 10 % (of the truth, identified "
+             "or not) | worst | held-out NRMSE |",
              "|---|---|---|---|---|---|"]
     for name, case in cases.items():
         r = results[name]
         changed = ", ".join(f"{k} {v:g}" for k, v in case["changes"].items())
         nrmse = ", ".join(f"{k} {100 * v:.2f} %" for k, v in (r["nrmse"] or {}).items())
+        failed = " (nothing identified)" if r["failure"] else ""
         lines.append(f"| {name} | {changed} | {'fitted' if case['unknown_mass'] else 'given'} "
-                     f"| {r['within']} of {r['of']} | {r['worst'][0]} {r['worst'][1]:+.1%} "
-                     f"| {nrmse} |")
+                     f"| {r['within']} of {r['of']}{failed} | {r['worst'][0]} "
+                     f"{r['worst'][1]:+.1%} | {nrmse} |")
     return "\n".join(lines) + "\n"
 
 

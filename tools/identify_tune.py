@@ -92,7 +92,8 @@ def _identified(folder: Path) -> dict[str, object]:
     errors = {k: (p["value"] - p["truth"]) / p["truth"] for k, p in doc["parameters"].items()
               if p["truth"]}
     return {"within": sum(abs(e) <= IDENTIFIED_WITHIN for e in errors.values()),
-            "of": len(errors), "worst": max(errors.items(), key=lambda kv: abs(kv[1]))}
+            "of": len(errors), "worst": max(errors.items(), key=lambda kv: abs(kv[1])),
+            "failure": doc.get("failure")}
 
 
 def _reference(key: str) -> TuneReference:
@@ -126,6 +127,10 @@ def run_case(name: str, changes: dict[str, float], args, paper: dict[str, float]
                        "--no-dashboard", "--out", str(folder / "identify")],
           folder / "identify" / "identify.json")
     model = folder / "identify" / "plant.toml"
+    identified = _identified(folder / "identify")
+    if identified["failure"]:  # rig identify exited 1: its plant.toml is a fit, not a plant
+        print(f"  identify failed, nothing tuned: {identified['failure']}", flush=True)
+        return {"changes": changes, "identified": identified, "scores": {}, "margins": {}}
     for controller in CONTROLLERS:
         tuned = folder / f"tune-{controller}"
         # tune.md is written either way: gains.toml only when some candidate met the constraints
@@ -143,7 +148,7 @@ def run_case(name: str, changes: dict[str, float], args, paper: dict[str, float]
                                   model_plant=str(model.resolve()))
     gains = {c: str(path.resolve()) for c in CONTROLLERS
              if (path := folder / f"tune-{c}" / "gains.toml").exists()}
-    doc = {"changes": changes, "identified": _identified(folder / "identify"),
+    doc = {"changes": changes, "identified": identified,
            "scores": {c: _score(run_rig, c, gains[c], paper) for c in gains},
            "margins": {c: loop_margins(run_rig, c, gains[c], steps=COARSE_STEPS)
                        for c in gains}}
@@ -206,7 +211,8 @@ def markdown(results: dict[str, dict], paper: dict[str, float], args) -> str:
     lines.append("| identified within 10 % | " + " | ".join(
         f"{row[n]['identified']['within']} of {row[n]['identified']['of']} (worst "
         f"{row[n]['identified']['worst'][0]} {row[n]['identified']['worst'][1]:+.1%})"
-        for n in names) + " |")
+        + (" — rig identify identified nothing, nothing tuned"
+           if row[n]["identified"].get("failure") else "") for n in names) + " |")
     for c in CONTROLLERS:
         lines.append(f"| tuned {c.upper()}'s margins | " + " | ".join(
             _margin_cell(row[n]["margins"][c]) if c in row[n]["margins"] else NO_GAINS

@@ -37,7 +37,9 @@ def _cmd_identify(args: argparse.Namespace) -> int:
         print(f"rig: error: {exc}", file=sys.stderr)
         return 1
     if args.quiet:
-        return 0
+        if result.failure:
+            print(f"rig: warning: no estimate is identified: {result.failure}", file=sys.stderr)
+        return 1 if result.failure else 0
     table = Table(title=f"rig identify: {out}")
     for column in ("parameter", "estimate", "± SE", "identified"):
         table.add_column(column)
@@ -53,7 +55,7 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     held = ", ".join(f"{c} {100 * v:.2f} %" for c, v in result.nrmse_validation.items())
     console.print(f"held-out NRMSE: {held}")
     console.print(f"wrote {out / 'plant.toml'} and {out / 'identify.md'}", highlight=False)
-    return 0
+    return 1 if result.failure else 0  # a check failed: the files are a fit, not a plant
 
 
 CLI = register("cli.identify", section(

@@ -114,7 +114,11 @@ def identify(opts: Options) -> tuple[FitResult, Path]:
     names = [p.name for p in PARAMS if p.name != "m" or unknown_mass]
     _say(opts, f"rig identify: fitting {', '.join(names)} on {settings.fit_s:g} s of {out}")
     result = fit(rec, base, names, (i0, i1), (v0, v1), round(settings.segment_s / period),
-                 round(BURN_S / period))
+                 round(BURN_S / period), nrmse_max=settings.nrmse_fit_max)
+    if result.failure and "m" not in names:  # the commonest cause: a mass given wrong
+        result.failure += (f"; the mass is held at {base.m:g} kg (from "
+                           f"{'--mass' if opts.mass is not None else f'prior {prior.name!r}'}): "
+                           "give the right one with --mass KG, or fit it with --unknown-mass")
     ctx = Context(rig=rig.name, experiment=experiment.name, run_dir=out,
                   mode=str(summary.get("mode")), prior=prior.name, actuation_s=rec.actuation_s,
                   ps_measured=ps, fit_s=(i0 * period, i1 * period),
@@ -137,8 +141,6 @@ def _write(out: Path, result: FitResult, ctx: Context, period: float, opts: Opti
         note = "No plots: they need matplotlib (pip install 'rig[report]')."
         _say(opts, f"rig: warning: {note}")
     write_markdown(out / "identify.md", result, ctx, plots, note)
-    if result.failure:
-        _say(opts, f"rig: warning: no estimate is identified: {result.failure}")
     if note := budget_note(result):
         _say(opts, f"rig: warning: {note}")
     for e in result.estimates if not result.failure else ():

@@ -219,7 +219,7 @@ def nrmse(sim: list[np.ndarray], measured: list[np.ndarray]) -> dict[str, float]
 
 def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[int, int],
         validate_range: tuple[int, int], segment_n: int, burn: int,
-        dt: float = FIT_PLANT_DT) -> FitResult:
+        dt: float = FIT_PLANT_DT, nrmse_max: float = NRMSE_FIT_MAX) -> FitResult:
     """Fit `names` of `base` on the samples of fit_range; validate on validate_range. Each
     simulated piece starts `burn` samples before the samples it is scored on."""
     from scipy.optimize import least_squares
@@ -241,9 +241,9 @@ def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[in
         estimates.append(est)
     fit_sim = problem.simulated(res.x)
     fit_nrmse = nrmse(fit_sim, problem.measured)
-    failure = _failure(fit_nrmse)
+    failure = _failure(fit_nrmse, nrmse_max)
     for est in estimates if failure else ():
-        est.identified, est.reason = False, failure
+        est.identified = False  # its own reason, if any, stays: the failure is the fit's
     v_sim = simulate_segment(plant, rec, *validate_range, dt, burn)
     i0, i1 = validate_range
     v_meas = [rec.y[i0 + 1:i1 + 1], rec.pa[i0 + 1:i1 + 1], rec.pb[i0 + 1:i1 + 1]]
@@ -279,18 +279,19 @@ def budget_note(result: FitResult) -> str | None:
     errors show; where it is not, the NRMSE test (`failure`) has judged the point."""
     if result.converged:
         return None
-    return (f"the fit stopped at its budget of {result.evaluations} evaluations before "
-            "converging: an estimate with a large standard error is where it stopped")
+    return (f"the fit stopped at its budget of {MAX_NFEV} evaluations before converging: "
+            "along the directions the data hardly determine (the largest relative standard "
+            "errors) the estimates were still moving")
 
 
-def _failure(fit_nrmse: dict[str, float]) -> str | None:
+def _failure(fit_nrmse: dict[str, float], nrmse_max: float) -> str | None:
     """Why no estimate is identified, if the fitted model does not reproduce the fitted data
-    (its NRMSE is above NRMSE_FIT_MAX): its standard errors then describe a point that is not
+    (its NRMSE is above nrmse_max): its standard errors then describe a point that is not
     the optimum."""
     channel, worst = max(fit_nrmse.items(), key=lambda kv: kv[1])
-    if worst > NRMSE_FIT_MAX:
+    if worst > nrmse_max:
         return (f"the fit does not reproduce the recording ({channel} NRMSE {_pct(worst)} > "
-                f"{_pct(NRMSE_FIT_MAX)} on the fitted window)")
+                f"{_pct(nrmse_max)} on the fitted window)")
     return None
 
 

@@ -57,6 +57,8 @@ def write_plant(path: Path, result: FitResult, ctx: Context) -> None:
              "# Fitted values: ± one standard error (a lower bound: the residuals are coloured).",
              f"# Fixed (known geometry, from plant {ctx.prior!r}): the uncommented ones; Ps is "
              "the measured pA + pB."]
+    if result.failure:
+        lines.append(f"# NOTHING IDENTIFIED: {result.failure}.")
     for f in fields(PlantParams):
         value = getattr(result.plant, f.name)
         if f.name == "name":
@@ -66,8 +68,9 @@ def write_plant(path: Path, result: FitResult, ctx: Context) -> None:
         note = _UNITS[f.name]
         if f.name in est:
             e = est[f.name]
+            why = f": {e.reason}" if e.reason and not e.identified else ""
             note = f"{note}, fitted ± {e.se:.3g}" + ("" if e.identified else
-                                                     f" NOT IDENTIFIED: {e.reason}; "
+                                                     f" NOT IDENTIFIED{why}; "
                                                      f"[standard_error] {_num(_se(e))}")
         elif f.name == "Ps":
             note = f"{note}, measured"
@@ -136,7 +139,8 @@ def _table(result: FitResult, truth: PlantParams | None) -> list[str]:
             err = error(e.value, t)
             row += f" {_num(t)} | {'–' if err is None else f'{100 * err:+.2f} %'} |"
         note = f" ({e.reason})" if e.reason else ""
-        why = " (the fit failed: below)" if result.failure else f": {e.reason}"
+        why = (" (the fit failed: below)" if result.failure and not e.reason
+               else f": {e.reason}")
         rows.append(row + (f" yes{note} |" if e.identified else f" **no**{why} |"))
     if truth and "w" in {e.name for e in result.estimates}:
         rows += ["", "The truth of `w` is the emulator's flow gain Cd·w·ksv/√ρ in the prior's "
@@ -156,7 +160,7 @@ def goal_line(result: FitResult, truth: PlantParams) -> str:
     within, missed = 0, []
     scored = [e for e in result.estimates if e.identified]
     if result.failure:  # a fit that failed is no evidence that nothing here is identifiable
-        return head + f"**not met**: no estimate is identified: {result.failure}."
+        return head + "**not met**: no estimate is identified (the fit failed: below)."
     for e in scored:
         err = error(e.value, getattr(truth, e.name))
         ok = abs(e.value) <= BY_NAME[e.name].floor if err is None else abs(err) <= GOAL

@@ -16,6 +16,7 @@ from pathlib import Path
 from rig.config import Experiment, file_relative, parse_experiment
 from rig.errors import ConfigError
 from rig.identify.excitation import FADE_S
+from rig.identify.fit import NRMSE_FIT_MAX
 from rig.schema import flag, number, positive, register, section, text
 from rig.tomlschema import Table, read_toml
 
@@ -33,7 +34,8 @@ class IdentifySettings:
     length of the simulated segments of the fit, each started from the measured state;
     unknown_mass: fit the moving mass too; prior: plant whose geometry (A, Vt, Cd, ksv, rho,
     stroke, u_max) is taken as known and whose other values start the fit ('' = the rig's
-    [model] plant)."""
+    [model] plant); nrmse_fit_max: the fitted window's NRMSE (any channel) above which the fit
+    does not reproduce the recording and nothing is identified (rig.identify.fit)."""
 
     signal: str = "multisine"
     amplitude_v: float = 0.6
@@ -48,6 +50,7 @@ class IdentifySettings:
     segment_s: float = 0.5
     unknown_mass: bool = False
     prior: str = ""
+    nrmse_fit_max: float = NRMSE_FIT_MAX
 
     @property
     def excited_from_s(self) -> float:
@@ -103,6 +106,8 @@ FIELDS = register("identify", section(
     flag("unknown_mass", "fit the moving mass too", default=False),
     text("prior", "plant with the known geometry and the first guess: a shipped name or a TOML "
          "path from this file's folder ('': the rig's model)", default=None),
+    positive("nrmse_fit_max", "-", 1.0, "fitted-window NRMSE above which nothing is identified",
+             default=NRMSE_FIT_MAX),
 ))
 
 
