@@ -215,7 +215,11 @@ def write_plots(out: Path, result: FitResult, period: float) -> list[str]:
     import matplotlib.pyplot as plt
 
     names = []
-    for key, title in (("validation", "held-out window"), ("fit", "fit window (first 1 s)")):
+    # a failed fit can look close by eye: each channel's NRMSE, and the verdict, are on it
+    verdict = " — nothing identified" if result.failure else ""
+    for key, title, nrmses in (("validation", "held-out window", result.nrmse_validation),
+                               ("fit", "fit window (first 1 s; NRMSE: all of it)",
+                                result.nrmse_fit)):
         idx, sim, meas = result.traces[key]
         keep = slice(None) if key == "validation" else slice(0, round(1.0 / period))
         t = idx[keep] * period
@@ -224,10 +228,10 @@ def write_plots(out: Path, result: FitResult, period: float) -> list[str]:
                                             ("mm", "bar", "bar"), strict=True):
             ax.plot(t, m[keep] * scale, lw=1.0, label="measured")
             ax.plot(t, s[keep] * scale, lw=1.0, ls="--", label="simulated (fitted model)")
-            ax.set_ylabel(f"{c} [{unit}]")
+            ax.set_ylabel(f"{c} [{unit}]\nNRMSE {_pct(nrmses[c])}")
             ax.grid(alpha=0.3)
         axes[0].legend(loc="upper right")
-        axes[0].set_title(f"rig identify: measured vs simulated, {title}")
+        axes[0].set_title(f"rig identify: measured vs simulated, {title}{verdict}")
         axes[-1].set_xlabel("time since enable [s]")
         fig.tight_layout()
         fig.savefig(out / f"{key}.png", dpi=110)
