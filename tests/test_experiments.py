@@ -75,6 +75,10 @@ def test_a_gain_set_path_in_an_experiment_is_relative_to_the_experiment(tmp_path
     (folder / "abs.toml").write_text(f'[controller]\ngain_set = "{absolute}"\n'
                                      '[trajectory]\nkind = "sine"\n')
     assert load_experiment(folder / "abs.toml").gain_set == str(absolute)
+    monkeypatch.setenv("HOME", str(folder))  # ~ is the user's, from any file
+    (folder / "home.toml").write_text('[controller]\ngain_set = "~/gains.toml"\n'
+                                      '[trajectory]\nkind = "sine"\n')
+    assert load_experiment(folder / "home.toml").gain_set == str(folder / "gains.toml")
 
 
 def test_an_identify_prior_path_is_relative_to_the_experiment(tmp_path, monkeypatch):
