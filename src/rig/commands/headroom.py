@@ -149,15 +149,15 @@ def _oscillation(measured: np.ndarray, limit: dict[str, Any],
                  period: float) -> tuple[float, float]:
     """The oscillation detector's largest statistic, replayed with the run's parameters (its
     `oscillation._run`, which also keeps the time of the peak)."""
-    detector = OscillationDetector(OscillationLimit(**limit).params(), period)
-    update, worst, at_s = detector.update, 0.0, math.nan
     if len(measured) == 0:
         return math.nan, math.nan
+    detector = OscillationDetector(OscillationLimit(**limit).params(), period)
+    update, peak, worst, at_s = detector.update, detector.peak, 0.0, math.nan
     for t, xd, y in zip(measured["t"].tolist(), measured["xd"].tolist(),
                         measured["y"].tolist(), strict=True):
         update(xd - y, xd)
-        if detector.peak() > worst:
-            worst, at_s = detector.peak(), t
+        if (now := peak()) > worst:
+            worst, at_s = now, t
     return worst, at_s
 
 
