@@ -349,8 +349,9 @@ def test_a_fit_that_does_not_reproduce_the_data_identifies_nothing(tmp_path):
     # and the emulator's goal is not met by a fit that identified nothing
     line = goal_line(result, truth)
     assert "**not met**: no estimate is identified" in line, line
-    # nor does `rig tune` take its estimates as known: their draws span at least the default
-    # ±20 % of a plant nobody identified, however small the fit's own standard errors
+    # an estimate that is not identified is not one `rig tune` may take as known: its draws
+    # span at least the default ±20 % of a plant nobody identified, however small the
+    # fit's own standard error
     context = Context(rig="t", experiment="t", run_dir=tmp_path, mode="lockstep", prior="t",
                       actuation_s=3e-4, ps_measured=truth.Ps, fit_s=(0.1, 1.1),
                       validate_s=(1.1, 1.2), truth=None, elapsed_s=0.0)
@@ -371,25 +372,28 @@ def test_the_fit_is_judged_at_nrmse_fit_max_not_at_the_old_five_percent():
     assert _failure({"position": 0.01, "pA": 0.02, "pB": 0.02}, 0.03) is None
 
 
-def test_a_failed_fit_exits_1_and_says_once_why_and_what_to_try(bench_fit, tmp_path, capsys):
-    # The bench recording refitted with the mass given 30 % wrong: nothing is identified, the
-    # line names the held mass and the two ways to fix it, once; plant.toml says it once.
+def test_a_failed_fit_exits_1_says_once_why_and_writes_no_plant(bench_fit, tmp_path, capsys):
+    # The bench recording refitted with the mass given 30 % wrong: nothing is identified; one
+    # stderr line names the held mass and the two ways to fix it; there is no plant.toml to
+    # reach a rig's model or `rig tune --model`, and a refit in place removes the one before.
     exp = _write(tmp_path / "identify.toml", EXPERIMENT.format(amplitude=0.6))
     out = tmp_path / "refit"
+    out.mkdir()
+    (out / "plant.toml").write_text((bench_fit / "plant.toml").read_text())  # an earlier fit's
     code = main(["identify", str(exp), "--rig", str(_rig(tmp_path)), "--from-run",
                  str(bench_fit), "--mass", "150", "--out", str(out), "--no-dashboard"])
     assert code == 1
     captured = capsys.readouterr()
-    said = captured.out + captured.err
-    assert said.count("no estimate is identified") == 1, said
-    assert "the mass is held at 150 kg (from --mass)" in " ".join(said.split())
-    assert "not identifiable from this data" not in said  # not ten more lines of it
+    failure = [line for line in captured.err.splitlines() if "nothing identified" in line]
+    assert len(failure) == 1 and failure[0].startswith("rig identify: nothing identified: the "
+                                                       "fit does not reproduce"), captured.err
+    assert "the mass is held at 150 kg (from --mass): give the right one" in failure[0]
+    assert "not identifiable from this data" not in captured.err  # not ten more lines of it
+    assert "no plant.toml: nothing was identified" in " ".join(captured.out.split())
+    assert not (out / "plant.toml").exists()
     doc = json.loads((out / "identify.json").read_text())
-    assert doc["failure"].startswith("the fit does not reproduce the recording")
+    assert doc["failure"] in failure[0]
     assert not any(e["identified"] for e in doc["parameters"].values())
-    plant = (out / "plant.toml").read_text()
-    assert plant.count("NOTHING IDENTIFIED") == 1 and "does not reproduce" not in plant.replace(
-        plant.splitlines()[3], "")
     md = (out / "identify.md").read_text()
     assert md.count("does not reproduce the recording") == 1 and "**not met**" in md
 

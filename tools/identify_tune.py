@@ -128,7 +128,7 @@ def run_case(name: str, changes: dict[str, float], args, paper: dict[str, float]
           folder / "identify" / "identify.json")
     model = folder / "identify" / "plant.toml"
     identified = _identified(folder / "identify")
-    if identified["failure"]:  # rig identify exited 1: its plant.toml is a fit, not a plant
+    if identified["failure"]:  # rig identify exited 1 and wrote no plant.toml
         print(f"  identify failed, nothing tuned: {identified['failure']}", flush=True)
         return {"changes": changes, "identified": identified, "scores": {}, "margins": {}}
     for controller in CONTROLLERS:

@@ -22,7 +22,7 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from rig.identify.command import Options, identify
+    from rig.identify.command import PLANT_FILE, Options, identify
     from rig.identify.fit import BY_NAME
     from rig.identify.runner import IdentifyError
 
@@ -36,9 +36,9 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     except IdentifyError as exc:  # the run went wrong, the input was fine: exit 1, not 2
         print(f"rig: error: {exc}", file=sys.stderr)
         return 1
+    if result.failure:  # one line, unwrapped, on stderr, whatever else is printed
+        print(f"rig identify: nothing identified: {result.failure}", file=sys.stderr)
     if args.quiet:
-        if result.failure:
-            print(f"rig: warning: no estimate is identified: {result.failure}", file=sys.stderr)
         return 1 if result.failure else 0
     table = Table(title=f"rig identify: {out}")
     for column in ("parameter", "estimate", "± SE", "identified"):
@@ -50,12 +50,14 @@ def _cmd_identify(args: argparse.Namespace) -> int:
                       "[bold red]no[/]" + ("" if result.failure else f": {e.reason}"))
     console = Console()
     console.print(table)
-    if result.failure:
-        console.print(f"[bold red]no estimate is identified[/]: {result.failure}")
     held = ", ".join(f"{c} {100 * v:.2f} %" for c, v in result.nrmse_validation.items())
     console.print(f"held-out NRMSE: {held}")
-    console.print(f"wrote {out / 'plant.toml'} and {out / 'identify.md'}", highlight=False)
-    return 1 if result.failure else 0  # a check failed: the files are a fit, not a plant
+    if result.failure:  # a check failed: no plant (the fit's values are in identify.json)
+        console.print(f"wrote {out / 'identify.md'} and identify.json; no {PLANT_FILE}: "
+                      "nothing was identified", highlight=False)
+        return 1
+    console.print(f"wrote {out / PLANT_FILE} and {out / 'identify.md'}", highlight=False)
+    return 0
 
 
 CLI = register("cli.identify", section(

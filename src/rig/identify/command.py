@@ -31,6 +31,7 @@ from rig.identify.runner import (
 )
 from rig.identify.settings import load_identify_experiment
 
+PLANT_FILE = "plant.toml"  # what a fit that identified something writes
 BURN_S = 0.15  # s simulated before each scored piece, from the measured state
 
 
@@ -130,8 +131,16 @@ def identify(opts: Options) -> tuple[FitResult, Path]:
 
 
 def _write(out: Path, result: FitResult, ctx: Context, period: float, opts: Options) -> None:
+    """identify.json, identify.md, the plots, and plant.toml unless the fit failed: no plant
+    was identified, and a plant.toml goes anywhere a plant set does (a rig's model, the
+    emulator, `rig tune --model`) with nothing to say it is not one. A refit in place that
+    fails removes the plant.toml of the fit before it: the folder describes its last fit."""
     out.mkdir(parents=True, exist_ok=True)
-    write_plant(out / "plant.toml", result, ctx)
+    plant = out / PLANT_FILE
+    if result.failure:
+        plant.unlink(missing_ok=True)
+    else:
+        write_plant(plant, result, ctx)
     write_json(out / "identify.json", result, ctx)
     plots: list[str] = []
     note = None

@@ -270,7 +270,7 @@ def _classify(est: Estimate, active: int) -> None:
         est.identified, est.reason = False, f"ended on its bound ({bound:g} {spec.unit})"
     elif not est.rel_se <= REL_SE_MAX:
         est.identified = False
-        est.reason = f"relative standard error {_pct(est.rel_se)} > {REL_SE_MAX:.0%}"
+        est.reason = f"relative standard error {_pct(est.rel_se)} > {_pct(REL_SE_MAX)}"
 
 
 def budget_note(result: FitResult) -> str | None:

@@ -57,8 +57,6 @@ def write_plant(path: Path, result: FitResult, ctx: Context) -> None:
              "# Fitted values: ± one standard error (a lower bound: the residuals are coloured).",
              f"# Fixed (known geometry, from plant {ctx.prior!r}): the uncommented ones; Ps is "
              "the measured pA + pB."]
-    if result.failure:
-        lines.append(f"# NOTHING IDENTIFIED: {result.failure}.")
     for f in fields(PlantParams):
         value = getattr(result.plant, f.name)
         if f.name == "name":
@@ -186,8 +184,9 @@ def write_markdown(path: Path, result: FitResult, ctx: Context, plots: list[str]
         lines += [goal_line(result, ctx.truth), ""]
     bad = [e for e in result.estimates if not e.identified]
     if result.failure:
-        lines.append(f"- **warning**: no estimate is identified: {result.failure}; the values "
-                     "in plant.toml are the fit's, not measurements.")
+        lines.append(f"- **warning**: no estimate is identified: {result.failure}. No "
+                     "plant.toml is written; the values above (and in identify.json) are the "
+                     "fit's, not a plant.")
     if note := budget_note(result):
         lines.append(f"- **warning**: {note}.")
     for e in bad if not result.failure else ():

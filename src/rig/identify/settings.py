@@ -106,7 +106,7 @@ FIELDS = register("identify", section(
     flag("unknown_mass", "fit the moving mass too", default=False),
     text("prior", "plant with the known geometry and the first guess: a shipped name or a TOML "
          "path from this file's folder ('': the rig's model)", default=None),
-    positive("nrmse_fit_max", "", 1.0, "fitted-window NRMSE above which nothing is identified",
+    positive("nrmse_fit_max", "", 0.2, "fitted-window NRMSE above which nothing is identified",
              default=NRMSE_FIT_MAX),
 ))
 
