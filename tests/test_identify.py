@@ -370,6 +370,8 @@ def test_the_fit_is_judged_at_nrmse_fit_max_not_at_the_old_five_percent():
         "the fit does not reproduce the recording (pA NRMSE 2 % > 1.5 % on the fitted window)")
     assert _failure({"position": 0.01, "pA": 0.012, "pB": 0.012}, NRMSE_FIT_MAX) is None
     assert _failure({"position": 0.01, "pA": 0.02, "pB": 0.02}, 0.03) is None
+    # a simulation that diverged is the worst fit there is, not one within the limit
+    assert "position NRMSE" in _failure({"position": math.nan, "pA": 0.2, "pB": 0.0}, 0.03)
 
 
 def test_a_failed_fit_exits_1_says_once_why_and_writes_no_plant(bench_fit, tmp_path, capsys):

@@ -288,8 +288,11 @@ def _failure(fit_nrmse: dict[str, float], nrmse_max: float) -> str | None:
     """Why no estimate is identified, if the fitted model does not reproduce the fitted data
     (its NRMSE is above nrmse_max): its standard errors then describe a point that is not
     the optimum."""
-    channel, worst = max(fit_nrmse.items(), key=lambda kv: kv[1])
-    if worst > nrmse_max:
+    # a diverged simulation's NaN is the worst, and fails (NaN > limit would not)
+    channel = min(fit_nrmse, key=lambda c: -math.inf if math.isnan(fit_nrmse[c])
+                  else -fit_nrmse[c])
+    worst = fit_nrmse[channel]
+    if not worst <= nrmse_max:
         return (f"the fit does not reproduce the recording ({channel} NRMSE {_pct(worst)} > "
                 f"{_pct(nrmse_max)} on the fitted window)")
     return None
