@@ -97,3 +97,10 @@ def test_an_identify_prior_path_is_relative_to_the_experiment(tmp_path, monkeypa
     _, settings = load_identify_experiment(folder / "ident.toml", 1e-3, 24.0)
     assert pathlib.Path(settings.prior) == folder / "prior.toml"
     assert load_plant(settings.prior).m == 123.0
+    # the loader's own rule tells a path from a shipped name: a separator is enough
+    (folder / "plants").mkdir()
+    (folder / "plants" / "p").write_text(re.sub(r"(?m)^m = .*$", "m = 124.0", shipped))
+    (folder / "ident2.toml").write_text(text.replace("[identify]\n", '[identify]\nprior = '
+                                                     '"plants/p"\n', 1))
+    _, settings = load_identify_experiment(folder / "ident2.toml", 1e-3, 24.0)
+    assert load_plant(settings.prior).m == 124.0

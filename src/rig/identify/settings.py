@@ -17,6 +17,7 @@ from rig.config import Experiment, file_relative, parse_experiment
 from rig.errors import ConfigError
 from rig.identify.excitation import FADE_S
 from rig.identify.fit import NRMSE_FIT_MAX
+from rig.plant.loader import is_name
 from rig.schema import flag, number, positive, register, section, text
 from rig.tomlschema import Table, read_toml
 
@@ -77,7 +78,7 @@ def load_identify_experiment(path: str | Path | None, period_s: float,
     raw = data.pop("identify", None)
     experiment = parse_experiment(data, source, p)
     settings = parse_settings(raw if raw is not None else {}, source, period_s, u_max)
-    if settings.prior and settings.prior.endswith(".toml"):  # as gain_set: the file's folder
+    if settings.prior and not is_name(settings.prior):  # a path, as load_plant tells one
         settings = dataclasses.replace(settings, prior=str(file_relative(p, settings.prior)))
     if experiment.duration_s < settings.needed_s - 1e-9:
         raise ConfigError(f"{source}: duration_s: {experiment.duration_s:g} s is shorter than "
