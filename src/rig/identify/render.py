@@ -155,10 +155,10 @@ def goal_line(result: FitResult, truth: PlantParams) -> str:
     """How many identified parameters are within GOAL of the truth (a true 0 counts as met
     when the estimate is below the parameter's floor, e.g. 100 N/m of spring)."""
     head = f"Goal (every identifiable parameter within {GOAL:.0%} of the emulator's truth): "
-    within, missed = 0, []
-    scored = [e for e in result.estimates if e.identified]
     if result.failure:  # a fit that failed is no evidence that nothing here is identifiable
         return head + "**not met**: no estimate is identified (the fit failed: below)."
+    within, missed = 0, []
+    scored = [e for e in result.estimates if e.identified]
     for e in scored:
         err = error(e.value, getattr(truth, e.name))
         ok = abs(e.value) <= BY_NAME[e.name].floor if err is None else abs(err) <= GOAL
