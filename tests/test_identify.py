@@ -389,7 +389,11 @@ def test_a_failed_fit_exits_1_says_once_why_and_writes_no_plant(bench_fit, tmp_p
     failure = [line for line in captured.err.splitlines() if "nothing identified" in line]
     assert len(failure) == 1 and failure[0].startswith("rig identify: nothing identified: the "
                                                        "fit does not reproduce"), captured.err
-    assert "the mass is held at 150 kg (from --mass): give the right one" in failure[0]
+    held = "the mass is held at 150 kg (from --mass), and the recording's force balance says "
+    assert held in failure[0]
+    said, rest = failure[0].split(held)[1].split(" kg", 1)
+    assert float(said) == pytest.approx(load_plant("bench").m, rel=0.05)  # the emulator's load
+    assert rest.startswith(": give the right one with --mass KG, or fit it with --unknown-mass")
     assert "not identifiable from this data" not in captured.err  # not ten more lines of it
     assert "no plant.toml: nothing was identified" in " ".join(captured.out.split())
     assert not (out / "plant.toml").exists()

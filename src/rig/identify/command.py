@@ -18,7 +18,8 @@ import numpy as np
 
 from rig.config import load_rig
 from rig.errors import ConfigError
-from rig.identify.fit import PARAMS, FitResult, budget_note, fit
+from rig.identify.fit import PARAMS, FitResult, Recording, budget_note, fit
+from rig.identify.initial import first_guess
 from rig.identify.render import Context, write_json, write_markdown, write_plant, write_plots
 from rig.identify.runner import (
     IdentifyError,
@@ -30,6 +31,7 @@ from rig.identify.runner import (
     read_summary,
 )
 from rig.identify.settings import load_identify_experiment
+from rig.plant import PlantParams
 
 PLANT_FILE = "plant.toml"  # what a fit that identified something writes
 BURN_S = 0.15  # s simulated before each scored piece, from the measured state
@@ -114,12 +116,15 @@ def identify(opts: Options) -> tuple[FitResult, Path]:
     unknown_mass = opts.unknown_mass or settings.unknown_mass
     names = [p.name for p in PARAMS if p.name != "m" or unknown_mass]
     _say(opts, f"rig identify: fitting {', '.join(names)} on {settings.fit_s:g} s of {out}")
+    guess = _first_guess(opts, rec, base, (i0, i1))
     result = fit(rec, base, names, (i0, i1), (v0, v1), round(settings.segment_s / period),
-                 round(BURN_S / period), nrmse_max=settings.nrmse_fit_max)
+                 round(BURN_S / period), nrmse_max=settings.nrmse_fit_max, guess=guess)
     if result.failure and "m" not in names:  # the commonest cause: a mass given wrong
+        said = f", and the recording's force balance says {guess.m:.3g} kg" if guess else ""
         result.failure += (f"; the mass is held at {base.m:g} kg (from "
-                           f"{'--mass' if opts.mass is not None else f'prior {prior.name!r}'}): "
-                           "give the right one with --mass KG, or fit it with --unknown-mass")
+                           f"{'--mass' if opts.mass is not None else f'prior {prior.name!r}'})"
+                           f"{said}: give the right one with --mass KG, or fit it with "
+                           "--unknown-mass")
     ctx = Context(rig=rig.name, experiment=experiment.name, run_dir=out,
                   mode=str(summary.get("mode")), prior=prior.name, actuation_s=rec.actuation_s,
                   ps_measured=ps, fit_s=(i0 * period, i1 * period),
@@ -128,6 +133,18 @@ def identify(opts: Options) -> tuple[FitResult, Path]:
     dest = opts.out if opts.from_run is not None and opts.out is not None else out
     _write(dest, result, ctx, period, opts)
     return result, dest
+
+
+def _first_guess(opts: Options, rec: Recording, base: PlantParams,
+                 fit_range: tuple[int, int]) -> PlantParams | None:
+    """The equation-error estimate that may start the fit, or None (said) if the recording
+    cannot give one: the fit then starts from the prior alone."""
+    try:
+        return first_guess(rec, base, fit_range)
+    except ValueError as exc:
+        _say(opts, f"rig identify: no first guess from the recording ({exc}): the fit starts "
+                   "from the prior")
+        return None
 
 
 def _write(out: Path, result: FitResult, ctx: Context, period: float, opts: Options) -> None:

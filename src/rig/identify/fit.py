@@ -124,6 +124,8 @@ class FitResult:
     failure: str | None = None
     #: False when least_squares ran out of evaluations (MAX_NFEV) before a stopping test held.
     converged: bool = True
+    #: Where the search started: "first guess" (rig.identify.initial) or "prior".
+    started_from: str = "prior"
     #: Per window ('fit', 'validation'): sample indices, simulated and measured channels.
     traces: dict[str, tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]] = field(
         default_factory=dict)
@@ -170,6 +172,14 @@ class Problem:
         self.sigma = [max(float(np.std(m)), 1e-12) for m in self.measured]
         self.floor = np.array([BY_NAME[n].floor for n in names]) / self.scale
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # θ and its residual
+
+    def theta(self, params: PlantParams) -> np.ndarray:
+        """θ of the fitted values of `params` (the inverse of params())."""
+        return np.array([float(getattr(params, n)) for n in self.names]) / self.scale
+
+    def cost(self, theta: np.ndarray) -> float:
+        r = self.residual(theta)
+        return float(r @ r) if np.all(np.isfinite(r)) else math.inf
 
     def params(self, theta: np.ndarray) -> PlantParams:
         values = {n: float(s * t) for n, s, t in zip(self.names, self.scale, theta, strict=True)}
@@ -219,15 +229,18 @@ def nrmse(sim: list[np.ndarray], measured: list[np.ndarray]) -> dict[str, float]
 
 def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[int, int],
         validate_range: tuple[int, int], segment_n: int, burn: int,
-        dt: float = FIT_PLANT_DT, nrmse_max: float = NRMSE_FIT_MAX) -> FitResult:
+        dt: float = FIT_PLANT_DT, nrmse_max: float = NRMSE_FIT_MAX,
+        guess: PlantParams | None = None) -> FitResult:
     """Fit `names` of `base` on the samples of fit_range; validate on validate_range. Each
-    simulated piece starts `burn` samples before the samples it is scored on."""
+    simulated piece starts `burn` samples before the samples it is scored on. The search
+    starts from `base` or from `guess` (rig.identify.initial), whichever's model is closer
+    to the recording: the search is local, and the prior of an unknown bench can be far."""
     from scipy.optimize import least_squares
 
     problem = Problem(rec, base, names, segments(*fit_range, segment_n), burn, dt)
     lower = np.array([BY_NAME[n].lower for n in names]) / problem.scale
     upper = np.array([BY_NAME[n].upper for n in names]) / problem.scale
-    theta0 = np.clip(np.ones(len(names)), lower + 1e-9, upper - 1e-9)
+    theta0, started_from = _starting_point(problem, guess, lower, upper)
     res = least_squares(problem.residual, theta0, jac=lambda t: problem.jacobian(t, upper),
                         bounds=(lower, upper), method="trf", x_scale="jac", max_nfev=MAX_NFEV)
     plant = problem.params(res.x)
@@ -235,8 +248,8 @@ def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[in
     estimates = []
     for i, name in enumerate(names):
         value = float(getattr(plant, name))
-        est = Estimate(name, value, float(se[i] * problem.scale[i]), float(problem.scale[i]),
-                       True)
+        est = Estimate(name, value, float(se[i] * problem.scale[i]),
+                       float(theta0[i] * problem.scale[i]), True)
         _classify(est, int(res.active_mask[i]))
         estimates.append(est)
     fit_sim = problem.simulated(res.x)
@@ -251,9 +264,21 @@ def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[in
         plant=plant, estimates=estimates, nrmse_fit=fit_nrmse,
         nrmse_validation=nrmse(list(v_sim), v_meas), iterations=int(res.njev or 0),
         evaluations=int(res.nfev), status=str(res.message), condition=condition,
-        weakest=weakest, failure=failure, converged=res.status != 0,
+        weakest=weakest, failure=failure, converged=res.status != 0, started_from=started_from,
         traces={"fit": (problem.index, fit_sim, problem.measured),
                 "validation": (np.arange(i0 + 1, i1 + 1), list(v_sim), v_meas)})
+
+
+def _starting_point(problem: Problem, guess: PlantParams | None, lower: np.ndarray,
+                    upper: np.ndarray) -> tuple[np.ndarray, str]:
+    """θ of the prior (all ones) or of the guess, whichever has the lower cost, and which."""
+    prior = np.clip(np.ones(len(problem.names)), lower + 1e-9, upper - 1e-9)
+    if guess is None:
+        return prior, "prior"
+    theta = np.clip(problem.theta(guess), lower + 1e-9, upper - 1e-9)
+    if problem.cost(theta) < problem.cost(prior):
+        return theta, "first guess"
+    return prior, "prior"
 
 
 def _classify(est: Estimate, active: int) -> None:

@@ -105,6 +105,7 @@ def write_json(path: Path, result: FitResult, ctx: Context) -> None:
         "condition": _finite(result.condition), "weakest_direction": result.weakest,
         "evaluations": result.evaluations, "status": result.status,
         "converged": result.converged, "failure": result.failure,
+        "started_from": result.started_from,
         "actuation_s": ctx.actuation_s, "Ps_measured": ctx.ps_measured,
         "fit_window_s": list(ctx.fit_s), "validation_window_s": list(ctx.validate_s),
         "run_dir": str(ctx.run_dir), "prior": ctx.prior, "mode": ctx.mode,
@@ -119,6 +120,11 @@ def _finite(x: float) -> float | None:
 def error(e_value: float, truth: float) -> float | None:
     """Relative error to the truth (None when the truth is 0)."""
     return (e_value - truth) / truth if truth else None
+
+
+_STARTS = {"first guess": "the equation-error first guess (the plant's force balance and "
+                           "continuity regressed on the recording: column start)",
+           "prior": "the prior's values (column start)"}
 
 
 def _table(result: FitResult, truth: PlantParams | None) -> list[str]:
@@ -173,8 +179,9 @@ def goal_line(result: FitResult, truth: PlantParams) -> str:
 def write_markdown(path: Path, result: FitResult, ctx: Context, plots: list[str],
                    plot_note: str | None) -> None:
     lines = [f"# rig identify: {ctx.rig}", "",
-             f"Run `{ctx.run_dir}` ({ctx.experiment}, {ctx.mode}); prior (known geometry, "
-             f"first guess) `{ctx.prior}`; supply pressure measured as median(pA + pB) = "
+             f"Run `{ctx.run_dir}` ({ctx.experiment}, {ctx.mode}); prior (known geometry) "
+             f"`{ctx.prior}`; the search started from {_STARTS[result.started_from]}; "
+             f"supply pressure measured as median(pA + pB) = "
              f"{ctx.ps_measured / 1e5:.2f} bar; sample-to-D/A time {ctx.actuation_s * 1e3:.3f} "
              f"ms (not part of `delay_s`). Fitted on {ctx.fit_s[0]:.2f}–{ctx.fit_s[1]:.2f} s, "
              f"validated on the held-out {ctx.validate_s[0]:.2f}–{ctx.validate_s[1]:.2f} s; "

@@ -1,0 +1,102 @@
+"""The fit's equation-error first guess (rig.identify.initial) and the choice of the start.
+
+A plant far from the prior (2.5× the mass, a valve four times slower and 1.2 ms of delay,
+40 % less bulk modulus, 250 N of friction) stops the local output-error search in an optimum
+that does not reproduce the recording. The two equations regressed on the recording put the
+search next to the plant; the search then identifies it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from rig.identify.excitation import multisine
+from rig.identify.fit import PARAMS, Problem, Recording, _starting_point, fit, segments
+from rig.identify.initial import first_guess
+from rig.identify.simulate import chamber_pressures, simulate
+from rig.plant import load_plant
+
+PERIOD = 1e-3
+FIT = (300, 3300)  # samples fitted (3 s)
+
+
+def _far_plant():
+    bench = load_plant("bench")
+    return bench, dataclasses.replace(bench, m=2.5 * bench.m, beta_e=0.6 * bench.beta_e,
+                                      coulomb=250.0, valve_bw_hz=60.0, valve_zeta=0.6,
+                                      delay_s=1.2e-3, B=1.5 * bench.B)
+
+
+def _recording(truth, seconds: float, amplitude: float = 0.6, seed: int = 3) -> Recording:
+    """The model's response to a multisine on a slow sine (the piston moves ~10 mm), sampled
+    one period late as the conditioner samples it, with the sensors' noise."""
+    rng = np.random.default_rng(seed)
+    n = round(seconds / PERIOD)
+    u = (multisine(n, PERIOD, 0.5, 150.0, amplitude, 1.0)
+         + 0.2 * amplitude / 0.6 * np.sin(np.pi * PERIOD * np.arange(n)))
+    y, pl = simulate(truth, u.tolist(), 0.0, 0.0, 0.0, 0.0, PERIOD, 3e-4)
+    y = np.concatenate([[0.0], y[:-1]]) + rng.normal(0.0, 4e-6, n)
+    pa, pb = (p + rng.normal(0.0, 400.0, n)
+              for p in chamber_pressures(truth, np.concatenate([[0.0], pl[:-1]])))
+    return Recording(u=u, y=y, pa=pa, pb=pb, v=np.gradient(y, PERIOD), period=PERIOD,
+                     actuation_s=3e-4)
+
+
+@pytest.fixture(scope="module")
+def far():
+    prior, truth = _far_plant()
+    return prior, truth, _recording(truth, 4.0)
+
+
+def test_the_regressions_put_every_parameter_near_a_plant_far_from_the_prior(far):
+    prior, truth, rec = far
+    guess = first_guess(rec, prior, FIT)
+    for name in ("m", "B", "K", "beta_e", "Ct", "w", "coulomb"):  # linear in the regressions
+        assert getattr(guess, name) == pytest.approx(getattr(truth, name), rel=0.06), name
+    # the valve and delay come from a grid (and trade against each other): near, not exact
+    assert guess.valve_bw_hz == pytest.approx(truth.valve_bw_hz, rel=0.3)
+    assert abs(guess.delay_s - truth.delay_s) <= 0.5e-3
+    # the geometry and what the fit takes as known stay the prior's
+    assert (guess.A, guess.Vt, guess.Cd, guess.ksv, guess.Ps) == (
+        prior.A, prior.Vt, prior.Cd, prior.ksv, prior.Ps)
+
+
+def test_a_fit_started_from_the_first_guess_identifies_the_far_plant(far):
+    prior, truth, rec = far
+    names = [p.name for p in PARAMS]
+    result = fit(rec, prior, names, FIT, (3300, 3999), 500, 150, guess=first_guess(rec, prior,
+                                                                                     FIT))
+    assert result.started_from == "first guess" and result.failure is None
+    for est in result.estimates:
+        true = getattr(truth, est.name)
+        if true:
+            assert est.value == pytest.approx(true, rel=0.10), est
+        assert est.start != getattr(prior, est.name)  # the guess's, not the prior's
+
+
+def test_the_search_starts_from_whichever_reproduces_the_recording_better(far):
+    prior, truth, rec = far
+    names = ["m", "beta_e", "valve_bw_hz"]
+    problem = Problem(rec, truth, names, segments(*FIT, 500), 150)
+    lower, upper = np.zeros(3), np.full(3, 1e3)
+    # the truth as the prior: a guess elsewhere is worse, and is not taken
+    theta, started = _starting_point(problem, prior, lower, upper)
+    assert started == "prior" and np.allclose(theta, 1.0)
+    # the far prior: the truth as the guess is taken
+    problem = Problem(rec, prior, names, segments(*FIT, 500), 150)
+    theta, started = _starting_point(problem, truth, lower, upper)
+    assert started == "first guess"
+    assert problem.params(theta).m == pytest.approx(truth.m)
+    assert _starting_point(problem, None, lower, upper)[1] == "prior"
+
+
+def test_a_recording_without_motion_gives_no_first_guess():
+    prior, truth = _far_plant()
+    rec = _recording(truth, 1.0, amplitude=0.0)
+    with pytest.raises(ValueError, match="the command did not change"):
+        first_guess(rec, prior, (100, 900))
+    with pytest.raises(ValueError, match="too few samples"):
+        first_guess(rec, prior, (100, 120))
