@@ -56,9 +56,11 @@ def test_the_regressions_put_every_parameter_near_a_plant_far_from_the_prior(far
     guess = first_guess(rec, prior, FIT)
     for name in ("m", "B", "K", "beta_e", "Ct", "w", "coulomb"):  # linear in the regressions
         assert getattr(guess, name) == pytest.approx(getattr(truth, name), rel=0.06), name
-    # the valve and delay come from a grid (and trade against each other): near, not exact
-    assert guess.valve_bw_hz == pytest.approx(truth.valve_bw_hz, rel=0.3)
-    assert abs(guess.delay_s - truth.delay_s) <= 0.5e-3
+    # the valve and delay come from a refined grid (the fit hardly moves them along the
+    # ridge on which they trade, so the guess must be close)
+    assert guess.valve_bw_hz == pytest.approx(truth.valve_bw_hz, rel=0.05)
+    assert guess.valve_zeta == pytest.approx(truth.valve_zeta, rel=0.1)
+    assert guess.delay_s == pytest.approx(truth.delay_s, rel=0.1)
     # the geometry and what the fit takes as known stay the prior's
     assert (guess.A, guess.Vt, guess.Cd, guess.ksv, guess.Ps) == (
         prior.A, prior.Vt, prior.Cd, prior.ksv, prior.Ps)
@@ -67,8 +69,9 @@ def test_the_regressions_put_every_parameter_near_a_plant_far_from_the_prior(far
 def test_a_fit_started_from_the_first_guess_identifies_the_far_plant(far):
     prior, truth, rec = far
     names = [p.name for p in PARAMS]
-    result = fit(rec, prior, names, FIT, (3300, 3999), 500, 150, guess=first_guess(rec, prior,
-                                                                                     FIT))
+    window = (300, 2300)  # 2 s: enough here, and half the test's time
+    result = fit(rec, prior, names, window, (3300, 3999), 500, 150,
+                 guess=first_guess(rec, prior, window))
     assert result.started_from == "first guess" and result.failure is None
     for est in result.estimates:
         true = getattr(truth, est.name)

@@ -35,7 +35,8 @@ from rig.plant import PlantParams
 
 LOWPASS_FRACTION = 0.1  # the zero-phase low-pass's corner, as a fraction of the sample rate
 MOVING_FRACTION = 0.2  # |y'| above this many of its std: the samples the force balance uses
-SUBSTEPS = 10  # command grid steps per sample: the delay's resolution is period/SUBSTEPS
+SUBSTEPS = 20  # command grid steps per sample: the delay's resolution is period/SUBSTEPS
+REFINEMENTS = 2  # zooms of the valve grid around its best point
 PAD_S = 0.2  # s filtered on each side of the fit window (the filter's edge transient)
 VALVE_HZ = tuple(float(f) for f in np.geomspace(5.0, 2000.0, 34))  # the grid, inside the
 VALVE_ZETA = (0.15, 0.25, 0.35, 0.5, 0.65, 0.8, 1.0, 1.25, 1.6, 2.0, 2.5, 3.0)  # fit's bounds
@@ -127,34 +128,65 @@ def _force_balance(sig: Signals, area: float) -> dict[str, float]:
 
 
 def _continuity(sig: Signals, rec: Recording, base: PlantParams) -> dict[str, float]:
-    """βe, Ct, w and the valve (ωv, ζv, τ): for each valve of the grid, PL' regressed on
-    −A·y', −PL and the orifice flow of its spool for every delay; the best fit wins."""
-    from scipy.signal import cont2discrete, lfilter
-
-    h = rec.period / SUBSTEPS
-    fine = _command_grid(sig.u, rec.actuation_s, rec.period, base.u_max) * base.ksv
-    delays = np.arange(0, round(BY_NAME["delay_s"].upper / h) + 1)
-    starts = np.arange(len(sig.u)) * SUBSTEPS  # the grid step each sample starts
-    taps = np.maximum(starts[None, :] - delays[:, None], 0)
-    w = sig.window
-    regression = _Regression(np.column_stack([-base.A * sig.v[w], -sig.pl[w]]), sig.dpl[w])
-    best = (math.inf, 0.0, 0.0, 0, np.zeros(3))
-    for hz in VALVE_HZ:
-        omega = 2.0 * math.pi * hz
-        for zeta in VALVE_ZETA:
-            num, den, _ = cont2discrete(([omega**2], [1.0, 2.0 * zeta * omega, omega**2]), h,
-                                        method="zoh")
-            spool = lfilter(np.ravel(num), den, fine)  # at the start of each grid step
-            flow = _orifice_flow(spool[taps], sig.pl_raw, base)
-            costs, coefs = regression.solve(_smooth(flow)[:, w])
-            k = int(np.argmin(costs))
-            if costs[k] < best[0]:
-                best = (float(costs[k]), hz, zeta, int(delays[k]), coefs[k])
-    _, hz, zeta, steps, (kp, kp_ct, kp_w) = best
+    """βe, Ct, w and the valve (ωv, ζv, τ): for each valve of a grid, PL' regressed on −A·y',
+    −PL and the orifice flow of its spool for every delay; the best fit wins, and the grid is
+    refined around it twice (the output-error search hardly moves the valve and the delay
+    along the ridge on which they trade, so the guess's accuracy there is the fit's)."""
+    search = _ValveSearch(sig, rec, base)
+    coarse = np.arange(0, round(BY_NAME["delay_s"].upper / search.h) + 1, SUBSTEPS // 10)
+    best = search.best(VALVE_HZ, VALVE_ZETA, coarse)
+    ratio, dz, span = VALVE_HZ[1] / VALVE_HZ[0], 0.25, 10
+    for _ in range(REFINEMENTS):
+        steps = np.arange(max(0, best.delay - span), best.delay + span + 1)
+        hz = best.hz * ratio ** np.linspace(-1.0, 1.0, 9)
+        zeta = np.clip(best.zeta + dz * np.linspace(-1.0, 1.0, 9), VALVE_ZETA[0], VALVE_ZETA[-1])
+        best = min(best, search.best(hz, zeta, steps))
+        ratio, dz, span = ratio ** 0.25, dz / 4.0, max(2, span // 3)
+    kp, kp_ct, kp_w = best.coef
     if not kp > 0.0:
         raise ValueError("no continuity in the recording (PL' does not follow the flow)")
     return {"beta_e": kp * base.Vt / 4.0, "Ct": kp_ct / kp, "w": kp_w / kp,
-            "valve_bw_hz": hz, "valve_zeta": zeta, "delay_s": steps * h}
+            "valve_bw_hz": best.hz, "valve_zeta": best.zeta, "delay_s": best.delay * search.h}
+
+
+@dataclasses.dataclass(frozen=True, order=True)
+class _Valve:
+    cost: float
+    hz: float = dataclasses.field(compare=False)
+    zeta: float = dataclasses.field(compare=False)
+    delay: int = dataclasses.field(compare=False)  # in command-grid steps
+    coef: np.ndarray = dataclasses.field(compare=False)  # kp, kp·Ct, kp·w
+
+
+class _ValveSearch:
+    """The continuity's regression for valves and delays on the command grid."""
+
+    def __init__(self, sig: Signals, rec: Recording, base: PlantParams) -> None:
+        self.sig, self.base = sig, base
+        self.h = rec.period / SUBSTEPS
+        self.fine = _command_grid(sig.u, rec.actuation_s, rec.period, base.u_max) * base.ksv
+        self.starts = np.arange(len(sig.u)) * SUBSTEPS  # the grid step each sample starts
+        w = sig.window
+        self.regression = _Regression(np.column_stack([-base.A * sig.v[w], -sig.pl[w]]),
+                                      sig.dpl[w])
+
+    def best(self, hz_values, zeta_values, delays: np.ndarray) -> _Valve:
+        from scipy.signal import cont2discrete, lfilter
+
+        taps = np.maximum(self.starts[None, :] - delays[:, None], 0)
+        best = _Valve(math.inf, 0.0, 0.0, 0, np.zeros(3))
+        for hz in hz_values:
+            omega = 2.0 * math.pi * float(hz)
+            for zeta in zeta_values:
+                num, den, _ = cont2discrete(([omega**2], [1.0, 2.0 * zeta * omega, omega**2]),
+                                            self.h, method="zoh")
+                spool = lfilter(np.ravel(num), den, self.fine)  # at each grid step's start
+                flow = _orifice_flow(spool[taps], self.sig.pl_raw, self.base)
+                costs, coefs = self.regression.solve(_smooth(flow)[:, self.sig.window])
+                k = int(np.argmin(costs))
+                best = min(best, _Valve(float(costs[k]), float(hz), float(zeta),
+                                        int(delays[k]), coefs[k]))
+        return best
 
 
 def _orifice_flow(xv: np.ndarray, pl: np.ndarray, base: PlantParams) -> np.ndarray:
