@@ -68,11 +68,21 @@ def run_plant(name: str, case: dict, out: Path) -> dict:
     rig_path.write_text(_rig_toml(truth.resolve()))
     mass = ["--unknown-mass"] if case["unknown_mass"] else ["--mass", str(case["changes"]["m"])]
     done = folder / "identify" / "identify.json"
-    _step(f"identify {name}", ["identify", "--rig", str(rig_path), "--lockstep",
-                               "--no-dashboard", "--quiet", "--out", str(folder / "identify"),
-                               *mass], done)
+    if not _step(f"identify {name}", ["identify", "--rig", str(rig_path), "--lockstep",
+                                      "--no-dashboard", "--quiet", "--out",
+                                      str(folder / "identify"), *mass], done, required=False):
+        return {"stopped": _stop_reason(folder / "identify")}
     doc = json.loads(done.read_text())
     return {**_identified(folder / "identify"), "nrmse": doc.get("nrmse_validation")}
+
+
+def _stop_reason(run_dir: Path) -> str:
+    """Why the excitation run recorded too little to fit (an interlock, most often)."""
+    try:
+        summary = json.loads((run_dir / "summary.json").read_text())
+    except (OSError, ValueError):
+        return "the excitation run left no summary"
+    return str((summary.get("safety") or {}).get("stop_reason") or summary.get("exit"))
 
 
 def markdown(cases: dict[str, dict], results: dict[str, dict], args) -> str:
@@ -85,11 +95,15 @@ def markdown(cases: dict[str, dict], results: dict[str, dict], args) -> str:
     for name, case in cases.items():
         r = results[name]
         changed = ", ".join(f"{k} {v:g}" for k, v in case["changes"].items())
+        mass = "fitted" if case["unknown_mass"] else "given"
+        if "stopped" in r:
+            lines.append(f"| {name} | {changed} | {mass} | nothing fitted: the excitation "
+                         f"stopped ({r['stopped']}) | – | – |")
+            continue
         nrmse = ", ".join(f"{k} {100 * v:.2f} %" for k, v in (r["nrmse"] or {}).items())
         failed = " (nothing identified)" if r["failure"] else ""
-        lines.append(f"| {name} | {changed} | {'fitted' if case['unknown_mass'] else 'given'} "
-                     f"| {r['within']} of {r['of']}{failed} | {r['worst'][0]} "
-                     f"{r['worst'][1]:+.1%} | {nrmse} |")
+        lines.append(f"| {name} | {changed} | {mass} | {r['within']} of {r['of']}{failed} | "
+                     f"{r['worst'][0]} {r['worst'][1]:+.1%} | {nrmse} |")
     return "\n".join(lines) + "\n"
 
 

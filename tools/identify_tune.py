@@ -75,16 +75,18 @@ def _rig_toml(truth: Path) -> str:
             "[realtime]\nenabled = false\n")
 
 
-def _step(name: str, argv: list[str], done: Path) -> None:
-    """One `rig` command, unless its output is there already."""
+def _step(name: str, argv: list[str], done: Path, required: bool = True) -> bool:
+    """One `rig` command, unless its output is there already; whether the output is there
+    after it (a required one missing ends the script)."""
     if done.exists():
         print(f"  {name}: {done} is there, not run again", flush=True)
-        return
+        return True
     started = time.perf_counter()
     status = rig(argv)
     print(f"  {name}: exit {status} in {time.perf_counter() - started:.0f} s", flush=True)
-    if not done.exists():
+    if not done.exists() and required:
         sys.exit(f"identify_tune: {name} wrote no {done}")
+    return done.exists()
 
 
 def _identified(folder: Path) -> dict[str, object]:

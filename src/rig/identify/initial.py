@@ -38,8 +38,9 @@ MOVING_FRACTION = 0.2  # |y'| above this many of its std: the samples the force 
 SUBSTEPS = 20  # command grid steps per sample: the delay's resolution is period/SUBSTEPS
 REFINEMENTS = 2  # zooms of the valve grid around its best point
 PAD_S = 0.2  # s filtered on each side of the fit window (the filter's edge transient)
-VALVE_HZ = tuple(float(f) for f in np.geomspace(5.0, 2000.0, 34))  # the grid, inside the
-VALVE_ZETA = (0.15, 0.25, 0.35, 0.5, 0.65, 0.8, 1.0, 1.25, 1.6, 2.0, 2.5, 3.0)  # fit's bounds
+# The valve grid, spanning the fit's bounds (rig.identify.fit.PARAMS)
+VALVE_HZ = tuple(float(f) for f in np.geomspace(5.0, 2000.0, 34))
+VALVE_ZETA = (0.15, 0.25, 0.35, 0.5, 0.65, 0.8, 1.0, 1.25, 1.6, 2.0, 2.5, 3.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,7 +109,9 @@ def _derivative(x: np.ndarray, period: float) -> np.ndarray:
 
 def _force_balance(sig: Signals, area: float) -> dict[str, float]:
     """m, B, K, Fc from y'' regressed on A·PL, −y', −y, −sgn(y') and a constant (a load's
-    preload or a sensor offset, which the model does not have), each coefficient ≥ 0."""
+    preload or a sensor offset, which the model does not have), each coefficient ≥ 0. The
+    sign is the low-passed velocity's, not a low-passed sign: they differ only near a
+    reversal, and the samples near one (slow) are not used."""
     from scipy.optimize import lsq_linear
 
     w = sig.window
