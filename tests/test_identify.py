@@ -27,7 +27,6 @@ from rig.identify.excitation import ExcitedController, excitation_buffer, multis
 from rig.identify.fit import (
     NRMSE_FIT_MAX,
     PARAMS,
-    Recording,
     _failure,
     budget_note,
     fit,
@@ -35,9 +34,9 @@ from rig.identify.fit import (
 )
 from rig.identify.render import Context, goal_line, write_plant
 from rig.identify.runner import in_prior_terms, load_recording, read_summary
-from rig.identify.simulate import chamber_pressures, simulate
 from rig.plant import load_plant, load_plant_file
 from rig.tune import SE_WIDTH, SPREAD
+from test_identify_support import synthetic_recording
 
 TOLERANCE = 0.10  # relative error to the truth of every fitted parameter (the goal; 1 s fitted)
 PERIOD = 1e-3
@@ -287,23 +286,9 @@ def test_a_bad_standard_error_is_one_line_and_exit_2(bench_fit, tmp_path, capsys
     assert str(bad) in err[0] and "standard_error.A" in err[0] and "outside" in err[0]
 
 
-def _synthetic_recording(truth, seconds: float, seed: int) -> Recording:
-    """The model's own response to a multisine on a slow sine that moves the piston by ~10 mm
-    (no stack run), with the sensors' noise."""
-    rng = np.random.default_rng(seed)
-    n = round(seconds / PERIOD)
-    u = multisine(n, PERIOD, 2.0, 100.0, 0.6, 1.0) + 0.2 * np.sin(np.pi * PERIOD * np.arange(n))
-    y, pl = simulate(truth, u.tolist(), 0.0, 0.0, 0.0, 0.0, PERIOD, 3e-4)
-    y = np.concatenate([[0.0], y[:-1]]) + rng.normal(0.0, 4e-6, n)
-    pa, pb = (p + rng.normal(0.0, 400.0, n)
-              for p in chamber_pressures(truth, np.concatenate([[0.0], pl[:-1]])))
-    return Recording(u=u, y=y, pa=pa, pb=pb, v=np.gradient(y, PERIOD), period=PERIOD,
-                     actuation_s=3e-4)
-
-
 def _fit_spring(truth_k: float, prior_k: float):
     truth = dataclasses.replace(load_plant("bench"), K=truth_k)
-    rec = _synthetic_recording(truth, 1.2, seed=5)
+    rec = synthetic_recording(truth, 1.2, seed=5)
     prior = dataclasses.replace(truth, K=prior_k, B=1.2e3)
     return truth, fit(rec, prior, ["K", "B"], (100, 1100), (1100, 1199), 500, 100)
 
@@ -340,7 +325,7 @@ def test_a_fit_that_does_not_reproduce_the_data_identifies_nothing(tmp_path):
     # fit leaves a parameter) has standard errors as small as a good one's; what tells it
     # apart is that it does not reproduce the recording.
     truth = load_plant("bench")
-    rec = _synthetic_recording(truth, 1.2, seed=5)
+    rec = synthetic_recording(truth, 1.2, seed=5)
     prior = dataclasses.replace(truth, w=0.7 * truth.w)
     result = fit(rec, prior, ["beta_e", "coulomb"], (100, 1100), (1100, 1199), 500, 100)
     assert max(result.nrmse_fit.values()) > NRMSE_FIT_MAX
@@ -408,7 +393,7 @@ def test_a_fit_stopped_at_its_evaluation_budget_says_so(monkeypatch):
     # Out of evaluations, the fit is wherever it was; the operator is told, and the same fit
     # with its budget converges and says nothing.
     truth = load_plant("bench")
-    rec = _synthetic_recording(truth, 1.2, seed=5)
+    rec = synthetic_recording(truth, 1.2, seed=5)
     prior = dataclasses.replace(truth, beta_e=0.6 * truth.beta_e, B=2.0 * truth.B)
     names = ["beta_e", "B"]
     converged = fit(rec, prior, names, (100, 1100), (1100, 1199), 500, 100)
@@ -426,7 +411,7 @@ def test_a_valve_with_another_gain_per_volt_is_scored_on_the_flow_gain_the_fit_c
     # the estimate is scored on; the emulator's own w would call the right flow gain wrong.
     bench = load_plant("bench")
     truth = dataclasses.replace(bench, ksv=0.85 * bench.ksv)
-    rec = _synthetic_recording(truth, 1.2, seed=5)
+    rec = synthetic_recording(truth, 1.2, seed=5)
     prior = dataclasses.replace(bench, w=1.2 * bench.w)  # the fit's start: 20 % off the truth
     result = fit(rec, prior, ["w", "B"], (100, 1100), (1100, 1199), 500, 100)
     w = result.estimates[0]

@@ -13,13 +13,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from rig.identify.excitation import multisine
-from rig.identify.fit import PARAMS, Problem, Recording, _starting_point, fit, segments
+from rig.identify.fit import PARAMS, Problem, _starting_point, fit, segments
 from rig.identify.initial import first_guess
-from rig.identify.simulate import chamber_pressures, simulate
 from rig.plant import load_plant
+from test_identify_support import synthetic_recording
 
-PERIOD = 1e-3
 FIT = (300, 3300)  # samples fitted (3 s)
 
 
@@ -30,25 +28,10 @@ def _far_plant():
                                       delay_s=1.2e-3, B=1.5 * bench.B)
 
 
-def _recording(truth, seconds: float, amplitude: float = 0.6, seed: int = 3) -> Recording:
-    """The model's response to a multisine on a slow sine (the piston moves ~10 mm), sampled
-    one period late as the conditioner samples it, with the sensors' noise."""
-    rng = np.random.default_rng(seed)
-    n = round(seconds / PERIOD)
-    u = (multisine(n, PERIOD, 0.5, 150.0, amplitude, 1.0)
-         + 0.2 * amplitude / 0.6 * np.sin(np.pi * PERIOD * np.arange(n)))
-    y, pl = simulate(truth, u.tolist(), 0.0, 0.0, 0.0, 0.0, PERIOD, 3e-4)
-    y = np.concatenate([[0.0], y[:-1]]) + rng.normal(0.0, 4e-6, n)
-    pa, pb = (p + rng.normal(0.0, 400.0, n)
-              for p in chamber_pressures(truth, np.concatenate([[0.0], pl[:-1]])))
-    return Recording(u=u, y=y, pa=pa, pb=pb, v=np.gradient(y, PERIOD), period=PERIOD,
-                     actuation_s=3e-4)
-
-
 @pytest.fixture(scope="module")
 def far():
     prior, truth = _far_plant()
-    return prior, truth, _recording(truth, 4.0)
+    return prior, truth, synthetic_recording(truth, 4.0, seed=3, band=(0.5, 150.0))
 
 
 def test_the_regressions_put_every_parameter_near_a_plant_far_from_the_prior(far):
@@ -98,7 +81,7 @@ def test_the_search_starts_from_whichever_reproduces_the_recording_better(far):
 
 def test_a_recording_without_motion_gives_no_first_guess():
     prior, truth = _far_plant()
-    rec = _recording(truth, 1.0, amplitude=0.0)
+    rec = synthetic_recording(truth, 1.0, seed=3, amplitude=0.0)
     with pytest.raises(ValueError, match="the command did not change"):
         first_guess(rec, prior, (100, 900))
     with pytest.raises(ValueError, match="too few samples"):
