@@ -119,6 +119,9 @@ def test_estimates_within_tolerance_of_the_emulators_plant(bench_fit):
     assert doc["failure"] is None and max(doc["nrmse_fit"].values()) <= NRMSE_FIT_MAX
     text = (bench_fit / "identify.md").read_text()
     assert "emulator's truth" in text and "**met**" in text
+    # the bench's search starts from the first guess, and both files say so
+    assert doc["started_from"] == "first guess"
+    assert "the search started from the equation-error first guess (column `start`)" in text
     for png in ("validation.png", "fit.png", "residuals.png"):
         assert (bench_fit / png).stat().st_size > 10_000
 
@@ -153,8 +156,8 @@ def test_no_perturbation_leaves_parameters_unidentifiable(tmp_path, capsys):
     doc = json.loads((out / "identify.json").read_text())
     unidentified = {n for n, e in doc["parameters"].items() if not e["identified"]}
     # Without the perturbation the loop only follows a 0.5 Hz sine: nothing reaches the
-    # valve's 100 Hz dynamics (relative SE 76 %, 76 %, 17 %), while the slow motion and its
-    # friction reversals still determine the actuator's own parameters.
+    # valve's 100 Hz dynamics (relative standard errors far above 10 %), while the slow
+    # motion and its friction reversals still determine the actuator's own parameters.
     assert unidentified == {"valve_bw_hz", "valve_zeta", "delay_s"}
     err = capsys.readouterr().err
     for name in unidentified:
@@ -376,9 +379,10 @@ def test_a_failed_fit_exits_1_says_once_why_and_writes_no_plant(bench_fit, tmp_p
                                                        "fit does not reproduce"), captured.err
     held = "the mass is held at 150 kg (from --mass), and the recording's force balance says "
     assert held in failure[0]
-    said, rest = failure[0].split(held)[1].split(" kg", 1)
+    said, rest = failure[0].split(held)[1].split(" kg (±", 1)
     assert float(said) == pytest.approx(load_plant("bench").m, rel=0.05)  # the emulator's load
-    assert rest.startswith(": give the right one with --mass KG, or fit it with --unknown-mass")
+    assert rest.split(" %)", 1)[1].startswith(": give the right one with --mass KG, or fit it "
+                                              "with --unknown-mass")
     assert "not identifiable from this data" not in captured.err  # not ten more lines of it
     assert "no plant.toml: nothing was identified" in " ".join(captured.out.split())
     assert not (out / "plant.toml").exists()

@@ -82,7 +82,7 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--mass", type=argument(CLI["mass"]), metavar="KG",
                    help="the known moving mass [kg] (default: the prior plant's)")
     p.add_argument("--prior", metavar="PLANT",
-                   help="plant with the known geometry and first guess (default: the "
+                   help="plant with the known geometry and the starting values (default: the "
                         "experiment's identify.prior, else the rig's [model] plant)")
     p.add_argument("--from-run", metavar="RUN_DIR",
                    help="fit this earlier identification run's recording instead of running")

@@ -19,7 +19,7 @@ import numpy as np
 from rig.config import load_rig
 from rig.errors import ConfigError
 from rig.identify.fit import PARAMS, FitResult, Recording, budget_note, fit
-from rig.identify.initial import first_guess
+from rig.identify.initial import FirstGuess, first_guess
 from rig.identify.render import Context, write_json, write_markdown, write_plant, write_plots
 from rig.identify.runner import (
     IdentifyError,
@@ -35,6 +35,9 @@ from rig.plant import PlantParams
 
 PLANT_FILE = "plant.toml"  # what a fit that identified something writes
 BURN_S = 0.15  # s simulated before each scored piece, from the measured state
+# Relative standard error of the force balance's mass below which a failure names it (the
+# noise's share only, so well below the goal's 10 %).
+MASS_SAID_REL_SE = 0.05
 
 
 @dataclass
@@ -116,35 +119,43 @@ def identify(opts: Options) -> tuple[FitResult, Path]:
     unknown_mass = opts.unknown_mass or settings.unknown_mass
     names = [p.name for p in PARAMS if p.name != "m" or unknown_mass]
     _say(opts, f"rig identify: fitting {', '.join(names)} on {settings.fit_s:g} s of {out}")
-    guess = _first_guess(opts, rec, base, (i0, i1))
+    guess, no_guess = _first_guess(rec, base, (i0, i1), "m" in names)
+    if no_guess:
+        _say(opts, f"rig identify: {no_guess}: the fit starts from the prior")
     result = fit(rec, base, names, (i0, i1), (v0, v1), round(settings.segment_s / period),
-                 round(BURN_S / period), nrmse_max=settings.nrmse_fit_max, guess=guess)
+                 round(BURN_S / period), nrmse_max=settings.nrmse_fit_max,
+                 guesses=guess.plants if guess is not None else ())
     if result.failure and "m" not in names:  # the commonest cause: a mass given wrong
-        said = f", and the recording's force balance says {guess.m:.3g} kg" if guess else ""
         result.failure += (f"; the mass is held at {base.m:g} kg (from "
                            f"{'--mass' if opts.mass is not None else f'prior {prior.name!r}'})"
-                           f"{said}: give the right one with --mass KG, or fit it with "
-                           "--unknown-mass")
+                           f"{_mass_said(guess)}: give the right one with --mass KG, or fit it "
+                           "with --unknown-mass")
     ctx = Context(rig=rig.name, experiment=experiment.name, run_dir=out,
                   mode=str(summary.get("mode")), prior=prior.name, actuation_s=rec.actuation_s,
                   ps_measured=ps, fit_s=(i0 * period, i1 * period),
                   validate_s=(v0 * period, v1 * period), truth=truth[0] if truth else None,
-                  elapsed_s=time.monotonic() - started)
+                  elapsed_s=time.monotonic() - started, no_guess=no_guess)
     dest = opts.out if opts.from_run is not None and opts.out is not None else out
     _write(dest, result, ctx, period, opts)
     return result, dest
 
 
-def _first_guess(opts: Options, rec: Recording, base: PlantParams,
-                 fit_range: tuple[int, int]) -> PlantParams | None:
-    """The equation-error estimate that may start the fit, or None (said) if the recording
-    cannot give one: the fit then starts from the prior alone."""
+def _first_guess(rec: Recording, base: PlantParams, fit_range: tuple[int, int],
+                 fit_mass: bool) -> tuple[FirstGuess | None, str | None]:
+    """The equation-error estimate that may start the fit, or None and why not (the
+    recording cannot give one: the fit then starts from the prior alone)."""
     try:
-        return first_guess(rec, base, fit_range)
+        return first_guess(rec, base, fit_range, fit_mass), None
     except ValueError as exc:
-        _say(opts, f"rig identify: no first guess from the recording ({exc}): the fit starts "
-                   "from the prior")
-        return None
+        return None, f"no first guess from the recording ({exc})"
+
+
+def _mass_said(guess: FirstGuess | None) -> str:
+    """What the recording's force balance says of the mass, if it says it clearly."""
+    if guess is None or not guess.mass_rel_se <= MASS_SAID_REL_SE:
+        return ""
+    return (f", and the recording's force balance says {guess.mass:.3g} kg "
+            f"(±{100 * guess.mass_rel_se:.2g} %)")
 
 
 def _write(out: Path, result: FitResult, ctx: Context, period: float, opts: Options) -> None:

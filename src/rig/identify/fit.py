@@ -27,7 +27,9 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -47,11 +49,12 @@ NRMSE_FIT_MAX = 0.015
 DIFF_STEP = 1e-3  # relative step of the finite-difference Jacobian (friction is not smooth)
 MAX_NFEV = 60  # residual evaluations of least_squares (Jacobian columns not counted)
 CHANNELS = ("position", "pA", "pB")
+Start = Literal["first guess", "prior"]
 
 
 @dataclass(frozen=True)
 class Param:
-    """One fitted parameter: PlantParams field, meaning, unit, first guess when the prior has
+    """One fitted parameter: PlantParams field, meaning, unit, starting value when the prior has
     none (0), bounds, and the floor under |value| for its relative standard error."""
 
     name: str
@@ -124,8 +127,9 @@ class FitResult:
     failure: str | None = None
     #: False when least_squares ran out of evaluations (MAX_NFEV) before a stopping test held.
     converged: bool = True
-    #: Where the search started: "first guess" (rig.identify.initial) or "prior".
-    started_from: str = "prior"
+    #: Where the search started: the equation-error first guess (rig.identify.initial) or
+    #: the prior's values.
+    started_from: Start = "prior"
     #: Per window ('fit', 'validation'): sample indices, simulated and measured channels.
     traces: dict[str, tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]] = field(
         default_factory=dict)
@@ -156,7 +160,8 @@ def simulate_segment(params: PlantParams, rec: Recording, i0: int, i1: int,
 
 
 class Problem:
-    """The residual vector of a parameter vector θ (values divided by their first guess)."""
+    """The residual vector of a parameter vector θ (values divided by the prior's, or by the
+    parameter's default where the prior's is 0)."""
 
     def __init__(self, rec: Recording, base: PlantParams, names: list[str],
                  pieces: list[tuple[int, int]], burn: int, dt: float = FIT_PLANT_DT) -> None:
@@ -230,17 +235,18 @@ def nrmse(sim: list[np.ndarray], measured: list[np.ndarray]) -> dict[str, float]
 def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[int, int],
         validate_range: tuple[int, int], segment_n: int, burn: int,
         dt: float = FIT_PLANT_DT, nrmse_max: float = NRMSE_FIT_MAX,
-        guess: PlantParams | None = None) -> FitResult:
+        guesses: Sequence[PlantParams] = ()) -> FitResult:
     """Fit `names` of `base` on the samples of fit_range; validate on validate_range. Each
     simulated piece starts `burn` samples before the samples it is scored on. The search
-    starts from `base` or from `guess` (rig.identify.initial), whichever's model is closer
-    to the recording: the search is local, and the prior of an unknown bench can be far."""
+    starts from `base` or from one of `guesses` (rig.identify.initial), whichever's model is
+    closest to the recording: the search is local, and the prior of an unknown bench can be
+    far."""
     from scipy.optimize import least_squares
 
     problem = Problem(rec, base, names, segments(*fit_range, segment_n), burn, dt)
     lower = np.array([BY_NAME[n].lower for n in names]) / problem.scale
     upper = np.array([BY_NAME[n].upper for n in names]) / problem.scale
-    theta0, started_from = _starting_point(problem, guess, lower, upper)
+    theta0, started_from = _starting_point(problem, guesses, lower, upper)
     res = least_squares(problem.residual, theta0, jac=lambda t: problem.jacobian(t, upper),
                         bounds=(lower, upper), method="trf", x_scale="jac", max_nfev=MAX_NFEV)
     plant = problem.params(res.x)
@@ -269,16 +275,16 @@ def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[in
                 "validation": (np.arange(i0 + 1, i1 + 1), list(v_sim), v_meas)})
 
 
-def _starting_point(problem: Problem, guess: PlantParams | None, lower: np.ndarray,
-                    upper: np.ndarray) -> tuple[np.ndarray, str]:
-    """θ of the prior (all ones) or of the guess, whichever has the lower cost, and which."""
+def _starting_point(problem: Problem, guesses: Sequence[PlantParams], lower: np.ndarray,
+                    upper: np.ndarray) -> tuple[np.ndarray, Start]:
+    """θ of the prior (all ones) or of a guess, whichever has the lowest cost, and which."""
     prior = np.clip(np.ones(len(problem.names)), lower + 1e-9, upper - 1e-9)
-    if guess is None:
-        return prior, "prior"
-    theta = np.clip(problem.theta(guess), lower + 1e-9, upper - 1e-9)
-    if problem.cost(theta) < problem.cost(prior):
-        return theta, "first guess"
-    return prior, "prior"
+    best, cost, started = prior, problem.cost(prior), "prior"
+    for guess in guesses:
+        theta = np.clip(problem.theta(guess), lower + 1e-9, upper - 1e-9)
+        if (c := problem.cost(theta)) < cost:
+            best, cost, started = theta, c, "first guess"
+    return best, started
 
 
 def _classify(est: Estimate, active: int) -> None:
@@ -327,7 +333,7 @@ def _uncertainty(jac: np.ndarray, fun: np.ndarray,
                  names: list[str]) -> tuple[np.ndarray, float, str]:
     """Standard errors of θ from s²·(JᵀJ)⁻¹, J's condition number and the weakest direction
     written as a combination of the parameters, all from J with its columns scaled to unit
-    norm: θ's units differ by many orders (a value near 0 has a tiny first guess as its
+    norm: θ's units differ by many orders (a value near 0 has a tiny scale as its
     unit), and a cut-off on J's own singular values would cap such a column's error at
     nothing."""
     dof = max(1, len(fun) - len(names))

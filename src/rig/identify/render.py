@@ -44,6 +44,7 @@ class Context:
     validate_s: tuple[float, float]
     truth: PlantParams | None
     elapsed_s: float
+    no_guess: str | None = None  # why the recording gave no first guess
 
 
 def _num(x: float) -> str:
@@ -122,9 +123,14 @@ def error(e_value: float, truth: float) -> float | None:
     return (e_value - truth) / truth if truth else None
 
 
-_STARTS = {"first guess": "the equation-error first guess (the plant's force balance and "
-                           "continuity regressed on the recording: column start)",
-           "prior": "the prior's values (column start)"}
+def _start_sentence(result: FitResult, ctx: Context) -> str:
+    """Where the search started (column `start`), and why not from the first guess."""
+    if result.started_from == "first guess":
+        return ("the search started from the equation-error first guess (column `start`): "
+                "the force balance and the continuity regressed on this recording")
+    why = ctx.no_guess or "the model reproduced the recording less well from the first guess"
+    return (f"the search started from the prior's values, or a parameter's default where the "
+            f"prior has 0 (column `start`): {why}")
 
 
 def _table(result: FitResult, truth: PlantParams | None) -> list[str]:
@@ -180,7 +186,7 @@ def write_markdown(path: Path, result: FitResult, ctx: Context, plots: list[str]
                    plot_note: str | None) -> None:
     lines = [f"# rig identify: {ctx.rig}", "",
              f"Run `{ctx.run_dir}` ({ctx.experiment}, {ctx.mode}); prior (known geometry) "
-             f"`{ctx.prior}`; the search started from {_STARTS[result.started_from]}; "
+             f"`{ctx.prior}`; {_start_sentence(result, ctx)}; "
              f"supply pressure measured as median(pA + pB) = "
              f"{ctx.ps_measured / 1e5:.2f} bar; sample-to-D/A time {ctx.actuation_s * 1e3:.3f} "
              f"ms (not part of `delay_s`). Fitted on {ctx.fit_s[0]:.2f}–{ctx.fit_s[1]:.2f} s, "

@@ -105,7 +105,7 @@ FIELDS = register("identify", section(
     number("segment_s", "s", 0.05, 60.0, "length of each simulated segment of the fit",
            default=0.5),
     flag("unknown_mass", "fit the moving mass too", default=False),
-    text("prior", "plant with the known geometry and the first guess: a shipped name or a TOML "
+    text("prior", "plant with the known geometry and the starting values: a shipped name or a TOML "
          "path from this file's folder ('': the rig's model)", default=None),
     positive("nrmse_fit_max", "", 0.2, "fitted-window NRMSE above which nothing is identified",
              default=NRMSE_FIT_MAX),
