@@ -19,8 +19,11 @@ regressor biases its coefficient toward 0 (a 35 % light mass at an 80 Hz cut-off
 regressand only scatters it. Samples at rest are left out of the force balance: there friction
 is whatever holds the piston, not Fc·sgn(y').
 
-The guess is a start, never an estimate: rig.identify.fit starts from it or from the prior,
-whichever the model reproduces the recording better from, and its own fit decides.
+That optimum is not always the plant's: the valve's lag and the delay trade along a ridge of
+this cost (a heavy plant shows little above 100 Hz), so the guess offers the best points of a
+few bandwidths apart. It is a start, never an estimate: rig.identify.fit starts from the one
+of them, or the prior, that the model reproduces the recording best from, and its own fit
+decides.
 """
 
 from __future__ import annotations
