@@ -163,19 +163,24 @@ def test_the_linear_loop_has_the_valve_inverse_of_a_model_with_a_valve():
 
 def test_a_signal_during_a_probe_ends_the_search_and_is_no_limit_cycle():
     # The run a probe makes stops safely on SIGINT; read as an ended probe it was a limit
-    # cycle (rig tune then saved the shipped set as unstable, and went on).
+    # cycle (rig tune then saved the shipped set as unstable, and went on). The signal is
+    # taken as `rig` takes it: cli._interrupt, with main()'s unraisable hook, so that one
+    # landing in a garbage-collector callback (hypothesis installs one in this process) is
+    # taken again rather than dropped (the test raised Interrupted there itself, and lost it).
     import signal
+    import sys
+    from functools import partial
 
+    from rig import cli
     from rig.errors import Interrupted
     from rig.margins.probe import Loop, probe
 
-    def interrupt(signum, _frame):
-        raise Interrupted(signum)
-
     rig = load_rig(None)
     loop = Loop(rig, load_plant("bench"), "absmc", "bench", duration_s=20.0)  # outlasts 0.3 s
-    handlers = (signal.signal(signal.SIGINT, interrupt),
-                signal.signal(signal.SIGALRM, lambda *_: signal.raise_signal(signal.SIGINT)))
+    handlers = (signal.signal(signal.SIGINT, cli._interrupt),
+                signal.signal(signal.SIGALRM, lambda *_: signal.raise_signal(signal.SIGINT)),
+                sys.unraisablehook)
+    sys.unraisablehook = partial(cli._unraisable, handlers[2])
     try:
         signal.setitimer(signal.ITIMER_REAL, 0.3)  # during the probe's run
         with pytest.raises(Interrupted):
@@ -184,6 +189,7 @@ def test_a_signal_during_a_probe_ends_the_search_and_is_no_limit_cycle():
         signal.setitimer(signal.ITIMER_REAL, 0.0)
         signal.signal(signal.SIGINT, handlers[0])
         signal.signal(signal.SIGALRM, handlers[1])
+        sys.unraisablehook = handlers[2]
 
 
 def test_a_set_only_the_plants_friction_holds_still_fails_the_tuners_check():
