@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from identify_tune import BENCH, _identified, _rig_toml, _step
+from rig.host.rundir import RunFileError, RunFolder
 from rig.margins.probe import plant_toml
 
 # Per plant, cycling: (leakage factor, K, Coulomb, delay, mass fitted); None: drawn.
@@ -79,8 +80,8 @@ def run_plant(name: str, case: dict, out: Path) -> dict:
 def _stop_reason(run_dir: Path) -> str:
     """Why the excitation run recorded too little to fit (an interlock, most often)."""
     try:
-        summary = json.loads((run_dir / "summary.json").read_text())
-    except (OSError, ValueError):
+        summary = RunFolder(run_dir).read_json(RunFolder.SUMMARY)
+    except (OSError, RunFileError):
         return "the excitation run left no summary"
     return str((summary.get("safety") or {}).get("stop_reason") or summary.get("exit"))
 

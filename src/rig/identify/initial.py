@@ -113,10 +113,11 @@ def _signals(rec: Recording, fit_range: tuple[int, int]) -> Signals:
     lo, hi = max(0, i0 - pad), min(len(rec.u), i1 + pad)
     if not all(np.all(np.isfinite(x[lo:hi])) for x in (rec.u, rec.y, rec.pa, rec.pb)):
         raise ValueError("the fit window holds samples that are not finite numbers")
-    y, pl = _smooth(rec.y[lo:hi]), _smooth(rec.pl[lo:hi])
+    pl_raw = rec.pl[lo:hi]  # pA − pB, computed once
+    y, pl = _smooth(rec.y[lo:hi]), _smooth(pl_raw)
     v = _derivative(y, rec.period)
     return Signals(y=y, v=v, acc=_derivative(v, rec.period), pl=pl,
-                   dpl=_derivative(pl, rec.period), pl_raw=rec.pl[lo:hi], u=rec.u[lo:hi],
+                   dpl=_derivative(pl, rec.period), pl_raw=pl_raw, u=rec.u[lo:hi],
                    window=slice(i0 - lo, i1 - lo))
 
 
