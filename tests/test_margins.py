@@ -215,3 +215,47 @@ def test_a_set_only_the_plants_friction_holds_still_fails_the_tuners_check():
     doc = loop_margins(rig, "pid", "bench", loop.gains, steps=1)
     assert doc["measured"]["stable_without_friction"] is False
     assert doc["measured"]["gain_db"]["unstable_as_is"] is False
+
+
+def test_a_loop_unstable_inside_the_boundary_layer_runs_a_limit_cycle_the_probes_miss(
+        tmp_path, capsys):
+    """The linear check and the stack agree on what the probes cannot see: the linearised loop
+    is unstable, and on a noise-free sensor the stack's valve command keeps oscillating at the
+    linear crossover (measured 90 Hz against 85) at 5× or more the amplitude of the same law
+    with its layer twice as wide (whose loop is stable), while the piston's limit-cycle test
+    passes both. Tolerance: the crossover within 15 %."""
+    import numpy as np
+
+    from rig.margins import dead_time_s
+    from rig.margins.linear import linear_margins, small_signal_stable
+    from rig.margins.measure import is_unstable, limit_cycle_detector
+    from rig.margins.probe import Loop, probe
+    from test_boundary_layer_support import SMC, SMC_WIDER_LAYER, fourth_plant, fourth_rig
+
+    rig, _ = fourth_rig(tmp_path, "margins-boundary-layer")
+    plant, dead = fourth_plant(), dead_time_s(rig)
+    quiet = dataclasses.replace(rig, emulator={**rig.emulator, "position_noise_m": 0.0})
+    detector = limit_cycle_detector(rig)
+    peaks = {}
+    for name, gains in (("narrow", SMC), ("wide", SMC_WIDER_LAYER)):
+        assert small_signal_stable(plant, plant, "smc", "bench", dead, T,
+                                   gains=gains) == (name == "wide")
+        assert not is_unstable(probe(Loop(rig, plant, "smc", "bench", gains)), detector)
+        run = probe(Loop(quiet, plant, "smc", "bench", gains))
+        u = run.u[len(run.u) // 2:]  # the held second half, after the probe's step
+        f = np.fft.rfftfreq(len(u), run.period_s)
+        spectrum = np.where(f > 20.0, np.abs(np.fft.rfft(u - u.mean())) * 2.0 / len(u), 0.0)
+        peaks[name] = (float(f[np.argmax(spectrum)]), float(spectrum.max()))
+    crossover = linear_margins(plant, plant, "smc", "bench", dead, T, gains=SMC).crossover_hz
+    assert abs(peaks["narrow"][0] - crossover) <= 0.15 * crossover
+    assert peaks["narrow"][1] >= 5.0 * peaks["wide"][1]
+    # rig margins says why its two halves disagree
+    _, plant_path = fourth_rig(tmp_path, "margins-boundary-layer-cli")
+    (tmp_path / "rig.toml").write_text(RIG.replace("plant.toml", str(plant_path)))
+    gains = tmp_path / "gains.toml"
+    gains.write_text("[smc]\n" + "".join(f"{k} = {v}\n" for k, v in SMC.items())
+                     + "b0_floor = 0.05\n")
+    assert main(["margins", "--rig", str(tmp_path / "rig.toml"), "--controller", "smc",
+                 "--gains", str(gains), "--steps", "1"]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "The linearised loop is unstable where the probes" in out

@@ -251,3 +251,33 @@ def test_a_relative_out_folder_is_the_working_folders(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert main([*QUICK, "--controller", "absmc", "--out", "rel", "--trials", "1"]) in (0, 1)
     assert (tmp_path / "rel" / "tune.md").exists()
+
+
+def test_a_best_candidate_whose_linearised_loop_is_unstable_is_refused(tmp_path):
+    """The fourth plant's SMC passes the probes and both quick references, and would be the
+    best; its loop is unstable inside the boundary layer (tests/test_margins.py), so the
+    study records it infeasible, for that reason. The same law with its layer twice as wide
+    is stable there on every draw."""
+    from rig.tune.objective import CAP
+    from rig.tune.study import OUTCOMES
+    from test_boundary_layer_support import SMC_PARAMS, SMC_WIDER_LAYER, fourth_rig
+
+    _, model = fourth_rig(tmp_path, "unused")
+    out = tmp_path / "t"
+    out.mkdir()
+    spec = TuneSpec(rig=None, model=str(model), controller="smc", trials=1, draws=2,
+                    spread=0.2, seed=3, max_saturation=0.02, out=str(out),
+                    storage=f"sqlite:///{out / 'tune.db'}", quick=True)
+    study, rig = open_study(spec, create=True)
+    objective = Objective(spec, study, rig)
+    shipped = study.ask()  # the queued bench set: not the point here
+    study.tell(shipped, state=optuna.trial.TrialState.FAIL)
+    study.enqueue_trial(SMC_PARAMS)
+    trial = study.ask()
+    value = objective(trial)
+    study.tell(trial, value)
+    done = study.trials[-1]
+    assert value == CAP and done.user_attrs["feasible"] is False
+    assert done.user_attrs["outcome"] == OUTCOMES["linear"]
+    assert done.user_attrs["complete"] is False and len(done.user_attrs["indices"]) > 0
+    assert objective._small_signal_stable(SMC_WIDER_LAYER)

@@ -20,6 +20,13 @@ from typing import Any
 from rig.errors import RigError
 
 MARGINS_EXTRA = "needs python-control for the margins: pip install -e '.[margins]'"
+# Said under the table when the two halves disagree the other way round from usual (the
+# stack bounded, the small-signal loop unstable): rig.margins.linear.small_signal_stable.
+BOUNDED_BY_THE_STACK = (
+    "The linearised loop is unstable where the probes, which watch the piston, see no limit "
+    "cycle: something nonlinear bounds it (a sliding-mode law's boundary layer, the plant's "
+    "friction), so the valve command can run a limit cycle the piston hardly follows; "
+    "rig tune does not keep such a set.")
 
 
 def require_control(command: str = "rig margins") -> None:
@@ -123,6 +130,8 @@ def _cmd_margins(args: argparse.Namespace) -> int:
     table.add_row("crossover", "–", "–" if lin["crossover_hz"] is None
                   else f"{lin['crossover_hz']:.1f} Hz")
     Console().print(table)
+    if not lin["closed_loop_stable"] and not meas["gain_db"]["unstable_as_is"]:
+        Console().print(BOUNDED_BY_THE_STACK, highlight=False)
     if args.json:
         Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
     return 0

@@ -150,19 +150,33 @@ def host_model(controller: str, model: PlantParams, gain_set: str, gains: dict |
     return control.ss(jac[:ns, :ns], jac[:ns, ns:], jac[ns:, :ns], jac[ns:, ns:], period)
 
 
+def open_loop(plant, host):
+    """L = −H·P, the loop broken at the valve input (negative feedback convention)."""
+    import control
+
+    return -control.series(plant, host)
+
+
+def closed_loop_stable(loop) -> bool:
+    """Whether the loop L closed with unit negative feedback has every pole in the unit disc."""
+    import control
+
+    closed = control.feedback(loop, 1)
+    # <= 1 within rounding: a state with no effect (the PID integral at ki = 0) stays at z = 1
+    return bool(np.all(np.abs(closed.poles()) <= 1.0 + 1e-9))
+
+
 def loop_margins(plant, host) -> LinearMargins:
     """Margins of L = −H·P (negative feedback convention) and whether the loop is stable."""
     import control
 
-    loop = -control.series(plant, host)
+    loop = open_loop(plant, host)
     # On a grid of ~110 points a decade up to Nyquist: the state-space 'poly' method is
     # ill-conditioned with a dozen delay states and its fallback grid misses crossings (a
     # 3.7 dB margin read as 5.8 dB); this one costs ~1 s (python-control's frd margins).
     omega = np.geomspace(1e-2, 0.999 * math.pi / loop.dt, 600)
     gm, pm, _, _, wgc, _ = control.stability_margins(control.frd(loop, omega))
-    closed = control.feedback(loop, 1)
-    # <= 1 within rounding: a state with no effect (the PID integral at ki = 0) stays at z = 1
-    stable = bool(np.all(np.abs(closed.poles()) <= 1.0 + 1e-9))
+    stable = closed_loop_stable(loop)
     gain_db = 20.0 * math.log10(gm) if gm and math.isfinite(gm) else math.inf
     if math.isfinite(pm) and wgc and math.isfinite(wgc):
         delay = math.radians(pm) / wgc
@@ -178,3 +192,20 @@ def linear_margins(plant: PlantParams, model: PlantParams, controller: str, gain
     """The whole cross-check for one loop: plant (with dead time) and host, linearised."""
     return loop_margins(plant_model(plant, period, dead_time_s),
                         host_model(controller, model, gain_set, gains, bandwidth_hz, period))
+
+
+def small_signal_stable(plant: PlantParams, model: PlantParams, controller: str,
+                        gain_set: str, dead_time_s: float, period: float,
+                        bandwidth_hz: float = 40.0, gains: dict | None = None) -> bool:
+    """Whether the linearised loop is stable: its closed-loop poles alone, no margins (~40 ms).
+
+    Why the tuner asks (rig.tune.study): the stack's probes see a limit cycle of the piston, as
+    the oscillation interlock does, and a sliding-mode law whose loop is unstable inside its
+    boundary layer runs one of the valve command that the piston hardly follows, bounded where
+    the layer's gain k_sw/φ is cut by sat(σ/φ). The tuned SMC of tools/identify_tune.py's
+    fourth plant (linear: −0.2 dB at 85 Hz) held 8.4 dB through the probes while its command
+    ran a 0.10 V, 90 Hz limit cycle on a noise-free sensor, the piston 0.2 µm.
+    """
+    return closed_loop_stable(open_loop(
+        plant_model(plant, period, dead_time_s),
+        host_model(controller, model, gain_set, gains, bandwidth_hz, period)))

@@ -11,7 +11,12 @@ attributes, and a run whose settings differ is refused in one line.
 Constraints (optuna's Trial.set_constraint, <= 0 is feasible): stable as it is, stable without
 the plant's Coulomb friction (a set that needs it to be stable is not safe), with +6 dB of
 gain and with +1 ms of dead time (`rig.margins.measure.passes`), no interlock trip or stop, the
-saturated fraction of cycles below the limit. The margins are probed first, for every
+saturated fraction of cycles below the limit, and the loop linearised on every plant draw
+stable (`rig.margins.linear.small_signal_stable`): a sliding-mode law unstable inside its
+boundary layer runs a limit cycle of the valve command that the piston hardly follows and the
+probes do not see. That last check costs ~40 ms a plant and only decides which candidate is
+the best, so it is made when a candidate has run everything and scores below the best so far.
+The margins are probed first, for every
 candidate: four short runs, against 18 for the references. The best candidates lie on the
 margin boundary, and checked last the probes failed for 66 of the 71 candidates of a 200-trial
 ABSMC study that beat the best so far, after all their runs (half of the study's time).
@@ -58,6 +63,9 @@ OUTCOMES = {"complete": "scored to the end, every constraint met",
             "margins": "stopped first: unstable as it is, or without the plant's Coulomb "
                        "friction, or under the minimum gain or delay margin (probe runs)",
             "pruned": "stopped early: could no longer become the best",
+            "linear": "scored best so far, then refused: its loop linearised on a plant draw "
+                      "is unstable (a limit cycle inside the sliding-mode boundary layer, "
+                      "which the probes do not see)",
             "saturation": "stopped: saturated longer than --max-saturation"}
 
 
@@ -89,7 +97,7 @@ class TuneSpec:
         return {"controller": self.controller, "quick": self.quick,
                 "max_saturation": self.max_saturation,
                 "min_gain_db": self.min_gain_db, "min_delay_ms": self.min_delay_ms,
-                "model": model_identity(self.model)}
+                "small_signal_stable": True, "model": model_identity(self.model)}
 
 
 def model_identity(model: str | None) -> str | None:
@@ -221,6 +229,7 @@ class Objective:
     """
 
     def __init__(self, spec: TuneSpec, study, rig, worker: int = 0) -> None:
+        from rig.margins import dead_time_s
         from rig.margins.probe import lockstep_rig
 
         self.spec, self.study, self.rig = spec, study, rig
@@ -230,7 +239,9 @@ class Objective:
                      for path in write_draws(self.plants, folder)]
         self.paper = paper_figures()
         self.references = ordered(QUICK if spec.quick else REFERENCES)
-        self.fixed = fixed_gains(spec.controller, load_plant(rig.model_plant))
+        self.model = load_plant(rig.model_plant)
+        self.fixed = fixed_gains(spec.controller, self.model)
+        self.dead_times = [dead_time_s(r) for r in self.rigs]
         self.planned = sum(round(r.duration_s / rig.cycle.period_s) for r in self.references)
 
     def __call__(self, trial) -> float:
@@ -257,11 +268,14 @@ class Objective:
                 trial.set_user_attr("outcome", OUTCOMES["pruned"])
                 raise optuna.TrialPruned(f"lower bound {scoring.bound():.4f} >= best "
                                          f"{bound:.4f} after {step + 1} of {len(runs)} runs")
+        if scoring.bound() < self._best() and not self._small_signal_stable(gains):
+            return self._infeasible(trial, scoring, scoring.worst(), "linear")
         self._record(trial, scoring, scoring.worst())
         trial.set_user_attr("complete", True)
         trial.set_constraint("interlock", -1.0)
         trial.set_constraint("saturation", scoring.saturation() - self.spec.max_saturation)
         trial.set_constraint("margins", -1.0)
+        trial.set_constraint("linear", 0.0)  # met, or not asked: it could not be the best
         trial.set_user_attr("feasible", True)
         trial.set_user_attr("outcome", OUTCOMES["complete"])
         return scoring.bound()
@@ -293,14 +307,15 @@ class Objective:
         trial.set_user_attr("saturation", scoring.saturation())
 
     def _infeasible(self, trial, scoring: Scoring, plant: int, failed: str) -> float:
-        """Stopped at the margins probe, a trip or more saturation than allowed: value CAP,
-        the failed constraint 1 (the margins, probed first, held for the other two)."""
+        """Stopped at the margins probe, a trip or more saturation than allowed, or refused as
+        the best for its linearised loop: value CAP, the failed constraint 1, those checked
+        before it −1 (the margins are probed first, the linear check made last), the others 0."""
         self._record(trial, scoring, plant)
         trial.set_user_attr("complete", False)
         trial.set_user_attr("feasible", False)
-        held = 0.0 if failed == "margins" else -1.0
-        for key in ("interlock", "saturation", "margins"):
-            trial.set_constraint(key, 1.0 if key == failed else held)
+        for key in ("interlock", "saturation", "margins", "linear"):
+            not_reached = key == "linear" or failed == "margins"
+            trial.set_constraint(key, 1.0 if key == failed else (0.0 if not_reached else -1.0))
         trial.set_user_attr("outcome", scoring.trip if failed == "interlock"
                             else OUTCOMES[failed])
         return CAP
@@ -312,6 +327,14 @@ class Objective:
         loop = Loop(self.rig, self.plants[0], self.spec.controller, "bench", gains)
         return passes(loop, limit_cycle_detector(self.rig), self.spec.min_gain_db,
                       self.spec.min_delay_ms * 1e-3)
+
+    def _small_signal_stable(self, gains: dict[str, float]) -> bool:
+        """The loop linearised on every plant draw, the controllers believing their model."""
+        from rig.margins.linear import small_signal_stable
+
+        return all(small_signal_stable(plant, self.model, self.spec.controller, "bench",
+                                       dead, self.rig.cycle.period_s, gains=gains)
+                   for plant, dead in zip(self.plants, self.dead_times, strict=True))
 
 
 def sampler(spec: TuneSpec, study, offset: int = 0):
