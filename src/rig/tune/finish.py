@@ -8,7 +8,7 @@ from pathlib import Path
 from rich.console import Console
 
 from rig import __version__
-from rig.tune.objective import paper_figures
+from rig.tune.objective import SCORE, paper_figures
 from rig.tune.report import convergence_png, gains_toml, tune_md
 from rig.tune.study import OUTCOMES, feasible_best, finished, open_study
 
@@ -28,7 +28,7 @@ def finish(spec, wall_s: float, margins: bool = True) -> int:
         path.write_text(gains_toml(spec.controller, best.user_attrs["gains"], [
             f"rig tune {__version__}, {stamp}: trial {best.number} of study "
             f"{spec.study_name} ({len(trials)} trials), score {best.value:.4f}",
-            "(worst plant; mean of index / paper ABSMC). See tune.md next to this file.",
+            f"({SCORE}). See tune.md next to this file.",
             *([f"Tuned for controllers whose model is {spec.model}: give it as the rig's "
                "[model] plant wherever these gains run."] if spec.model else [])]))
         console.print(f"wrote {path}", highlight=False)

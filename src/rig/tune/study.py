@@ -45,6 +45,7 @@ from rig.plant import PlantParams, load_plant
 from rig.tune.draws import load_model, make_draws, write_draws
 from rig.tune.objective import (
     CAP,
+    OVER_WEIGHT,
     QUICK,
     REFERENCES,
     Scoring,
@@ -97,7 +98,8 @@ class TuneSpec:
         return {"controller": self.controller, "quick": self.quick,
                 "max_saturation": self.max_saturation,
                 "min_gain_db": self.min_gain_db, "min_delay_ms": self.min_delay_ms,
-                "small_signal_stable": True, "model": model_identity(self.model)}
+                "small_signal_stable": True, "over_weight": OVER_WEIGHT,
+                "model": model_identity(self.model)}
 
 
 def model_identity(model: str | None) -> str | None:
