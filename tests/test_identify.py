@@ -32,7 +32,7 @@ from rig.identify.fit import (
     fit,
     simulate_segment,
 )
-from rig.identify.render import Context, goal_line, write_plant
+from rig.identify.render import Context, goal_line, write_json, write_plant
 from rig.identify.runner import in_prior_terms, load_recording, read_summary
 from rig.plant import load_plant, load_plant_file
 from rig.tune import SE_WIDTH, SPREAD
@@ -260,7 +260,8 @@ def test_written_standard_errors_are_the_fits_and_drive_the_tuners_draws(bench_f
     doc = json.loads((bench_fit / "identify.json").read_text())
     assert set(errors) == set(doc["parameters"])
     for name, est in doc["parameters"].items():
-        assert math.isclose(errors[name], est["se"], rel_tol=1e-5)
+        assert math.isclose(errors[name], est["standard_error"], rel_tol=1e-5)
+        assert est["standard_error"] >= est["se"]  # the same, or widened if not identified
     out = tmp_path / "tune"
     code = main(["tune", "--model", str(bench_fit / "plant.toml"), "--quick", "--draws", "2",
                  "--trials", "1", "--seed", "3", "--no-margins", "--out", str(out)])
@@ -349,6 +350,12 @@ def test_a_fit_that_does_not_reproduce_the_data_identifies_nothing(tmp_path):
         assert est.se < 0.05 * est.value  # the fit's own: small, as a good fit's are
         assert SE_WIDTH * errors[est.name] == pytest.approx(SPREAD * getattr(plant, est.name),
                                                             rel=1e-5)
+    # identify.json gives the same standard error as plant.toml, beside the fit's own
+    write_json(tmp_path / "identify.json", result, context)
+    doc = json.loads((tmp_path / "identify.json").read_text())["parameters"]
+    for est in result.estimates:
+        assert doc[est.name]["se"] == pytest.approx(est.se)
+        assert doc[est.name]["standard_error"] == pytest.approx(errors[est.name], rel=1e-5)
 
 
 def test_the_fit_is_judged_at_nrmse_fit_max_not_at_the_old_five_percent():

@@ -98,7 +98,10 @@ def write_json(path: Path, result: FitResult, ctx: Context) -> None:
     doc: dict[str, Any] = {
         "plant": {f.name: getattr(result.plant, f.name) for f in fields(PlantParams)},
         "parameters": {e.name: {
-            "value": e.value, "se": e.se, "rel_se": _finite(e.rel_se), "start": e.start,
+            "value": e.value, "se": _finite(e.se), "rel_se": _finite(e.rel_se),
+            # what plant.toml's [standard_error] gives rig tune: se, or the default spread's
+            # for an estimate that is not identified
+            "standard_error": _finite(_se(e)), "start": e.start,
             "identified": e.identified, "reason": e.reason,
             "truth": getattr(truth, e.name) if truth else None,
         } for e in result.estimates},
