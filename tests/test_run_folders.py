@@ -16,6 +16,7 @@ import pytest
 
 from rig.cli import main
 from rig.host import rundir
+from rig.margins.probe import plant_toml
 
 RIG = """
 name = "folders"
@@ -218,3 +219,46 @@ def test_overwrite_removes_only_the_files_a_run_folder_owns(tmp_path):
         rundir.prepare(folder, overwrite=False)
     rundir.prepare(folder, overwrite=True)
     assert sorted(os.listdir(folder)) == ["mine.csv", "sub"]
+
+
+def test_config_json_says_where_every_file_was_whatever_the_working_folder(
+        tmp_path, capsys, channel, monkeypatch):
+    """A profile in its own folder names its plants relatively and is given relatively: the
+    run reads them from the profile's folder, and config.json records each as an absolute
+    path, so the run folder means the same read from anywhere (it recorded 'plant.toml' and
+    'bench/rig.toml' as given)."""
+    from rig.plant import load_plant
+
+    bench = tmp_path / "bench"
+    bench.mkdir()
+    (bench / "plant.toml").write_text(plant_toml(load_plant("bench")))
+    (bench / "rig.toml").write_text(
+        f'name = "relative"\n[bus]\ninterface = "virtual"\nchannel = "{channel}"\n'
+        '[model]\nplant = "plant.toml"\n[emulator]\nplant = "plant.toml"\nseed = 1\n')
+    (bench / "exp.toml").write_text('name = "rel"\nduration_s = 0.3\n' + TRAJECTORY)
+    monkeypatch.chdir(tmp_path)
+    code, lines = _run(capsys, "bench/exp.toml", "--rig", "bench/rig.toml", "--lockstep",
+                       "--no-dashboard", "--no-record", "--quiet", "--out", "out")
+    assert code == 0, lines
+    config = json.loads((tmp_path / "out" / "config.json").read_text())
+    for recorded in (config["rig"]["source"], config["experiment"]["source"],
+                     config["rig"]["model_plant"], config["rig"]["emulator"]["plant"]):
+        assert Path(recorded).is_absolute() and Path(recorded).parent == bench, recorded
+        assert Path(recorded).exists()
+
+
+def test_a_bare_word_for_the_emulators_plant_is_a_shipped_name(tmp_path, capsys, channel):
+    """One rule for every plant a file names (plant_reference): a word is a shipped set's name, so a
+    typo is told as one, with the names there are, in one line before the bus."""
+    (tmp_path / "rig.toml").write_text(
+        f'name = "typo"\n[bus]\ninterface = "virtual"\nchannel = "{channel}"\n'
+        '[emulator]\nplant = "bnech"\n')
+    exp = tmp_path / "exp.toml"
+    exp.write_text('name = "t"\nduration_s = 0.3\n' + TRAJECTORY)
+    with _silent_bus(channel) as listener:
+        code, lines = _run(capsys, str(exp), "--rig", str(tmp_path / "rig.toml"), "--lockstep",
+                           "--no-dashboard", "--no-record")
+        assert listener.recv(timeout=0.1) is None
+    assert code == 2 and len(lines) == 1, lines
+    assert "emulator.plant" in lines[0] and "bnech" in lines[0]
+    assert "known: bench, paper" in lines[0]

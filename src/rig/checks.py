@@ -222,16 +222,10 @@ def check_emulator_table(rig: RigProfile, source: str) -> None:
     if config.plant_dt > period:
         raise ConfigError(f"{where}.plant_dt: {config.plant_dt:g} s is longer than the cycle "
                           f"({period:g} s)")
-    if config.dbc is not None:
-        dbc = Path(config.dbc).expanduser()
-        dbc = dbc if dbc.is_absolute() or rig.source is None else rig.source.parent / dbc
-        if not dbc.exists():
-            raise ConfigError(f"{where}.dbc: {dbc}: no such file")
-    plant_name = config.plant
-    if plant_name not in ("paper", "bench") and rig.source is not None:
-        plant_name = str(rig.source.parent / plant_name)
+    if config.dbc is not None and not Path(config.dbc).exists():  # paths: parse_rig
+        raise ConfigError(f"{where}.dbc: {config.dbc}: no such file")
     try:
-        plant = load_plant(plant_name)
+        plant = load_plant(config.plant)
     except PlantConfigError as exc:
         raise ConfigError(f"{where}.plant: {exc}") from None
     try:

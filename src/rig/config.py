@@ -18,6 +18,7 @@ from rig.checks import check_bus_options, check_rig
 from rig.errors import ConfigError
 from rig.host.oscillation import RANGES as OSCILLATION_RANGES
 from rig.host.oscillation import OscillationParams
+from rig.plant.loader import plant_reference
 from rig.schema import (
     NAME_MAX,
     count,
@@ -32,7 +33,7 @@ from rig.schema import (
     section,
     text,
 )
-from rig.tomlschema import Table, read_toml
+from rig.tomlschema import Table, file_relative, read_toml
 
 U_MAX = 24.0
 POLICIES = ("skip", "catch-up", "stop")
@@ -266,13 +267,6 @@ def _oscillation(t: Table) -> OscillationLimit:
     return limit
 
 
-def file_relative(base: Path | None, value: str) -> Path:
-    """A path named in the file `base`, from that file's folder (as written when absolute or
-    when there is no file), so that the file means the same from any working folder."""
-    p = Path(value).expanduser()
-    return p if p.is_absolute() or base is None else (base.parent / p)
-
-
 def _bus(top: Table) -> BusSettings:
     b = top.table("bus")
     if b is None:
@@ -367,9 +361,7 @@ def parse_rig(data: dict[str, Any], source: str, path: Path | None = None) -> Ri
     conditioner = _conditioner(top)
     model_plant = "paper"
     if (m := top.table("model")) is not None:
-        model_plant = m.field(_MODEL["plant"])
-        if model_plant not in ("paper", "bench"):
-            model_plant = str(file_relative(path, model_plant))
+        model_plant = plant_reference(m.field(_MODEL["plant"]), path)
         m.done()
     record_blf = False
     if (rec := top.table("record")) is not None:
@@ -388,6 +380,10 @@ def parse_rig(data: dict[str, Any], source: str, path: Path | None = None) -> Ri
     emulator = top.raw("emulator")
     if emulator is not None and not isinstance(emulator, dict):
         raise top.error("emulator", "expected a table")
+    if emulator is not None:
+        from rig.emulator.config import emulator_paths  # an emulated rig loads the emulator
+
+        emulator = emulator_paths(emulator, path, source)
     top.done()
     return RigProfile(
         name=rig_name, source=path, bus=bus, cycle=cycle, realtime=realtime, limits=limits,

@@ -24,6 +24,15 @@ except ModuleNotFoundError:  # Python 3.10
 _MISSING = REQUIRED
 
 
+def file_relative(base: Path | None, value: str) -> Path:
+    """A path named in the file `base`: from that file's folder, made absolute (as written when
+    it is absolute or there is no file). Every path a profile or an experiment names is read
+    so, so that the file means the same from any working folder and a run's config.json, which
+    records the resolved profile, says where each file was."""
+    p = Path(value).expanduser()
+    return p if p.is_absolute() or base is None else (base.parent / p).absolute()
+
+
 # A configuration file is a few kB; anything far larger is not one (and tomllib would hold it all).
 MAX_TOML_BYTES = 4 * 1024 * 1024
 

@@ -28,11 +28,11 @@ from rig.emulator.config import (
     EmulatorConfig,
     check_against_plant,
     emulator_config_from_table,
+    emulator_paths,
 )
 from rig.emulator.faults import EmulatorConfigError
 from rig.errors import ConfigError
 from rig.plant import PlantConfigError, PlantParams, load_plant
-from rig.plant.loader import is_name as is_plant_name
 from rig.protocol import DbcError, load_protocol
 from rig.protocol.fingerprint import describe
 from rig.schema import argument, integer, positive, section, text
@@ -125,23 +125,15 @@ def read_rig(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     return kept, emulator
 
 
-def _beside(rig: Path, value: str) -> str:
-    """A path the profile names, relative to the profile's folder."""
-    return str(rig.parent / Path(value).expanduser())
-
-
 def _settings(args: argparse.Namespace) -> tuple[dict[str, Any], EmulatorConfig]:
     bus: dict[str, Any] = {"interface": "socketcan", "channel": "vcan0"}
     config = EmulatorConfig()
     if args.rig is not None:
         rig_bus, table = read_rig(args.rig)
         bus.update(rig_bus)
-        config = emulator_config_from_table(table, str(args.rig))
-        # Paths in the profile are relative to it, as `rig run` reads them.
-        if config.dbc is not None:
-            config = dataclasses.replace(config, dbc=_beside(args.rig, config.dbc))
-        if not is_plant_name(config.plant):
-            config = dataclasses.replace(config, plant=_beside(args.rig, config.plant))
+        # paths in the profile are from its folder, as `rig run` reads them
+        config = emulator_config_from_table(emulator_paths(table, args.rig, str(args.rig)),
+                                            str(args.rig))
     for key in ("interface", "channel", "bitrate"):
         if getattr(args, key) is not None:
             bus[key] = getattr(args, key)

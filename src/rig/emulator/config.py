@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rig.emulator.faults import EmulatorConfigError, FaultEvent, fault_event
 from rig.errors import ConfigError
+from rig.plant.loader import plant_reference
 from rig.schema import integer, number, path, positive, register, section, text
+from rig.tomlschema import file_relative
 
 if TYPE_CHECKING:
     from rig.plant import PlantParams
@@ -101,6 +104,25 @@ def check_config(config: EmulatorConfig, source: str) -> None:
             f"{source}: dead_time_s: must be shorter than period_s ({config.period_s})")
     if not config.position_min_m < config.position_max_m:
         raise EmulatorConfigError(f"{source}: position_min_m: must be below position_max_m")
+
+
+def emulator_paths(table: dict[str, Any], profile: Path | None, source: str) -> dict[str, Any]:
+    """A rig profile's [emulator] table with the files it names, its plant (unless a shipped
+    set's name) and its dbc, taken from the profile's folder (`rig.tomlschema.file_relative`).
+
+    Each is checked by its field first, so that a value the schema refuses (an empty dbc, a
+    number) is refused as written, naming the profile's key, not as the folder it would name.
+    """
+    out = dict(table)
+    resolve = {"plant": plant_reference, "dbc": lambda v, p: str(file_relative(p, v))}
+    for key, to_path in resolve.items():
+        if key in out:
+            try:
+                value = FIELDS[key].check(out[key], f"{source}: emulator.{key}")
+            except ConfigError as exc:
+                raise EmulatorConfigError(str(exc)) from None
+            out[key] = to_path(value, profile)
+    return out
 
 
 def emulator_config_from_table(table: dict[str, Any], source: str) -> EmulatorConfig:

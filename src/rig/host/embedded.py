@@ -18,10 +18,8 @@ virtual channel, exactly as over a cable. Only the pacing differs with the mode:
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from contextlib import ExitStack
-from pathlib import Path
 from typing import Any
 
 from rig.config import Experiment, RigProfile
@@ -52,13 +50,7 @@ class EmbeddedRig:
         table["mode"] = "lockstep" if lockstep else "realtime"
         table.setdefault("period_s", rig.cycle.period_s)
         try:
-            config = emulator_config_from_table(table, source)
-            if config.plant not in ("paper", "bench") and rig.source is not None:
-                path = rig.source.parent / config.plant
-                config = dataclasses.replace(config, plant=str(path))
-            if config.dbc is not None and rig.source is not None:
-                dbc = rig.source.parent / Path(config.dbc).expanduser()
-                config = dataclasses.replace(config, dbc=str(dbc))
+            config = emulator_config_from_table(table, source)  # paths: parse_rig
             load_plant(config.plant)
         except (EmulatorConfigError, PlantConfigError) as exc:
             raise ConfigError(f"{exc}") from None

@@ -619,6 +619,9 @@ class Run:
 
         rig = asdict(self.request.rig)
         exp = asdict(self.request.experiment)
+        for doc in (rig, exp):  # the paths inside: file_relative
+            if doc["source"] is not None:
+                doc["source"] = Path(doc["source"]).absolute()
         return summary.clean({"rig": rig, "experiment": exp, "lockstep": self.lockstep,
                        "controller": self.controller_name, "duration_s": self.duration_s,
                        "calibration": self.calibration.as_dict()})

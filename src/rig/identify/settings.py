@@ -13,11 +13,11 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from rig.config import Experiment, file_relative, parse_experiment
+from rig.config import Experiment, parse_experiment
 from rig.errors import ConfigError
 from rig.identify.excitation import FADE_S
 from rig.identify.fit import NRMSE_FIT_MAX
-from rig.plant.loader import is_name
+from rig.plant.loader import plant_reference
 from rig.schema import flag, number, positive, register, section, text
 from rig.tomlschema import Table, read_toml
 
@@ -78,8 +78,8 @@ def load_identify_experiment(path: str | Path | None, period_s: float,
     raw = data.pop("identify", None)
     experiment = parse_experiment(data, source, p)
     settings = parse_settings(raw if raw is not None else {}, source, period_s, u_max)
-    if settings.prior and not is_name(settings.prior):  # a path, as load_plant tells one
-        settings = dataclasses.replace(settings, prior=str(file_relative(p, settings.prior)))
+    if settings.prior:
+        settings = dataclasses.replace(settings, prior=plant_reference(settings.prior, p))
     if experiment.duration_s < settings.needed_s - 1e-9:
         raise ConfigError(f"{source}: duration_s: {experiment.duration_s:g} s is shorter than "
                           f"start + fade + fit + validate = {settings.needed_s:g} s")

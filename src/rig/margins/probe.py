@@ -101,14 +101,12 @@ class GainScaled:
 
 
 def emulator_plant(rig: RigProfile) -> PlantParams:
-    """The plant the rig's emulator runs (a shipped name, or a path relative to the profile)."""
+    """The plant the rig's emulator runs (a shipped name, or a path from the profile: parse_rig)."""
     if not rig.emulated:
         raise ConfigError(f"{rig.source or '<rig>'}: emulator: margins and tuning run on the "
                           "emulated rig (virtual bus with an [emulator] table); give one with "
                           "--rig, and the bench's plant as its emulator.plant")
     name = str(rig.emulator.get("plant", "bench"))
-    if name not in ("paper", "bench") and rig.source is not None:
-        name = str(rig.source.parent / name)
     try:
         return load_plant(name)
     except PlantConfigError as exc:

@@ -19,7 +19,7 @@ from pathlib import Path
 from rig.errors import ConfigError
 from rig.plant.params import FIELDS, PlantConfigError, PlantParams, check_values
 from rig.schema import number, register, section
-from rig.tomlschema import parse_toml, read_toml
+from rig.tomlschema import file_relative, parse_toml, read_toml
 
 _FIELDS = {f.name: f for f in fields(PlantParams)}
 _REQUIRED = tuple(name for name, f in _FIELDS.items() if f.default is MISSING)
@@ -48,6 +48,12 @@ def is_name(name_or_path: str) -> bool:
     """Whether load_plant takes this as a shipped set's name rather than a file's path."""
     text = str(name_or_path)
     return "/" not in text and "\\" not in text and not text.endswith(".toml")
+
+
+def plant_reference(value: str, named_in: Path | None) -> str:
+    """A plant as a file names it (a rig's [model] and [emulator] plant, an identification
+    prior): a shipped set's name as it is (`is_name`), else a path from that file's folder."""
+    return value if is_name(value) else str(file_relative(named_in, value))
 
 
 def load_plant_file(name_or_path: str) -> tuple[PlantParams, dict[str, float]]:
