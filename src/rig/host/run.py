@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import signal
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable
@@ -108,19 +109,32 @@ def sigint_blocked_for_children():
     Ctrl-C reaches every process of the terminal's group, helpers included, and a helper
     still importing (~0.35 s) would die of it with a traceback. A blocked signal mask is
     inherited across fork and exec, so SIGINT is blocked while the child starts: the child
-    keeps it pending until it ignores it (the recorder) or for good, and this process takes
-    one that arrived meanwhile when it unblocks. The disposition is not touched: setting
-    SIG_IGN here, as before, discarded a SIGINT already pending in this process (POSIX
-    flushes a pending signal whose action becomes SIG_IGN), so a Ctrl-C in that moment was
-    lost and the run went on. (The resource tracker is started first: starting it unblocks
-    SIGINT.)
+    keeps it pending until it ignores it (the recorder) or for good. The disposition is not
+    set to SIG_IGN: that discards a SIGINT already pending (POSIX flushes a pending signal
+    whose action becomes SIG_IGN), and a Ctrl-C in that moment was lost. (The resource tracker
+    is started first: starting it unblocks SIGINT.)
+
+    The mask is this thread's: a process-directed SIGINT still reaches another thread (rich's
+    refresh, for one), and Python then runs the handler in this one, between two bytecodes of
+    a child's start: `rig tune` raised Interrupted after a worker existed and before it had its
+    pickled task, and the worker died of the empty pipe with a traceback. So the handler only
+    notes a SIGINT while the children start, and it is raised again once they have.
     """
     resource_tracker.ensure_running()
+    noted: list[int] = []
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.getsignal(signal.SIGINT) if main else None
+    if previous is not None:
+        signal.signal(signal.SIGINT, lambda signum, _frame: noted.append(signum))
     old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)  # one pending is noted now
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+        if noted:
+            signal.raise_signal(signal.SIGINT)
 
 
 def stopped_by_signal(doc: Any) -> int | None:
