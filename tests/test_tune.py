@@ -300,3 +300,27 @@ def test_a_best_candidate_whose_linearised_loop_is_unstable_is_refused(tmp_path)
     assert done.user_attrs["outcome"] == OUTCOMES["linear"]
     assert done.user_attrs["complete"] is False and len(done.user_attrs["indices"]) > 0
     assert objective._small_signal_stable(SMC_WIDER_LAYER)
+
+
+def test_the_tuners_stochastic_window_is_as_intense_as_the_studys_whole_record():
+    """The tuner scores a short window of the stochastic record; its acceleration and jerk are
+    within 5 % of the record's over the study's window (from 0.5 s to 2.0 s they were 24 % and
+    22 % lower: the tuned σ_e read 20 % better than the whole record's)."""
+    import numpy as np
+
+    from rig.compare.study import REFERENCES as STUDY
+    from rig.compare.study import run_duration_s
+    from rig.trajectory import make_reference
+    from rig.tune.objective import REFERENCES
+
+    tune = next(r for r in REFERENCES if r.key == "stochastic")
+    spec = STUDY["stochastic"]
+    params = dict(spec.trajectory)
+    ref = make_reference(params.pop("kind"), **params)
+    t = np.arange(0.0, run_duration_s(spec, quick=False), 1e-3)
+    samples = np.array([ref.sample(x) for x in t])
+    whole = t >= spec.metrics_start_s
+    window = (t >= tune.start_s) & (t < tune.duration_s)
+    for column in (2, 3):  # acceleration, jerk
+        ratio = samples[window, column].std() / samples[whole, column].std()
+        assert abs(ratio - 1.0) <= 0.05, (column, ratio)

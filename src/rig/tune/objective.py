@@ -49,12 +49,19 @@ class TuneReference:
 
 # Short forms of the study's references: the metrics window starts after the ramp-in and
 # covers at least one period of each sine; the step is moved early so its 2 % band is reached.
+# The stochastic record is scored from 1.0 s to 3.5 s, as the study scores it from 1 s: its
+# acceleration and jerk there are within 4 % of the whole record's (1–12 s), where from 0.5 s
+# to 2.0 s they were 24 % and 22 % lower, and the σ_e of the tuned ABSMC of the fourth
+# identify→tune plant read 0.232 there against 0.290 on the whole record (now 0.304).
+# El Centro's 1.0–2.5 s is the earthquake's onset, quieter than the whole record (its jerk 42 %
+# lower; that ABSMC: 0.127 against 0.213), which is not stationary: no window as short stands
+# for it (1–6 s is 80 % above), so it stays the cheap one, and the tuner's El Centro is hopeful.
 REFERENCES = (
     TuneReference("sine", STUDY["sine"].trajectory, 1.5, 0.5),
     TuneReference("multisine", STUDY["multisine"].trajectory, 2.5, 0.5),
     TuneReference("quasi-sine-1hz", STUDY["quasi-sine-1hz"].trajectory, 1.5, 0.5),
     TuneReference("step", {**STUDY["step"].trajectory, "t_step_s": 0.3}, 2.0, 0.0),
-    TuneReference("stochastic", STUDY["stochastic"].trajectory, 2.0, 0.5),
+    TuneReference("stochastic", STUDY["stochastic"].trajectory, 3.5, 1.0),
     TuneReference("el-centro", STUDY["el-centro"].trajectory, 2.5, 1.0),
 )
 # --quick (tests, smoke runs): two references, short.

@@ -99,6 +99,8 @@ class TuneSpec:
                 "max_saturation": self.max_saturation,
                 "min_gain_db": self.min_gain_db, "min_delay_ms": self.min_delay_ms,
                 "small_signal_stable": True, "over_weight": OVER_WEIGHT,
+                "references": [[r.key, r.duration_s, r.start_s]
+                               for r in (QUICK if self.quick else REFERENCES)],
                 "model": model_identity(self.model)}
 
 
