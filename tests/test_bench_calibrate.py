@@ -103,7 +103,7 @@ def test_calibration_is_rehearsed_on_the_shipped_sim_rig_in_the_users_folder(tmp
     assert run_cli(["run", "--lockstep", "--no-dashboard", "--quiet", "--duration", "0.3",
                     "--calibration", "mine.toml", "--out", "run"]) == 0
     config = json.loads((tmp_path / "run" / "config.json").read_text())
-    assert config["rig"]["calibration_file"] == "mine.toml"
+    assert config["rig"]["calibration_file"] == str(tmp_path / "mine.toml")  # where it was
     assert run_cli(["run", "--lockstep", "--no-dashboard", "--calibration", "none.toml"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "none.toml: no such file" in err[0]

@@ -356,6 +356,12 @@ def test_a_fit_that_does_not_reproduce_the_data_identifies_nothing(tmp_path):
     for est in result.estimates:
         assert doc[est.name]["se"] == pytest.approx(est.se)
         assert doc[est.name]["standard_error"] == pytest.approx(errors[est.name], rel=1e-5)
+    # and so does an estimate whose fit gave no standard error at all (inf): not held fixed
+    blind = dataclasses.replace(result, estimates=[dataclasses.replace(est, se=math.inf)
+                                                   for est in result.estimates])
+    write_plant(tmp_path / "blind.toml", blind, context)
+    _, blind_errors = load_plant_file(str(tmp_path / "blind.toml"))
+    assert blind_errors == pytest.approx(errors, rel=1e-5)
 
 
 def test_the_fit_is_judged_at_nrmse_fit_max_not_at_the_old_five_percent():

@@ -562,3 +562,32 @@ def test_a_helper_started_meanwhile_has_sigint_blocked_from_its_first_instructio
     assert int(signal.SIGINT) in queue.get(timeout=60)
     helper.join(timeout=60)
     assert int(signal.SIGINT) not in signal.pthread_sigmask(signal.SIG_BLOCK, [])
+
+
+def test_a_sigint_another_thread_takes_while_children_start_is_raised_after():
+    """A process-directed SIGINT can land in any thread that does not block it; Python then
+    runs the handler in the main thread, which had raised inside a child's start (a tune
+    worker died of its half-written task). Inside the block the handler only notes it; it is
+    raised once the block ends, to the handler that was there, which is back."""
+    import threading
+
+    from rig.host.run import sigint_blocked_for_children
+
+    calls: list[str] = []
+
+    def handler(_signum, _frame):
+        calls.append("handler")
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        with sigint_blocked_for_children():
+            other = threading.Thread(target=os.kill, args=(os.getpid(), signal.SIGINT))
+            other.start()
+            other.join()
+            for _ in range(1000):  # bytecodes enough for Python to run a pending handler
+                pass
+            calls.append("started")
+        assert calls == ["started", "handler"]
+        assert signal.getsignal(signal.SIGINT) is handler
+    finally:
+        signal.signal(signal.SIGINT, previous)

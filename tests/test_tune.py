@@ -275,31 +275,37 @@ def test_a_relative_out_folder_is_the_working_folders(tmp_path, monkeypatch):
 def test_a_best_candidate_whose_linearised_loop_is_unstable_is_refused(tmp_path):
     """The fourth plant's SMC passes the probes and both quick references, and would be the
     best; its loop is unstable inside the boundary layer (tests/test_margins.py), so the
-    study records it infeasible, for that reason. The same law with its layer twice as wide
-    is stable there on every draw."""
-    from rig.tune.objective import CAP
+    study records it infeasible, for that reason, its constraint 1. The same law with its
+    layer twice as wide, scored next, is complete and feasible."""
+    from rig.tune.objective import INFEASIBLE
     from rig.tune.study import OUTCOMES
-    from test_boundary_layer_support import SMC_PARAMS, SMC_WIDER_LAYER, fourth_rig
+    from test_boundary_layer_support import SMC_PARAMS, fourth_rig
 
     _, model = fourth_rig(tmp_path, "unused")
     out = tmp_path / "t"
     out.mkdir()
-    spec = TuneSpec(rig=None, model=str(model), controller="smc", trials=1, draws=2,
+    spec = TuneSpec(rig=None, model=str(model), controller="smc", trials=2, draws=2,
                     spread=0.2, seed=3, max_saturation=0.02, out=str(out),
                     storage=f"sqlite:///{out / 'tune.db'}", quick=True)
     study, rig = open_study(spec, create=True)
     objective = Objective(spec, study, rig)
     shipped = study.ask()  # the queued bench set: not the point here
     study.tell(shipped, state=optuna.trial.TrialState.FAIL)
-    study.enqueue_trial(SMC_PARAMS)
-    trial = study.ask()
-    value = objective(trial)
-    study.tell(trial, value)
-    done = study.trials[-1]
-    assert value == CAP and done.user_attrs["feasible"] is False
-    assert done.user_attrs["outcome"] == OUTCOMES["linear"]
-    assert done.user_attrs["complete"] is False and len(done.user_attrs["indices"]) > 0
-    assert objective._small_signal_stable(SMC_WIDER_LAYER)
+    done = []
+    for params in (SMC_PARAMS, {**SMC_PARAMS, "phi": 2.0 * SMC_PARAMS["phi"]}):
+        study.enqueue_trial(params)
+        trial = study.ask()
+        value = objective(trial)
+        study.tell(trial, value)
+        done.append((value, study.trials[-1]))
+    (value, narrow), (wide_value, wide) = done
+    assert value == INFEASIBLE and narrow.user_attrs["feasible"] is False
+    assert narrow.user_attrs["outcome"] == OUTCOMES["linear"]
+    assert narrow.user_attrs["complete"] is False and len(narrow.user_attrs["indices"]) > 0
+    assert narrow.system_attrs["constraints:linear"] == 1.0  # optuna's key for set_constraint
+    assert narrow.system_attrs["constraints:margins"] == -1.0  # probed first, and held
+    assert wide.user_attrs["outcome"] == OUTCOMES["complete"] and wide.user_attrs["feasible"]
+    assert wide_value < INFEASIBLE
 
 
 def test_the_tuners_stochastic_window_is_as_intense_as_the_studys_whole_record():

@@ -407,7 +407,7 @@ def load_rig(path: str | Path | None, calibration: str | Path | None = None) -> 
     p = Path(path) if path is not None else embedded_rig_path()
     rig = parse_rig(read_toml(p), str(p), p)
     if calibration is not None:
-        rig = replace(rig, calibration_file=Path(calibration).expanduser())
+        rig = replace(rig, calibration_file=Path(calibration).expanduser().absolute())
     check_rig(rig)
     return rig
 

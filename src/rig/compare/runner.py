@@ -13,6 +13,7 @@ from __future__ import annotations
 import multiprocessing
 import time
 from collections.abc import Callable, Iterable
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -110,9 +111,9 @@ def execute_all(tasks: Iterable[Task], runs_dir: Path, jobs: int,
     ctx = multiprocessing.get_context("spawn")
     # The workers never see the terminal's Ctrl-C (it would be a traceback in each): this
     # process does, and ends the pool (its workers' runs stop safely on the SIGTERM).
-    with sigint_blocked_for_children():
-        pool = ctx.Pool(jobs)
-    with pool:
+    with ExitStack() as stack:  # the pool is ended even by a SIGINT noted while it starts
+        with sigint_blocked_for_children():
+            pool = stack.enter_context(ctx.Pool(jobs))
         pending = pool.imap_unordered(_run_packed, [(t, runs_dir) for t in plain], chunksize=1)
         for task in recorded:
             done(run_task(task, runs_dir))

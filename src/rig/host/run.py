@@ -124,6 +124,8 @@ def sigint_blocked_for_children():
     noted: list[int] = []
     main = threading.current_thread() is threading.main_thread()
     previous = signal.getsignal(signal.SIGINT) if main else None
+    if not callable(previous):  # SIG_IGN, SIG_DFL or not Python's: the children inherit it
+        previous = None
     if previous is not None:
         signal.signal(signal.SIGINT, lambda signum, _frame: noted.append(signum))
     old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})

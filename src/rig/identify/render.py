@@ -77,7 +77,7 @@ def write_plant(path: Path, result: FitResult, ctx: Context) -> None:
     lines += ["", "# One standard error of each fitted value, same unit (`rig tune --model` draws",
               "# its spread of plants within ±2 of them; the other keys are taken as known).",
               "[standard_error]"]
-    lines += [f"{e.name} = {_num(_se(e))}" for e in result.estimates if math.isfinite(e.se)]
+    lines += [f"{e.name} = {_num(_se(e))}" for e in result.estimates if math.isfinite(_se(e))]
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
@@ -89,8 +89,11 @@ def unidentified_se(e: Estimate) -> float:
 
 def _se(e: Estimate) -> float:
     """The standard error plant.toml gives `rig tune`: the fit's, or for an estimate that is
-    not identified at least `unidentified_se`."""
-    return e.se if e.identified else max(e.se, unidentified_se(e))
+    not identified at least `unidentified_se` (also when the fit has none: an infinite or NaN
+    one would leave the key out, and rig tune would hold the least known value fixed)."""
+    if e.identified:
+        return e.se
+    return max(e.se, unidentified_se(e)) if math.isfinite(e.se) else unidentified_se(e)
 
 
 def write_json(path: Path, result: FitResult, ctx: Context) -> None:

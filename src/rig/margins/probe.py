@@ -125,9 +125,10 @@ def plant_toml(params: PlantParams) -> str:
 
 def lockstep_rig(rig: RigProfile, plant_path: Path, channel: str) -> RigProfile:
     """The emulated rig in lockstep on its own virtual channel, its emulator running the plant
-    in `plant_path`; real-time set-up off (lockstep never sleeps). The path is made absolute:
-    a relative one in [emulator] plant is read from the profile's folder, not the working one
-    (`rig tune --out DIR` with a relative DIR refused its own plant draws)."""
+    in `plant_path`; real-time set-up off (lockstep never sleeps). The path, given from the
+    working folder, is made absolute, as parse_rig makes a profile's (a relative one would
+    not name the same file from the profile's folder: `rig tune --out DIR` with a relative
+    DIR refused its own plant draws once)."""
     return dataclasses.replace(
         rig, realtime=RealtimeSettings(enabled=False),
         bus=dataclasses.replace(rig.bus, channel=channel),

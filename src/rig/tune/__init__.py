@@ -90,13 +90,11 @@ def _update(progress, task, study) -> None:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
+    from rig.margins import require_control
     from rig.tune.study import open_study, optimize, optimize_parallel, require_optuna
 
     require_optuna()
-    if not args.no_margins:
-        from rig.margins import require_control
-
-        require_control("rig tune")
+    require_control("rig tune")  # the linear check of the best, whatever --no-margins says
     spec = _spec(args)
     study, _ = open_study(spec, create=not args.worker)  # bad settings: one line, before work
     started = time.perf_counter()

@@ -39,6 +39,10 @@ def charge(ratio: float) -> float:
     return ratio + OVER_WEIGHT * min(1.0, ratio - 1.0) if ratio > 1.0 else ratio
 
 
+# An infeasible candidate's value: above every feasible score (at most charge(CAP)).
+INFEASIBLE = charge(CAP)
+
+
 @dataclass(frozen=True)
 class TuneReference:
     key: str

@@ -42,9 +42,10 @@ from rig.config import load_rig
 from rig.errors import ConfigError, Interrupted
 from rig.host.run import sigint_blocked_for_children
 from rig.plant import PlantParams, load_plant
+from rig.plant.loader import is_name
 from rig.tune.draws import load_model, make_draws, write_draws
 from rig.tune.objective import (
-    CAP,
+    INFEASIBLE,
     OVER_WEIGHT,
     QUICK,
     REFERENCES,
@@ -106,7 +107,7 @@ class TuneSpec:
 
 def model_identity(model: str | None) -> str | None:
     """A shipped plant's name, or a plant file's name and the SHA-256 of its bytes."""
-    if model is None or model in ("paper", "bench"):
+    if model is None or is_name(model):
         return model
     try:
         digest = hashlib.sha256(Path(model).read_bytes()).hexdigest()[:16]
@@ -164,7 +165,7 @@ def controllers_rig(rig, model: str | None):
     """
     if model is None:
         return rig
-    name = model if model in ("paper", "bench") else str(Path(model).resolve())
+    name = model if is_name(model) else str(Path(model).resolve())
     return dataclasses.replace(rig, model_plant=name)
 
 
@@ -226,7 +227,7 @@ class Objective:
     A candidate has its margins probed first, then meets the references in `ordered` order on
     one plant after the other (the best candidate's worst plant first, `_plant_order`). It
     stops at the first sign that it is infeasible (margins, an interlock trip or stop, more
-    saturated cycles than the limit allows: value CAP) or that it cannot become the best (the
+    saturated cycles than the limit allows: value INFEASIBLE) or that it cannot become the best (the
     lower bound of `Scoring` at or above the best feasible score so far: pruned, its bound
     reported as the intermediate value). With one worker this is deterministic: the best so
     far is.
@@ -272,7 +273,7 @@ class Objective:
                 trial.set_user_attr("outcome", OUTCOMES["pruned"])
                 raise optuna.TrialPruned(f"lower bound {scoring.bound():.4f} >= best "
                                          f"{bound:.4f} after {step + 1} of {len(runs)} runs")
-        if scoring.bound() < self._best() and not self._small_signal_stable(gains):
+        if scoring.bound() <= self._best() and not self._small_signal_stable(gains):
             return self._infeasible(trial, scoring, scoring.worst(), "linear")
         self._record(trial, scoring, scoring.worst())
         trial.set_user_attr("complete", True)
@@ -312,7 +313,7 @@ class Objective:
 
     def _infeasible(self, trial, scoring: Scoring, plant: int, failed: str) -> float:
         """Stopped at the margins probe, a trip or more saturation than allowed, or refused as
-        the best for its linearised loop: value CAP, the failed constraint 1, those checked
+        the best for its linearised loop: value INFEASIBLE, the failed constraint 1, those checked
         before it −1 (the margins are probed first, the linear check made last), the others 0."""
         self._record(trial, scoring, plant)
         trial.set_user_attr("complete", False)
@@ -322,7 +323,7 @@ class Objective:
             trial.set_constraint(key, 1.0 if key == failed else (0.0 if not_reached else -1.0))
         trial.set_user_attr("outcome", scoring.trip if failed == "interlock"
                             else OUTCOMES[failed])
-        return CAP
+        return INFEASIBLE
 
     def _margins_hold(self, gains: dict[str, float]) -> bool:
         from rig.margins.measure import limit_cycle_detector, passes
@@ -413,10 +414,10 @@ def optimize_parallel(spec: TuneSpec, jobs: int, poll: Callable[[Any], None],
     # A Ctrl-C reaches the whole terminal group: this process takes it and terminates the
     # workers, which have SIGINT blocked from their first instruction (one still importing
     # would die of it with a traceback).
-    with sigint_blocked_for_children():
-        for p in procs:
-            p.start()
     try:
+        with sigint_blocked_for_children():  # a SIGINT noted meanwhile is raised in here
+            for p in procs:
+                p.start()
         while any(p.is_alive() for p in procs):
             poll(study)
             time.sleep(1.0)
