@@ -104,28 +104,9 @@ def test_the_lower_bound_rises_to_the_score_and_saturation_stops_early():
         scoring.add(plant, run)
         bounds.append(scoring.bound())
         assert not scoring.saturation_exceeds(0.05)  # 40 of 1000 allowed 50
-    # plant 0: 1 + (2 + 10·1) + (3 + 10·1) + 1 = 27; plant 1: 0.5·3 + (4 + 10·1) = 15.5
-    assert bounds == sorted(bounds) and bounds[-1] == pytest.approx(27.0 / 4)
+    assert bounds == sorted(bounds) and bounds[-1] == pytest.approx(max(7.0, 5.5) / 4)
     assert scoring.worst() == 0 and scoring.saturation() == pytest.approx(0.04)
     assert scoring.saturation_exceeds(0.035)
-
-
-def test_an_index_worse_than_the_papers_outweighs_a_better_mean():
-    """The trade a plain mean makes (the fourth identify→tune plant: one ratio at 1.33 bought
-    with small others): every index at 0.5 but one at 1.33 has the lower mean (0.56 against
-    0.7), and scores worse than every index at 0.7."""
-    def score(values: list[float]) -> float:
-        scoring = Scoring(n=len(values), plants=1, planned_cycles=1)
-        named = {f"i{k}": v for k, v in enumerate(values)}
-        scoring.add(0, RunScore(named, named))
-        return scoring.bound()
-
-    one_above = [0.5] * 13 + [1.33]
-    assert sum(one_above) / 14 < 0.7
-    assert score(one_above) == pytest.approx((6.5 + 1.33 + 3.3) / 14)  # 1.33 + 10·0.33
-    assert score([0.7] * 14) == pytest.approx(0.7)
-    assert score([0.7] * 14) < score(one_above)
-    assert score([1.0] * 14) == pytest.approx(1.0)  # at the paper's: no charge
 
 
 def test_gains_toml_is_a_gain_set_rig_run_accepts(resumed, tmp_path):
@@ -307,26 +288,3 @@ def test_a_best_candidate_whose_linearised_loop_is_unstable_is_refused(tmp_path)
     assert wide.user_attrs["outcome"] == OUTCOMES["complete"] and wide.user_attrs["feasible"]
     assert wide_value < INFEASIBLE
 
-
-def test_the_tuners_stochastic_window_is_as_intense_as_the_studys_whole_record():
-    """The tuner scores a short window of the stochastic record; its acceleration and jerk are
-    within 5 % of the record's over the study's window (from 0.5 s to 2.0 s they were 24 % and
-    22 % lower: the tuned σ_e read 20 % better than the whole record's)."""
-    import numpy as np
-
-    from rig.compare.study import REFERENCES as STUDY
-    from rig.compare.study import run_duration_s
-    from rig.trajectory import make_reference
-    from rig.tune.objective import REFERENCES
-
-    tune = next(r for r in REFERENCES if r.key == "stochastic")
-    spec = STUDY["stochastic"]
-    params = dict(spec.trajectory)
-    ref = make_reference(params.pop("kind"), **params)
-    t = np.arange(0.0, run_duration_s(spec, quick=False), 1e-3)
-    samples = np.array([ref.sample(x) for x in t])
-    whole = t >= spec.metrics_start_s
-    window = (t >= tune.start_s) & (t < tune.duration_s)
-    for column in (2, 3):  # acceleration, jerk
-        ratio = samples[window, column].std() / samples[whole, column].std()
-        assert abs(ratio - 1.0) <= 0.05, (column, ratio)

@@ -68,7 +68,7 @@ def convergence_png(trials: list, path: Path) -> Path | None:
     ax.axhline(1.0, c="tab:red", ls="--", lw=1, label="the paper's ABSMC (= 1)")
     ax.set_yscale("log")
     ax.set_xlabel("trial")
-    ax.set_ylabel("score (worst plant; mean of index / paper,\nabove 1 charged more)")
+    ax.set_ylabel(f"score: {SCORE}")
     ax.legend(loc="best", fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
@@ -114,8 +114,9 @@ def tune_md(spec, best, shipped, paper: dict[str, float], margins: dict[str, dic
              f"{spec.draws} (the model and {spec.draws - 1} draws, ±{spec.spread:.0%} or ±2 "
              f"standard errors per parameter; OUT/draws/); the controllers' model: "
              f"{_model(spec)}; seed {spec.seed}; storage `{spec.storage}`.",
-             f"Score: {SCORE} (r capped at {CAP:g}, the indices below); lower is better, 1 "
-             "is every index at the paper's published ABSMC figure.",
+             "Score: on each plant the mean over the indices below of ours / the paper's "
+             f"published ABSMC figure (capped at {CAP:g}), worst over the plants; lower is "
+             "better.",
              f"Constraints: no interlock trip, saturation <= {spec.max_saturation:.1%} of "
              f"cycles, gain margin >= {spec.min_gain_db:g} dB and delay margin >= "
              f"{spec.min_delay_ms:g} ms, and stable as it is, also without the plant's "

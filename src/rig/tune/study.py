@@ -46,7 +46,6 @@ from rig.plant.loader import is_name
 from rig.tune.draws import load_model, make_draws, write_draws
 from rig.tune.objective import (
     INFEASIBLE,
-    OVER_WEIGHT,
     QUICK,
     REFERENCES,
     Scoring,
@@ -99,7 +98,7 @@ class TuneSpec:
         return {"controller": self.controller, "quick": self.quick,
                 "max_saturation": self.max_saturation,
                 "min_gain_db": self.min_gain_db, "min_delay_ms": self.min_delay_ms,
-                "small_signal_stable": True, "over_weight": OVER_WEIGHT,
+                "small_signal_stable": True,
                 "references": [[r.key, r.duration_s, r.start_s]
                                for r in (QUICK if self.quick else REFERENCES)],
                 "model": model_identity(self.model)}
