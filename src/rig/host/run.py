@@ -103,6 +103,24 @@ class RunRequest:
 
 
 @contextlib.contextmanager
+def sigint_noted():
+    """While inside, a SIGINT is only noted in the list this yields, not raised: for code that
+    an Interrupted must not cut in two (a child's start, a database query). Python's handler,
+    when there is one in the main thread, is swapped for the noting one and put back after;
+    SIG_IGN and SIG_DFL are left alone (children inherit them)."""
+    noted: list[int] = []
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.getsignal(signal.SIGINT) if main else None
+    if callable(previous):
+        signal.signal(signal.SIGINT, lambda signum, _frame: noted.append(signum))
+    try:
+        yield noted
+    finally:
+        if callable(previous):
+            signal.signal(signal.SIGINT, previous)
+
+
+@contextlib.contextmanager
 def sigint_blocked_for_children():
     """Start processes that SIGINT cannot reach from their first instruction.
 
@@ -117,26 +135,18 @@ def sigint_blocked_for_children():
     The mask is this thread's: a process-directed SIGINT still reaches another thread (rich's
     refresh, for one), and Python then runs the handler in this one, between two bytecodes of
     a child's start: `rig tune` raised Interrupted after a worker existed and before it had its
-    pickled task, and the worker died of the empty pipe with a traceback. So the handler only
-    notes a SIGINT while the children start, and it is raised again once they have.
+    pickled task, and the worker died of the empty pipe with a traceback. So the signal is only
+    noted while the children start (`sigint_noted`), and raised again once they have.
     """
     resource_tracker.ensure_running()
-    noted: list[int] = []
-    main = threading.current_thread() is threading.main_thread()
-    previous = signal.getsignal(signal.SIGINT) if main else None
-    if not callable(previous):  # SIG_IGN, SIG_DFL or not Python's: the children inherit it
-        previous = None
-    if previous is not None:
-        signal.signal(signal.SIGINT, lambda signum, _frame: noted.append(signum))
-    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)  # one pending is noted now
-        if previous is not None:
-            signal.signal(signal.SIGINT, previous)
-        if noted:
-            signal.raise_signal(signal.SIGINT)
+    with sigint_noted() as noted:
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            yield
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+    if noted:
+        signal.raise_signal(signal.SIGINT)
 
 
 def stopped_by_signal(doc: Any) -> int | None:

@@ -40,7 +40,7 @@ from typing import Any
 
 from rig.config import load_rig
 from rig.errors import ConfigError, Interrupted
-from rig.host.run import sigint_blocked_for_children
+from rig.host.run import sigint_blocked_for_children, sigint_noted
 from rig.plant import PlantParams, load_plant
 from rig.plant.loader import is_name
 from rig.tune.draws import load_model, make_draws, write_draws
@@ -417,9 +417,14 @@ def optimize_parallel(spec: TuneSpec, jobs: int, poll: Callable[[Any], None],
         with sigint_blocked_for_children():  # a SIGINT noted meanwhile is raised in here
             for p in procs:
                 p.start()
-        while any(p.is_alive() for p in procs):
-            poll(study)
-            time.sleep(1.0)
+        # polled with SIGINT only noted: raised inside a query, it had SQLAlchemy log a
+        # traceback as it closed the cursor of a database the interrupt had closed
+        with sigint_noted() as noted:
+            while not noted and any(p.is_alive() for p in procs):
+                poll(study)
+                time.sleep(1.0)
+        if noted:
+            raise Interrupted(noted[0])
     finally:
         for p in procs:
             if p.is_alive():
