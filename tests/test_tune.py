@@ -258,7 +258,7 @@ def test_a_best_candidate_whose_linearised_loop_is_unstable_is_refused(tmp_path)
     best; its loop is unstable inside the boundary layer (tests/test_margins.py), so the
     study records it infeasible, for that reason, its constraint 1. The same law with its
     layer twice as wide, scored next, is complete and feasible."""
-    from rig.tune.objective import INFEASIBLE
+    from rig.tune.objective import CAP
     from rig.tune.study import OUTCOMES
     from test_boundary_layer_support import SMC_PARAMS, fourth_rig
 
@@ -280,11 +280,11 @@ def test_a_best_candidate_whose_linearised_loop_is_unstable_is_refused(tmp_path)
         study.tell(trial, value)
         done.append((value, study.trials[-1]))
     (value, narrow), (wide_value, wide) = done
-    assert value == INFEASIBLE and narrow.user_attrs["feasible"] is False
+    assert value == CAP and narrow.user_attrs["feasible"] is False
     assert narrow.user_attrs["outcome"] == OUTCOMES["linear"]
     assert narrow.user_attrs["complete"] is False and len(narrow.user_attrs["indices"]) > 0
     assert narrow.system_attrs["constraints:linear"] == 1.0  # optuna's key for set_constraint
     assert narrow.system_attrs["constraints:margins"] == -1.0  # probed first, and held
     assert wide.user_attrs["outcome"] == OUTCOMES["complete"] and wide.user_attrs["feasible"]
-    assert wide_value < INFEASIBLE
+    assert wide_value < CAP
 

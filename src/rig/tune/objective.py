@@ -25,8 +25,6 @@ from rig.margins.probe import lockstep_experiment
 
 CAP = 20.0  # a normalised index above this counts as this (a diverged run is no worse)
 SCORE = "worst plant; mean of index / paper ABSMC"
-# An infeasible candidate's value: at least every feasible score.
-INFEASIBLE = CAP
 
 
 @dataclass(frozen=True)

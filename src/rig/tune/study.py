@@ -45,7 +45,7 @@ from rig.plant import PlantParams, load_plant
 from rig.plant.loader import is_name
 from rig.tune.draws import load_model, make_draws, write_draws
 from rig.tune.objective import (
-    INFEASIBLE,
+    CAP,
     QUICK,
     REFERENCES,
     Scoring,
@@ -226,7 +226,7 @@ class Objective:
     A candidate has its margins probed first, then meets the references in `ordered` order on
     one plant after the other (the best candidate's worst plant first, `_plant_order`). It
     stops at the first sign that it is infeasible (margins, an interlock trip or stop, more
-    saturated cycles than the limit allows: value INFEASIBLE) or that it cannot become the best (the
+    saturated cycles than the limit allows: value CAP) or that it cannot become the best (the
     lower bound of `Scoring` at or above the best feasible score so far: pruned, its bound
     reported as the intermediate value). With one worker this is deterministic: the best so
     far is.
@@ -312,8 +312,9 @@ class Objective:
 
     def _infeasible(self, trial, scoring: Scoring, plant: int, failed: str) -> float:
         """Stopped at the margins probe, a trip or more saturation than allowed, or refused as
-        the best for its linearised loop: value INFEASIBLE, the failed constraint 1, those checked
-        before it −1 (the margins are probed first, the linear check made last), the others 0."""
+        the best for its linearised loop: value CAP (at least every feasible score), the
+        failed constraint 1, those checked before it −1 (the margins are probed first, the
+        linear check made last), the others 0."""
         self._record(trial, scoring, plant)
         trial.set_user_attr("complete", False)
         trial.set_user_attr("feasible", False)
@@ -322,7 +323,7 @@ class Objective:
             trial.set_constraint(key, 1.0 if key == failed else (0.0 if not_reached else -1.0))
         trial.set_user_attr("outcome", scoring.trip if failed == "interlock"
                             else OUTCOMES[failed])
-        return INFEASIBLE
+        return CAP
 
     def _margins_hold(self, gains: dict[str, float]) -> bool:
         from rig.margins.measure import limit_cycle_detector, passes
