@@ -217,6 +217,31 @@ def test_a_set_only_the_plants_friction_holds_still_fails_the_tuners_check():
     assert doc["measured"]["gain_db"]["unstable_as_is"] is False
 
 
+def test_a_probe_passed_at_the_goal_is_not_a_margin_of_the_goal():
+    """Near the boundary the probes' verdict is not monotone in the gain: the bench ABSMC on
+    its own plant is stable at +4.5 and +6 dB and limit-cycles at +5.25 dB (a burst after the
+    probe's step that the plant's friction sets off; without it all three are quiet), so the
+    tuner's last check probes inside the goal (`holds_at`). With 30 % more mass the same set
+    is stable as it is and limit-cycles at +6 dB (the draw of tests/test_tune.py)."""
+    from rig.margins.measure import holds_at, is_unstable, limit_cycle_detector, passes
+    from rig.margins.probe import Loop, emulator_plant, probe
+
+    rig = load_rig(None)
+    bench = emulator_plant(rig)
+    loop = Loop(rig, bench, "absmc", "bench")
+    detector = limit_cycle_detector(rig)
+    verdicts = [is_unstable(probe(loop, gain=10.0 ** (db / 20.0)), detector)
+                for db in (4.5, 5.25, 6.0)]
+    assert verdicts == [False, True, False]
+    assert passes(loop, detector, 6.0, 1e-3)
+    assert not holds_at(loop, detector, 7.0, 1e-3, (0.75,))  # 5.25 dB
+    frictionless = dataclasses.replace(loop, plant=dataclasses.replace(bench, coulomb=0.0))
+    assert not is_unstable(probe(frictionless, gain=10.0 ** (5.25 / 20.0)), detector)
+    heavy = dataclasses.replace(loop, plant=dataclasses.replace(bench, m=1.3 * bench.m))
+    assert not is_unstable(probe(heavy), detector)
+    assert not passes(heavy, detector, 6.0, 1e-3)
+
+
 def test_a_loop_unstable_inside_the_boundary_layer_runs_a_limit_cycle_the_probes_miss(
         tmp_path, capsys):
     """The linear check and the stack agree on what the probes cannot see: the linearised loop

@@ -288,3 +288,42 @@ def test_a_best_candidate_whose_linearised_loop_is_unstable_is_refused(tmp_path)
     assert wide.user_attrs["outcome"] == OUTCOMES["complete"] and wide.user_attrs["feasible"]
     assert wide_value < CAP
 
+
+
+def _score_shipped(tmp_path, plants):
+    """The queued bench ABSMC set scored by an Objective whose study has these plants."""
+    out = tmp_path / f"t{len(list(tmp_path.iterdir()))}"
+    out.mkdir()
+    spec = TuneSpec(rig=None, model=None, controller="absmc", trials=1, draws=len(plants),
+                    spread=0.2, seed=3, max_saturation=0.02, out=str(out),
+                    storage=f"sqlite:///{out / 'tune.db'}", quick=True)
+    study, rig = open_study(spec, create=True)
+    study.set_user_attr("plants", [dataclasses.asdict(p) for p in plants])
+    objective = Objective(spec, study, rig)
+    trial = study.ask()
+    value = objective(trial)
+    study.tell(trial, value)
+    return value, study.trials[-1]
+
+
+def test_a_best_candidate_under_its_margins_on_another_draw_is_refused(tmp_path):
+    """The bench ABSMC set holds +6 dB and +1 ms on the bench plant, and with 30 % more mass
+    it is stable as it is and on both quick references but limit-cycles at +6 dB
+    (tests/test_margins.py probes that loop). Scored on the bench plant alone it is kept; with
+    the heavier plant as the second draw it is refused as the best, for that reason, after
+    running everything: only the first draw is probed before the references."""
+    from rig.tune.objective import CAP
+    from rig.tune.study import OUTCOMES
+
+    bench = load_plant("bench")
+    heavy = dataclasses.replace(bench, name="bench-m-x1.3", m=1.3 * bench.m)
+    alone, kept = _score_shipped(tmp_path, [bench])
+    assert kept.user_attrs["outcome"] == OUTCOMES["complete"] and alone < CAP
+    value, refused = _score_shipped(tmp_path, [bench, heavy])
+    assert value == CAP and refused.user_attrs["feasible"] is False
+    assert refused.user_attrs["outcome"] == OUTCOMES["spread"]
+    assert len(refused.user_attrs["plant_scores"]) == 2 and max(
+        refused.user_attrs["plant_scores"]) > 0  # both plants ran every reference
+    assert refused.system_attrs["constraints:spread"] == 1.0
+    assert all(refused.system_attrs[f"constraints:{key}"] == -1.0
+               for key in ("margins", "interlock", "saturation", "linear"))

@@ -26,6 +26,8 @@ GAIN_HI_DB = 30.0
 DELAY_HI_S = 0.020
 STEPS = 6  # 30 dB / 2^6 = 0.47 dB, 20 ms / 2^6 = 0.31 ms
 COARSE_STEPS = 4  # rig compare: 1.9 dB, 1.25 ms
+# Where inside [0, goal] the tuner probes the set it would keep as the best (`holds_at`).
+WITHIN = (0.75,)
 MARGIN_THRESHOLD_M = 1.0e-5  # detector threshold [m rms] for a probe (limit_cycle_detector)
 
 
@@ -132,8 +134,21 @@ def passes(loop: Loop, detector: Detector, gain_db: float, delay_s: float,
     # loop as it is stable: hence its stable_as_is=True.
     return not (is_unstable(run(loop), detector)
                 or not stable_without_friction(loop, detector, True, run)
-                or is_unstable(run(loop, gain=10.0 ** (gain_db / 20.0)), detector)
-                or is_unstable(run(loop, extra_delay_s=delay_s), detector))
+                or not holds_at(loop, detector, gain_db, delay_s, (1.0,), run))
+
+
+def holds_at(loop: Loop, detector: Detector, gain_db: float, delay_s: float,
+             fractions: tuple[float, ...], run: Callable[..., Probe] = probe) -> bool:
+    """Stable at each fraction of the gain goal (in dB) and of the delay goal (2 probes each).
+
+    A margin of at least the goal means stable over the whole of [0, goal], and the probes'
+    verdict is not monotone near the boundary: the bench ABSMC on its own plant is stable at
+    +4.5, +6 and +6.75 dB and limit-cycles at +5.25 dB (a 16 µm burst after the probe's step,
+    with the friction) and from +7.5 dB on. So the tuner checks its best set inside the
+    interval too (`WITHIN`), not only at the goal."""
+    return not any(is_unstable(run(loop, gain=10.0 ** (f * gain_db / 20.0)), detector)
+                   or is_unstable(run(loop, extra_delay_s=f * delay_s), detector)
+                   for f in fractions)
 
 
 def stable_without_friction(loop: Loop, detector: Detector, stable_as_is: bool,

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from rig.control.gains import GAIN_SPECS, load_gain_set
+from rig.margins.measure import WITHIN
 from rig.tune.objective import CAP, INDICES, SCORE
 
 
@@ -44,7 +45,7 @@ def convergence_png(trials: list, path: Path) -> Path | None:
         return None
     fig, ax = plt.subplots(figsize=(8, 4.5))
     kinds = {"feasible": ("tab:green", "o"),
-             "infeasible: margins, trip, saturation or linear": ("tab:gray", "x")}
+             "infeasible: margins, trip, saturation, linear or spread": ("tab:gray", "x")}
     for label, (colour, marker) in kinds.items():
         pts = [(t.number, t.value) for t in trials if t.value is not None
                and t.state.name != "PRUNED"
@@ -120,8 +121,9 @@ def tune_md(spec, best, shipped, paper: dict[str, float], margins: dict[str, dic
              f"Constraints: no interlock trip, saturation <= {spec.max_saturation:.1%} of "
              f"cycles, gain margin >= {spec.min_gain_db:g} dB and delay margin >= "
              f"{spec.min_delay_ms:g} ms, and stable as it is, also without the plant's "
-             "Coulomb friction (stack probes, before the references); the best so far, its "
-             "loop linearised on every plant stable.", ""]
+             "Coulomb friction (stack probes on the model, before the references); the best "
+             "so far, its loop linearised on every plant stable, the same probes on every "
+             f"plant and at {', '.join(f'{f:g}' for f in WITHIN)} of the margin goals.", ""]
     if best is None:
         lines += ["**No feasible candidate yet**: no gains.toml written.", ""]
     else:

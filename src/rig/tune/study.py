@@ -14,12 +14,17 @@ gain and with +1 ms of dead time (`rig.margins.measure.passes`), no interlock tr
 saturated fraction of cycles below the limit, and the loop linearised on every plant draw
 stable (`rig.margins.linear.small_signal_stable`): a sliding-mode law unstable inside its
 boundary layer runs a limit cycle of the valve command that the piston hardly follows and the
-probes do not see. That last check costs ~40 ms a plant and only decides which candidate is
-the best, so it is made when a candidate has run everything and scores below the best so far.
-The margins are probed first, for every
-candidate: four short runs, against 18 for the references. The best candidates lie on the
-margin boundary, and checked last the probes failed for 66 of the 71 candidates of a 200-trial
-ABSMC study that beat the best so far, after all their runs (half of the study's time).
+probes do not see.
+
+The margins are probed first, for every candidate, on draw 0 at the goals: four short runs,
+against 18 for the references. The best candidates lie on the margin boundary, and checked
+last the probes failed for 66 of the 71 candidates of a 200-trial ABSMC study that beat the
+best so far, after all their runs (half of the study's time). A candidate that has run
+everything and scores at or below the best so far is checked further before it is kept: its
+linearised loops (~40 ms a plant), then its margins inside the goals (`WITHIN`: the probes'
+verdict is not monotone near the boundary) and on every other draw (`spread`). Kept on the
+one point of the first check, the best sets sat on it: scored on the true plant, a tuned
+ABSMC held 4.7 dB and a tuned PID tripped the oscillation interlock (README).
 
 Determinism: one worker with a seed gives the same trials every time (the sampler is seeded
 with the seed plus the number of trials already in the study, the plants are seeded and the
@@ -41,6 +46,7 @@ from typing import Any
 from rig.config import load_rig
 from rig.errors import ConfigError, Interrupted
 from rig.host.run import sigint_blocked_for_children, sigint_noted
+from rig.margins.measure import WITHIN
 from rig.plant import PlantParams, load_plant
 from rig.plant.loader import is_name
 from rig.tune.draws import load_model, make_draws, write_draws
@@ -67,7 +73,12 @@ OUTCOMES = {"complete": "scored to the end, every constraint met",
             "linear": "scored best so far, then refused: its loop linearised on a plant draw "
                       "is unstable (a limit cycle inside the sliding-mode boundary layer, "
                       "which the probes do not see)",
+            "spread": "scored best so far, then refused: unstable inside the margin goals "
+                      "(probes at 3/4 of them) or on another plant draw",
             "saturation": "stopped: saturated longer than --max-saturation"}
+# The constraints in the order a candidate meets them (Objective._infeasible); the interlock
+# and the saturation are checked together, after each reference.
+CHECKED = (("margins",), ("interlock", "saturation"), ("linear",), ("spread",))
 
 
 @dataclass(frozen=True)
@@ -98,7 +109,7 @@ class TuneSpec:
         return {"controller": self.controller, "quick": self.quick,
                 "max_saturation": self.max_saturation,
                 "min_gain_db": self.min_gain_db, "min_delay_ms": self.min_delay_ms,
-                "small_signal_stable": True,
+                "small_signal_stable": True, "margins_within": list(WITHIN),
                 "references": [[r.key, r.duration_s, r.start_s]
                                for r in (QUICK if self.quick else REFERENCES)],
                 "model": model_identity(self.model)}
@@ -272,14 +283,18 @@ class Objective:
                 trial.set_user_attr("outcome", OUTCOMES["pruned"])
                 raise optuna.TrialPruned(f"lower bound {scoring.bound():.4f} >= best "
                                          f"{bound:.4f} after {step + 1} of {len(runs)} runs")
-        if scoring.bound() <= self._best() and not self._small_signal_stable(gains):
-            return self._infeasible(trial, scoring, scoring.worst(), "linear")
+        if scoring.bound() <= self._best():
+            if not self._small_signal_stable(gains):
+                return self._infeasible(trial, scoring, scoring.worst(), "linear")
+            if not self._margins_hold_on_every_draw(gains):
+                return self._infeasible(trial, scoring, scoring.worst(), "spread")
         self._record(trial, scoring, scoring.worst())
         trial.set_user_attr("complete", True)
         trial.set_constraint("interlock", -1.0)
         trial.set_constraint("saturation", scoring.saturation() - self.spec.max_saturation)
         trial.set_constraint("margins", -1.0)
         trial.set_constraint("linear", 0.0)  # met, or not asked: it could not be the best
+        trial.set_constraint("spread", 0.0)
         trial.set_user_attr("feasible", True)
         trial.set_user_attr("outcome", OUTCOMES["complete"])
         return scoring.bound()
@@ -312,26 +327,45 @@ class Objective:
 
     def _infeasible(self, trial, scoring: Scoring, plant: int, failed: str) -> float:
         """Stopped at the margins probe, a trip or more saturation than allowed, or refused as
-        the best for its linearised loop: value CAP (at least every feasible score), the
-        failed constraint 1, those checked before it −1 (the margins are probed first, the
-        linear check made last), the others 0."""
+        the best for its linearised loop or its margins on the other draws: value CAP (at
+        least every feasible score), the failed constraint 1, those checked before it −1, the
+        others 0 (CHECKED: the order they are checked in)."""
         self._record(trial, scoring, plant)
         trial.set_user_attr("complete", False)
         trial.set_user_attr("feasible", False)
-        for key in ("interlock", "saturation", "margins", "linear"):
-            not_reached = key == "linear" or failed == "margins"
-            trial.set_constraint(key, 1.0 if key == failed else (0.0 if not_reached else -1.0))
+        failed_at = next(i for i, keys in enumerate(CHECKED) if failed in keys)
+        for at, keys in enumerate(CHECKED):
+            for key in keys:
+                trial.set_constraint(key, 1.0 if key == failed else (-1.0 if at <= failed_at
+                                                                     else 0.0))
         trial.set_user_attr("outcome", scoring.trip if failed == "interlock"
                             else OUTCOMES[failed])
         return CAP
 
     def _margins_hold(self, gains: dict[str, float]) -> bool:
+        """Every candidate, first: draw 0 at the goals (4 probes)."""
         from rig.margins.measure import limit_cycle_detector, passes
+
+        return passes(self._loop(0, gains), limit_cycle_detector(self.rig),
+                      self.spec.min_gain_db, self.spec.min_delay_ms * 1e-3)
+
+    def _margins_hold_on_every_draw(self, gains: dict[str, float]) -> bool:
+        """The set that would be the best, last: inside the goals' interval on draw 0
+        (`WITHIN`), and all of the first check and that on every other draw (2 + 6 probes a
+        draw). Checked on draw 0 alone at the goals, the best sets sat on that one point:
+        scored on the true plant, a tuned ABSMC held 4.7 dB (README)."""
+        from rig.margins.measure import holds_at, limit_cycle_detector, passes
+
+        detector = limit_cycle_detector(self.rig)
+        goals = (self.spec.min_gain_db, self.spec.min_delay_ms * 1e-3)
+        return all((i == 0 or passes(self._loop(i, gains), detector, *goals))
+                   and holds_at(self._loop(i, gains), detector, *goals, WITHIN)
+                   for i in range(len(self.plants)))
+
+    def _loop(self, draw: int, gains: dict[str, float]):
         from rig.margins.probe import Loop
 
-        loop = Loop(self.rig, self.plants[0], self.spec.controller, "bench", gains)
-        return passes(loop, limit_cycle_detector(self.rig), self.spec.min_gain_db,
-                      self.spec.min_delay_ms * 1e-3)
+        return Loop(self.rig, self.plants[draw], self.spec.controller, "bench", gains)
 
     def _small_signal_stable(self, gains: dict[str, float]) -> bool:
         """The loop linearised on every plant draw, the controllers believing their model."""
