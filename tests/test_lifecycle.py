@@ -403,6 +403,32 @@ def test_ctrl_c_as_rig_tune_starts_its_workers_is_one_line(tmp_path):
     assert _running_in_group(proc.pid) == []
 
 
+def test_sigterm_while_rig_tune_polls_its_workers_is_one_line(tmp_path):
+    # The parent polls the study while the workers score; a SIGTERM raised inside that query
+    # had SQLAlchemy log a traceback. It is noted there, and the tune ends the workers.
+    pytest.importorskip("optuna")
+    proc = rig_process("tune", "--trials", "6", "--jobs", "2", "--out", str(tmp_path / "t"),
+                       start_new_session=True)
+    try:
+        deadline = time.monotonic() + 300
+        while (len(_spawned_workers(proc.pid)) < 2 and proc.poll() is None
+               and time.monotonic() < deadline):
+            time.sleep(0.05)
+        time.sleep(3.0)  # imported and scoring: the parent is in its poll loop
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert "Traceback" not in err, err
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert err.strip().splitlines()[-1] == "rig: interrupted (SIGTERM)"
+    deadline = time.monotonic() + 10
+    while _running_in_group(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _running_in_group(proc.pid) == []
+
+
 def _running_in_group(pgid: int) -> list[str]:
     ps = subprocess.run(["ps", "-o", "stat=,cmd=", "-g", str(pgid)], capture_output=True,
                         text=True, check=False).stdout.splitlines()
@@ -564,30 +590,33 @@ def test_a_helper_started_meanwhile_has_sigint_blocked_from_its_first_instructio
     assert int(signal.SIGINT) not in signal.pthread_sigmask(signal.SIG_BLOCK, [])
 
 
-def test_a_sigint_another_thread_takes_while_children_start_is_raised_after():
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_another_thread_takes_while_children_start_is_raised_after(signum):
     """A process-directed SIGINT can land in any thread that does not block it; Python then
     runs the handler in the main thread, which had raised inside a child's start (a tune
-    worker died of its half-written task). Inside the block the handler only notes it; it is
-    raised once the block ends, to the handler that was there, which is back."""
+    worker died of its half-written task). Inside the block the handler only notes it, and a
+    SIGTERM too; it is raised once the block ends, to the handler that was there, which is
+    back."""
     import threading
 
     from rig.host.run import sigint_blocked_for_children
 
     calls: list[str] = []
 
-    def handler(_signum, _frame):
-        calls.append("handler")
+    def handler(got, _frame):
+        calls.append(f"handler {got}")
 
-    previous = signal.signal(signal.SIGINT, handler)
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         with sigint_blocked_for_children():
-            other = threading.Thread(target=os.kill, args=(os.getpid(), signal.SIGINT))
+            other = threading.Thread(target=os.kill, args=(os.getpid(), signum))
             other.start()
             other.join()
             for _ in range(1000):  # bytecodes enough for Python to run a pending handler
                 pass
             calls.append("started")
-        assert calls == ["started", "handler"]
-        assert signal.getsignal(signal.SIGINT) is handler
+        assert calls == ["started", f"handler {signum}"]
+        assert all(signal.getsignal(s) is handler for s in previous)
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for s, h in previous.items():
+            signal.signal(s, h)

@@ -103,21 +103,22 @@ class RunRequest:
 
 
 @contextlib.contextmanager
-def sigint_noted():
-    """While inside, a SIGINT is only noted in the list this yields, not raised: for code that
-    an Interrupted must not cut in two (a child's start, a database query). Python's handler,
-    when there is one in the main thread, is swapped for the noting one and put back after;
-    SIG_IGN and SIG_DFL are left alone (children inherit them)."""
+def signals_noted():
+    """While inside, a SIGINT or SIGTERM is only noted in the list this yields, not raised:
+    for code that an Interrupted must not cut in two (a child's start, a database query).
+    Python's handler of each, when there is one in the main thread, is swapped for the noting
+    one and put back after; SIG_IGN and SIG_DFL are left alone (children inherit them)."""
     noted: list[int] = []
     main = threading.current_thread() is threading.main_thread()
-    previous = signal.getsignal(signal.SIGINT) if main else None
-    if callable(previous):
-        signal.signal(signal.SIGINT, lambda signum, _frame: noted.append(signum))
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
+    swapped = {s: h for s, h in previous.items() if callable(h)}
+    for signum in swapped:
+        signal.signal(signum, lambda got, _frame: noted.append(got))
     try:
         yield noted
     finally:
-        if callable(previous):
-            signal.signal(signal.SIGINT, previous)
+        for signum, handler in swapped.items():
+            signal.signal(signum, handler)
 
 
 @contextlib.contextmanager
@@ -136,17 +137,18 @@ def sigint_blocked_for_children():
     refresh, for one), and Python then runs the handler in this one, between two bytecodes of
     a child's start: `rig tune` raised Interrupted after a worker existed and before it had its
     pickled task, and the worker died of the empty pipe with a traceback. So the signal is only
-    noted while the children start (`sigint_noted`), and raised again once they have.
+    noted while the children start (`signals_noted`, SIGTERM too), and raised again once they
+    have.
     """
     resource_tracker.ensure_running()
-    with sigint_noted() as noted:
+    with signals_noted() as noted:
         old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:
             yield
         finally:
             signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
     if noted:
-        signal.raise_signal(signal.SIGINT)
+        signal.raise_signal(noted[0])
 
 
 def stopped_by_signal(doc: Any) -> int | None:

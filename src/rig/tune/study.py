@@ -45,7 +45,7 @@ from typing import Any
 
 from rig.config import load_rig
 from rig.errors import ConfigError, Interrupted
-from rig.host.run import sigint_blocked_for_children, sigint_noted
+from rig.host.run import sigint_blocked_for_children, signals_noted
 from rig.margins.measure import WITHIN
 from rig.plant import PlantParams, load_plant
 from rig.plant.loader import is_name
@@ -452,9 +452,9 @@ def optimize_parallel(spec: TuneSpec, jobs: int, poll: Callable[[Any], None],
         with sigint_blocked_for_children():  # a SIGINT noted meanwhile is raised in here
             for p in procs:
                 p.start()
-        # polled with SIGINT only noted: raised inside a query, it had SQLAlchemy log a
-        # traceback as it closed the cursor of a database the interrupt had closed
-        with sigint_noted() as noted:
+        # polled with SIGINT and SIGTERM only noted: raised inside a query, an Interrupted
+        # had SQLAlchemy log a traceback as it closed the cursor of a database it had closed
+        with signals_noted() as noted:
             while not noted and any(p.is_alive() for p in procs):
                 poll(study)
                 time.sleep(1.0)
