@@ -375,18 +375,28 @@ def _sigint_blocked(pid: int) -> bool:
     raise AssertionError(f"no SigBlk in /proc/{pid}/status")
 
 
+def _tune_with_two_workers(tmp_path) -> subprocess.Popen:
+    pytest.importorskip("optuna")
+    return rig_process("tune", "--trials", "6", "--jobs", "2", "--out", str(tmp_path / "t"),
+                       start_new_session=True)
+
+
+def _await_workers(proc: subprocess.Popen) -> list[int]:
+    """The pids of rig tune's two spawned workers, as soon as both exist."""
+    deadline = time.monotonic() + 300
+    while (len(workers := _spawned_workers(proc.pid)) < 2 and proc.poll() is None
+           and time.monotonic() < deadline):
+        time.sleep(0.01)
+    assert len(workers) == 2, proc.communicate(timeout=60)
+    return workers
+
+
 def test_ctrl_c_as_rig_tune_starts_its_workers_is_one_line(tmp_path):
     # The workers are spawned after the shipped trial; one still importing died of the Ctrl-C
     # with a traceback. They start with SIGINT blocked, and the tune takes it and ends them.
-    pytest.importorskip("optuna")
-    proc = rig_process("tune", "--trials", "6", "--jobs", "2", "--out", str(tmp_path / "t"),
-                       start_new_session=True)
+    proc = _tune_with_two_workers(tmp_path)
     try:
-        deadline = time.monotonic() + 300
-        while (len(workers := _spawned_workers(proc.pid)) < 2 and proc.poll() is None
-               and time.monotonic() < deadline):
-            time.sleep(0.01)
-        assert len(workers) == 2, proc.communicate(timeout=60)
+        workers = _await_workers(proc)
         blocked = [_sigint_blocked(w) for w in workers]
         os.killpg(proc.pid, signal.SIGINT)  # while they import
         _, err = proc.communicate(timeout=120)
@@ -406,14 +416,9 @@ def test_ctrl_c_as_rig_tune_starts_its_workers_is_one_line(tmp_path):
 def test_sigterm_while_rig_tune_polls_its_workers_is_one_line(tmp_path):
     # The parent polls the study while the workers score; a SIGTERM raised inside that query
     # had SQLAlchemy log a traceback. It is noted there, and the tune ends the workers.
-    pytest.importorskip("optuna")
-    proc = rig_process("tune", "--trials", "6", "--jobs", "2", "--out", str(tmp_path / "t"),
-                       start_new_session=True)
+    proc = _tune_with_two_workers(tmp_path)
     try:
-        deadline = time.monotonic() + 300
-        while (len(_spawned_workers(proc.pid)) < 2 and proc.poll() is None
-               and time.monotonic() < deadline):
-            time.sleep(0.05)
+        _await_workers(proc)
         time.sleep(3.0)  # imported and scoring: the parent is in its poll loop
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=120)
