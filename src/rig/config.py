@@ -478,8 +478,10 @@ def parse_experiment(data: dict[str, Any], source: str, path: Path | None = None
     values = top.fields(_EXPERIMENT)
     exp_name = values["name"] or _sanitised(path.stem if path else "sine")
     duration = values["duration_s"]
+    from rig.control.gains import is_gain_file
+
     controller, gain_set, gains = _controller(top, source)
-    if gain_set.endswith(".toml"):  # a path in a file is the file's, as a rig profile's are
+    if is_gain_file(gain_set):  # a path in a file is the file's, as a rig profile's are
         gain_set = str(file_relative(path, gain_set))
     trajectory: dict[str, Any] = {"kind": "sine", "amplitude_m": 0.06, "frequency_hz": 1.0}
     if (t := top.table("trajectory")) is not None:

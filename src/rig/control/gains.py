@@ -73,11 +73,18 @@ def _check(source: str, section_: str, key: str, value: Any) -> float:
         raise ControlConfigError(str(exc)) from None
 
 
+def is_gain_file(gain_set: str) -> bool:
+    """Whether a gain set is named by its file's path (else by a shipped set's name): the one
+    rule for load_gain_set and for an experiment's gain_set, which is resolved from the
+    experiment's folder."""
+    return gain_set.endswith(".toml")
+
+
 def load_gain_set(gain_set: str) -> dict[str, dict[str, float]]:
     """Read a gain set: a shipped name ('paper', 'bench') or a path to a TOML file of that form."""
     path = Path(gain_set)
     try:
-        if path.suffix == ".toml":
+        if is_gain_file(gain_set):
             source = str(path)
             data = read_toml(path)
         else:
