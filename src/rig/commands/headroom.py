@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from rig.config import OscillationLimit
-from rig.host.oscillation import OscillationDetector
+from rig.host.oscillation import peak_with_index
 from rig.host.safety import chatter_intervals
 from rig.record.layout import CycleFlag
 
@@ -147,18 +147,15 @@ def _chatter(cycles: np.ndarray, limit_hz: float, period: float) -> tuple[float,
 
 def _oscillation(measured: np.ndarray, limit: dict[str, Any],
                  period: float) -> tuple[float, float]:
-    """The oscillation detector's largest statistic, replayed with the run's parameters (its
-    `oscillation._run`, which also keeps the time of the peak)."""
+    """The oscillation detector's largest statistic and its time, replayed with the run's
+    parameters."""
     if len(measured) == 0:
         return math.nan, math.nan
-    detector = OscillationDetector(OscillationLimit(**limit).params(), period)
-    update, peak, worst, at_s = detector.update, detector.peak, 0.0, math.nan
-    for t, xd, y in zip(measured["t"].tolist(), measured["xd"].tolist(),
-                        measured["y"].tolist(), strict=True):
-        update(xd - y, xd)
-        if (now := peak()) > worst:
-            worst, at_s = now, t
-    return worst, at_s
+    xd = measured["xd"].tolist()
+    worst, at = peak_with_index([r - y for r, y in zip(xd, measured["y"].tolist(),
+                                                       strict=True)],
+                                xd, period, OscillationLimit(**limit).params())
+    return worst, (math.nan if at is None else float(measured["t"][at]))
 
 
 def headroom_lines(headroom: Headroom) -> list[str]:

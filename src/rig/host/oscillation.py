@@ -57,6 +57,8 @@ API (stable; `rig tune`'s margins use `first_trip` to see the limit cycle as thi
         .tripped, .trip_cycle               latched state, index of the tripping update
     first_trip(error, reference, period=1e-3, params=OscillationParams()) -> int | None
     peak_statistic(error, reference, period=1e-3, params=OscillationParams()) -> float
+    peak_with_index(error, reference, period=1e-3, params=OscillationParams())
+                                                   -> (float, int | None)
 
 `error` and `reference` are per-cycle arrays (or any sequence of floats) in metres, e.g.
 `cycles["xd"] − cycles["y"]` and `cycles["xd"]` of a recorded cycles.npy. The array functions
@@ -261,3 +263,19 @@ def peak_statistic(error: Sequence[float], reference: Sequence[float], period: f
                    params: OscillationParams = OscillationParams()) -> float:
     """The largest statistic over the whole arrays [m rms]: its margin to `params.threshold_m`."""
     return _run(error, reference, period, params, until_trip=False).peak()
+
+
+def peak_with_index(error: Sequence[float], reference: Sequence[float], period: float = 1e-3,
+                    params: OscillationParams = OscillationParams()) -> tuple[float, int | None]:
+    """The largest statistic [m rms] and the index of the sample it was reached at (None for
+    empty arrays): a run's headroom to the interlock, and when it was least."""
+    if len(error) != len(reference):
+        raise ValueError(f"error and reference differ in length: {len(error)} vs "
+                         f"{len(reference)}")
+    detector = OscillationDetector(params, period)
+    update, peak, worst, at = detector.update, detector.peak, 0.0, None
+    for i, (e, x) in enumerate(zip(error, reference, strict=True)):
+        update(float(e), float(x))
+        if (now := peak()) > worst:
+            worst, at = now, i
+    return worst, at
