@@ -290,16 +290,20 @@ def test_a_best_candidate_whose_linearised_loop_is_unstable_is_refused(tmp_path)
 
 
 
-def _score_shipped(tmp_path, plants):
-    """The queued bench ABSMC set scored by an Objective whose study has these plants."""
+def _score_trial(tmp_path, plants, controller="absmc", params=None, quick=True):
+    """One candidate scored by an Objective whose study has these plants: the queued bench
+    set, or `params` in its place."""
     out = tmp_path / f"t{len(list(tmp_path.iterdir()))}"
     out.mkdir()
-    spec = TuneSpec(rig=None, model=None, controller="absmc", trials=1, draws=len(plants),
+    spec = TuneSpec(rig=None, model=None, controller=controller, trials=1, draws=len(plants),
                     spread=0.2, seed=3, max_saturation=0.02, out=str(out),
-                    storage=f"sqlite:///{out / 'tune.db'}", quick=True)
+                    storage=f"sqlite:///{out / 'tune.db'}", quick=quick)
     study, rig = open_study(spec, create=True)
     study.set_user_attr("plants", [dataclasses.asdict(p) for p in plants])
     objective = Objective(spec, study, rig)
+    if params is not None:
+        study.tell(study.ask(), state=optuna.trial.TrialState.FAIL)  # the shipped set
+        study.enqueue_trial(params)
     trial = study.ask()
     value = objective(trial)
     study.tell(trial, value)
@@ -317,9 +321,9 @@ def test_a_best_candidate_under_its_margins_on_another_draw_is_refused(tmp_path)
 
     bench = load_plant("bench")
     heavy = dataclasses.replace(bench, name="bench-m-x1.3", m=1.3 * bench.m)
-    alone, kept = _score_shipped(tmp_path, [bench])
+    alone, kept = _score_trial(tmp_path, [bench])
     assert kept.user_attrs["outcome"] == OUTCOMES["complete"] and alone < CAP
-    value, refused = _score_shipped(tmp_path, [bench, heavy])
+    value, refused = _score_trial(tmp_path, [bench, heavy])
     assert value == CAP and refused.user_attrs["feasible"] is False
     assert refused.user_attrs["outcome"] == OUTCOMES["spread"]
     assert len(refused.user_attrs["plant_scores"]) == 2 and max(
@@ -327,3 +331,24 @@ def test_a_best_candidate_under_its_margins_on_another_draw_is_refused(tmp_path)
     assert refused.system_attrs["constraints:spread"] == 1.0
     assert all(refused.system_attrs[f"constraints:{key}"] == -1.0
                for key in ("margins", "interlock", "saturation", "linear"))
+
+
+def test_a_best_candidate_that_trips_after_the_tuners_window_is_refused(tmp_path):
+    """A PID tuned on the 80 Hz identify → tune plant scores the tuner's 2.5 s multisine
+    cleanly and trips the oscillation interlock at 2.6 s of the study's 5 s record: it meets
+    every other constraint, runs every reference, and is refused for that trip, which its
+    outcome names."""
+    from rig.tune.objective import CAP
+
+    bench = load_plant("bench")
+    slow_valve = dataclasses.replace(bench, name="valve-80hz", valve_bw_hz=80.0, delay_s=4e-4,
+                                     coulomb=200.0)
+    value, refused = _score_trial(tmp_path, [slow_valve], "pid",
+                                  {"kp": 214.8, "ki": 4012.0, "kd": 7.73}, quick=False)
+    assert value == CAP and refused.user_attrs["feasible"] is False
+    assert refused.user_attrs["indices"]["multisine M_e"] is not None  # its window ran clean
+    outcome = refused.user_attrs["outcome"]
+    assert outcome.startswith("multisine: stopped: oscillation") and "full length" in outcome
+    assert refused.system_attrs["constraints:full_length"] == 1.0
+    assert all(refused.system_attrs[f"constraints:{key}"] == -1.0
+               for key in ("margins", "interlock", "saturation", "linear", "spread"))

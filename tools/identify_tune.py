@@ -11,7 +11,8 @@ For each case (the bench plant with some parameters changed) this
 4. scores the tuned sets on the TRUE plant with the identified plant as the controllers'
    model (what the bench would run): the study's references at their full lengths (rig
    compare's), every index of Tables 2, 3, 5 and Fig. 16's σ_e against the paper's ABSMC
-   figure, and each set's margins through the stack (and python-control's linear ones); a
+   figure, each set's margins through the stack (and python-control's linear ones), and
+   whether it holds the margin goals by `rig tune`'s own check, made on the true plant; a
    law for which `rig tune` found no gains meeting its constraints is reported so and ranks
    last in the ordering;
 5. writes OUT/identify-tune.md: per case the parameters identify got within 10 %, the
@@ -39,14 +40,14 @@ from pathlib import Path
 
 from rig.cli import main as rig
 from rig.compare.study import REFERENCES as STUDY
-from rig.compare.study import run_duration_s
 from rig.config import load_rig
 from rig.control.gains import resolve_gains
 from rig.margins import loop_margins, margin_cells
-from rig.margins.measure import COARSE_STEPS
-from rig.margins.probe import lockstep_rig, plant_toml
+from rig.margins.measure import COARSE_STEPS, WITHIN, holds_at, limit_cycle_detector, passes
+from rig.margins.probe import Loop, emulator_plant, lockstep_rig, plant_toml
 from rig.plant import load_plant
-from rig.tune.objective import INDICES, TuneReference, paper_figures, run_reference
+from rig.tune.objective import INDICES, paper_figures, run_reference, study_reference
+from rig.tune.study import TuneSpec
 
 BENCH = load_plant("bench")
 CASES = {
@@ -98,19 +99,13 @@ def _identified(folder: Path) -> dict[str, object]:
             "failure": doc.get("failure")}
 
 
-def _reference(key: str) -> TuneReference:
-    spec = STUDY[key]
-    return TuneReference(key, spec.trajectory, run_duration_s(spec, quick=False),
-                         spec.metrics_start_s)
-
-
 def _score(run_rig, controller: str, gain_set: str, paper: dict[str, float]) -> dict:
     """The set's indices on the study's references at full length, and the trips."""
     gains = resolve_gains(controller, gain_set)
     indices: dict[str, float | None] = {}
     trips = []
     for key in SCORED:
-        run = run_reference(run_rig, controller, gains, _reference(key), paper)
+        run = run_reference(run_rig, controller, gains, study_reference(key), paper)
         indices.update(run.indices)
         if run.trip:
             trips.append(run.trip)
@@ -141,25 +136,40 @@ def run_case(name: str, changes: dict[str, float], args, paper: dict[str, float]
                                      "--jobs", str(args.jobs), "--seed", "1", "--out",
                                      str(tuned)], tuned / "tune.md")
     result = folder / "result.json"
-    if result.exists():
-        print(f"  score: {result} is there, not run again", flush=True)
-        return json.loads(result.read_text())
     # the bench as it would run: the true plant, the controllers believing the identified one
     run_rig = dataclasses.replace(lockstep_rig(load_rig(str(rig_path)), truth.resolve(),
                                                f"identify-tune-{name}"),
                                   model_plant=str(model.resolve()))
     gains = {c: str(path.resolve()) for c in CONTROLLERS
              if (path := folder / f"tune-{c}" / "gains.toml").exists()}
-    doc = {"changes": changes, "identified": identified,
-           "scores": {c: _score(run_rig, c, gains[c], paper) for c in gains},
-           "margins": {c: loop_margins(run_rig, c, gains[c], steps=COARSE_STEPS)
-                       for c in gains}}
-    quiet = dataclasses.replace(run_rig, emulator={**run_rig.emulator, "position_noise_m": 0.0})
-    for c in gains:
-        step = run_reference(quiet, c, resolve_gains(c, gains[c]), _reference("step"), paper)
-        doc["scores"][c]["noise_free_step"] = step.indices
+    if result.exists():
+        print(f"  score: {result} is there, not run again", flush=True)
+        doc = json.loads(result.read_text())
+    else:
+        doc = {"changes": changes, "identified": identified,
+               "scores": {c: _score(run_rig, c, gains[c], paper) for c in gains},
+               "margins": {c: loop_margins(run_rig, c, gains[c], steps=COARSE_STEPS)
+                           for c in gains}}
+        quiet = dataclasses.replace(run_rig, emulator={**run_rig.emulator,
+                                                       "position_noise_m": 0.0})
+        for c in gains:
+            step = run_reference(quiet, c, resolve_gains(c, gains[c]), study_reference("step"),
+                                 paper)
+            doc["scores"][c]["noise_free_step"] = step.indices
+    if "margin_goals" not in doc:  # a step of its own: added to a result from before it
+        doc["margin_goals"] = {c: _meets_margin_goals(run_rig, c, gains[c]) for c in gains}
     result.write_text(json.dumps(doc, indent=2, default=str) + "\n")
     return doc
+
+
+def _meets_margin_goals(run_rig, controller: str, gain_set: str) -> bool:
+    """`rig tune`'s own check of its best set, made on the true plant: stable as it is, also
+    without the friction, at the goals and at WITHIN of them (its bisection's bracket, from
+    0 in coarse steps, cannot say whether 6 dB holds when 6 dB is inside it)."""
+    loop = Loop(run_rig, emulator_plant(run_rig), controller, gain_set)
+    detector = limit_cycle_detector(run_rig)
+    goals = (TuneSpec.min_gain_db, TuneSpec.min_delay_ms * 1e-3)
+    return passes(loop, detector, *goals) and holds_at(loop, detector, *goals, WITHIN)
 
 
 def _cell(value: float | None, paper: float) -> str:
@@ -218,6 +228,11 @@ def markdown(results: dict[str, dict], paper: dict[str, float], args) -> str:
     for c in CONTROLLERS:
         lines.append(f"| tuned {c.upper()}'s margins | " + " | ".join(
             _margin_cell(row[n]["margins"][c]) if c in row[n]["margins"] else NO_GAINS
+            for n in names) + " |")
+    goals = (f"{TuneSpec.min_gain_db:g} dB, {TuneSpec.min_delay_ms:g} ms")
+    for c in CONTROLLERS:
+        lines.append(f"| tuned {c.upper()} holds {goals} (the tuner's check) | " + " | ".join(
+            ("✓" if row[n]["margin_goals"][c] else "✗") if c in row[n]["margins"] else NO_GAINS
             for n in names) + " |")
     for label, key, _, _ in INDICES:
         if key not in SCORED:

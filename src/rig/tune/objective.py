@@ -19,6 +19,7 @@ from typing import Any
 
 from rig.compare.paper import load_paper_results, paper_value
 from rig.compare.study import REFERENCES as STUDY
+from rig.compare.study import run_duration_s
 from rig.config import RigProfile
 from rig.host.run import RunRequest, raise_if_interrupted, run_experiment
 from rig.margins.probe import lockstep_experiment
@@ -68,6 +69,14 @@ INDICES = (
     ("el-centro sigma_e", "el-centro", ("acceleration", "sigma_e_m_s2"),
      ("fig16", "el-centro", "sigma_e_to_absmc")),
 )
+
+
+def study_reference(key: str) -> TuneReference:
+    """The study's record of a reference at its full length, scored from the study's start
+    (`rig compare`'s runs): what the tuner's short form stands for."""
+    spec = STUDY[key]
+    return TuneReference(key, spec.trajectory, run_duration_s(spec, quick=False),
+                         spec.metrics_start_s)
 
 
 # The order a candidate meets the references in on each plant (every reference on one plant

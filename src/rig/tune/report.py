@@ -123,7 +123,8 @@ def tune_md(spec, best, shipped, paper: dict[str, float], margins: dict[str, dic
              f"{spec.min_delay_ms:g} ms, and stable as it is, also without the plant's "
              "Coulomb friction (stack probes on the model, before the references); the best "
              "so far, its loop linearised on every plant stable, the same probes on every "
-             f"plant and at {', '.join(f'{f:g}' for f in WITHIN)} of the margin goals.", ""]
+             f"plant and at {', '.join(f'{f:g}' for f in WITHIN)} of the margin goals, and "
+             "no trip in the study's records at full length on the model.", ""]
     if best is None:
         lines += ["**No feasible candidate yet**: no gains.toml written.", ""]
     else:

@@ -22,9 +22,11 @@ last the probes failed for 66 of the 71 candidates of a 200-trial ABSMC study th
 best so far, after all their runs (half of the study's time). A candidate that has run
 everything and scores at or below the best so far is checked further before it is kept: its
 linearised loops (~40 ms a plant), then its margins inside the goals (`WITHIN`: the probes'
-verdict is not monotone near the boundary) and on every other draw (`spread`). Kept on the
-one point of the first check, the best sets sat on it: scored on the true plant, a tuned
-ABSMC held 4.7 dB and a tuned PID tripped the oscillation interlock (README).
+verdict is not monotone near the boundary) and on every other draw (`spread`), and last the
+study's records at full length on draw 0 (`full_length`: the tuner scores short windows, and
+a trip after one is not seen). Kept on the one point of the first check, the best sets sat on
+it: scored on the true plant, a tuned ABSMC held 4.7 dB (README); and a tuned PID ran the
+2.5 s multisine clean and tripped the oscillation interlock at 2.6 s of the study's 5 s.
 
 Determinism: one worker with a seed gives the same trials every time (the sampler is seeded
 with the seed plus the number of trials already in the study, the plants are seeded and the
@@ -59,6 +61,7 @@ from rig.tune.objective import (
     ordered,
     paper_figures,
     run_reference,
+    study_reference,
 )
 from rig.tune.space import fixed_gains, gains_from_params, shipped_params, suggest
 
@@ -76,9 +79,12 @@ OUTCOMES = {"complete": "scored to the end, every constraint met",
             "spread": "scored best so far, then refused: unstable inside the margin goals "
                       "(probes at 3/4 of them) or on another plant draw",
             "saturation": "stopped: saturated longer than --max-saturation"}
+# How the outcome of a set refused for a trip after the tuner's window ends.
+FULL_LENGTH = "scored best so far, then refused: the study's record at full length"
 # The constraints in the order a candidate meets them (Objective._infeasible); the interlock
 # and the saturation are checked together, after each reference.
-CHECKED = (("margins",), ("interlock", "saturation"), ("linear",), ("spread",))
+CHECKED = (("margins",), ("interlock", "saturation"), ("linear",), ("spread",),
+           ("full_length",))
 
 
 @dataclass(frozen=True)
@@ -110,6 +116,7 @@ class TuneSpec:
                 "max_saturation": self.max_saturation,
                 "min_gain_db": self.min_gain_db, "min_delay_ms": self.min_delay_ms,
                 "small_signal_stable": True, "margins_within": list(WITHIN),
+                "full_length": True,
                 "references": [[r.key, r.duration_s, r.start_s]
                                for r in (QUICK if self.quick else REFERENCES)],
                 "model": model_identity(self.model)}
@@ -288,6 +295,9 @@ class Objective:
                 return self._infeasible(trial, scoring, scoring.worst(), "linear")
             if not self._margins_hold_on_every_draw(gains):
                 return self._infeasible(trial, scoring, scoring.worst(), "spread")
+            if (trip := self._study_length_trip(gains)) is not None:
+                scoring.trip = trip
+                return self._infeasible(trial, scoring, scoring.worst(), "full_length")
         self._record(trial, scoring, scoring.worst())
         trial.set_user_attr("complete", True)
         trial.set_constraint("interlock", -1.0)
@@ -295,6 +305,7 @@ class Objective:
         trial.set_constraint("margins", -1.0)
         trial.set_constraint("linear", 0.0)  # met, or not asked: it could not be the best
         trial.set_constraint("spread", 0.0)
+        trial.set_constraint("full_length", 0.0)
         trial.set_user_attr("feasible", True)
         trial.set_user_attr("outcome", OUTCOMES["complete"])
         return scoring.bound()
@@ -338,7 +349,8 @@ class Objective:
             for key in keys:
                 trial.set_constraint(key, 1.0 if key == failed else (-1.0 if at <= failed_at
                                                                      else 0.0))
-        trial.set_user_attr("outcome", scoring.trip if failed == "interlock"
+        # a trip's outcome is the trip's own text (a full-length one says so)
+        trial.set_user_attr("outcome", scoring.trip if failed in ("interlock", "full_length")
                             else OUTCOMES[failed])
         return CAP
 
@@ -361,6 +373,19 @@ class Objective:
         return all((i == 0 or passes(self._loop(i, gains), detector, *goals))
                    and holds_at(self._loop(i, gains), detector, *goals, WITHIN)
                    for i in range(len(self.plants)))
+
+    def _study_length_trip(self, gains: dict[str, float]) -> str | None:
+        """The set that would be the best, last: the study's records of the references at
+        full length on draw 0 (`study_reference`), for a trip after the tuner's window (~42 s
+        of runs, only for a would-be best). A tuned PID on the 80 Hz identify → tune plant
+        scored its 2.5 s multisine and tripped the oscillation interlock at 2.6 s of the
+        study's 5 s, on the identified plant as on the true one."""
+        for ref in self.references:
+            run = run_reference(self.rigs[0], self.spec.controller, gains,
+                                study_reference(ref.key), self.paper)
+            if run.trip is not None:
+                return f"{run.trip} ({FULL_LENGTH})"
+        return None
 
     def _loop(self, draw: int, gains: dict[str, float]):
         from rig.margins.probe import Loop
