@@ -104,9 +104,28 @@ def test_the_lower_bound_rises_to_the_score_and_saturation_stops_early():
         scoring.add(plant, run)
         bounds.append(scoring.bound())
         assert not scoring.saturation_exceeds(0.05)  # 40 of 1000 allowed 50
-    assert bounds == sorted(bounds) and bounds[-1] == pytest.approx(max(7.0, 5.5) / 4)
+    # plant 0: 1 + (2 + 10·1) + (3 + 10·1) + 1 = 27; plant 1: 0.5·3 + (4 + 10·1) = 15.5
+    assert bounds == sorted(bounds) and bounds[-1] == pytest.approx(27.0 / 4)
     assert scoring.worst() == 0 and scoring.saturation() == pytest.approx(0.04)
     assert scoring.saturation_exceeds(0.035)
+
+
+def test_an_index_worse_than_the_papers_outweighs_a_better_mean():
+    """The trade a plain mean makes (the fourth identify→tune plant: one ratio at 1.33 bought
+    with small others): every index at 0.5 but one at 1.33 has the lower mean (0.56 against
+    0.7), and scores worse than every index at 0.7."""
+    def score(values: list[float]) -> float:
+        scoring = Scoring(n=len(values), plants=1, planned_cycles=1)
+        named = {f"i{k}": v for k, v in enumerate(values)}
+        scoring.add(0, RunScore(named, named))
+        return scoring.bound()
+
+    one_above = [0.5] * 13 + [1.33]
+    assert sum(one_above) / 14 < 0.7
+    assert score(one_above) == pytest.approx((6.5 + 1.33 + 3.3) / 14)  # 1.33 + 10·0.33
+    assert score([0.7] * 14) == pytest.approx(0.7)
+    assert score([0.7] * 14) < score(one_above)
+    assert score([1.0] * 14) == pytest.approx(1.0)  # at the paper's: no charge
 
 
 def test_gains_toml_is_a_gain_set_rig_run_accepts(resumed, tmp_path):
@@ -258,7 +277,7 @@ def test_a_best_candidate_whose_linearised_loop_is_unstable_is_refused(tmp_path)
     best; its loop is unstable inside the boundary layer (tests/test_margins.py), so the
     study records it infeasible, for that reason, its constraint 1. The same law with its
     layer twice as wide, scored next, is complete and feasible."""
-    from rig.tune.objective import CAP
+    from rig.tune.objective import INFEASIBLE
     from rig.tune.study import OUTCOMES
     from test_boundary_layer_support import SMC_PARAMS, fourth_rig
 
@@ -280,13 +299,13 @@ def test_a_best_candidate_whose_linearised_loop_is_unstable_is_refused(tmp_path)
         study.tell(trial, value)
         done.append((value, study.trials[-1]))
     (value, narrow), (wide_value, wide) = done
-    assert value == CAP and narrow.user_attrs["feasible"] is False
+    assert value == INFEASIBLE and narrow.user_attrs["feasible"] is False
     assert narrow.user_attrs["outcome"] == OUTCOMES["linear"]
     assert narrow.user_attrs["complete"] is False and len(narrow.user_attrs["indices"]) > 0
     assert narrow.system_attrs["constraints:linear"] == 1.0  # optuna's key for set_constraint
     assert narrow.system_attrs["constraints:margins"] == -1.0  # probed first, and held
     assert wide.user_attrs["outcome"] == OUTCOMES["complete"] and wide.user_attrs["feasible"]
-    assert wide_value < CAP
+    assert wide_value < INFEASIBLE
 
 
 
@@ -316,15 +335,15 @@ def test_a_best_candidate_under_its_margins_on_another_draw_is_refused(tmp_path)
     (tests/test_margins.py probes that loop). Scored on the bench plant alone it is kept; with
     the heavier plant as the second draw it is refused as the best, for that reason, after
     running everything: only the first draw is probed before the references."""
-    from rig.tune.objective import CAP
+    from rig.tune.objective import INFEASIBLE
     from rig.tune.study import OUTCOMES
 
     bench = load_plant("bench")
     heavy = dataclasses.replace(bench, name="bench-m-x1.3", m=1.3 * bench.m)
     alone, kept = _score_trial(tmp_path, [bench])
-    assert kept.user_attrs["outcome"] == OUTCOMES["complete"] and alone < CAP
+    assert kept.user_attrs["outcome"] == OUTCOMES["complete"] and alone < INFEASIBLE
     value, refused = _score_trial(tmp_path, [bench, heavy])
-    assert value == CAP and refused.user_attrs["feasible"] is False
+    assert value == INFEASIBLE and refused.user_attrs["feasible"] is False
     assert refused.user_attrs["outcome"] == OUTCOMES["spread"]
     assert len(refused.user_attrs["plant_scores"]) == 2 and max(
         refused.user_attrs["plant_scores"]) > 0  # both plants ran every reference
@@ -338,17 +357,39 @@ def test_a_best_candidate_that_trips_after_the_tuners_window_is_refused(tmp_path
     cleanly and trips the oscillation interlock at 2.6 s of the study's 5 s record: it meets
     every other constraint, runs every reference, and is refused for that trip, which its
     outcome names."""
-    from rig.tune.objective import CAP
+    from rig.tune.objective import INFEASIBLE
 
     bench = load_plant("bench")
     slow_valve = dataclasses.replace(bench, name="valve-80hz", valve_bw_hz=80.0, delay_s=4e-4,
                                      coulomb=200.0)
     value, refused = _score_trial(tmp_path, [slow_valve], "pid",
                                   {"kp": 214.8, "ki": 4012.0, "kd": 7.73}, quick=False)
-    assert value == CAP and refused.user_attrs["feasible"] is False
+    assert value == INFEASIBLE and refused.user_attrs["feasible"] is False
     assert refused.user_attrs["indices"]["multisine M_e"] is not None  # its window ran clean
     outcome = refused.user_attrs["outcome"]
     assert outcome.startswith("multisine: stopped: oscillation") and "full length" in outcome
     assert refused.system_attrs["constraints:full_length"] == 1.0
     assert all(refused.system_attrs[f"constraints:{key}"] == -1.0
                for key in ("margins", "interlock", "saturation", "linear", "spread"))
+
+
+def test_the_tuners_stochastic_window_is_as_intense_as_the_studys_whole_record():
+    """The tuner scores a short window of the stochastic record; its acceleration and jerk are
+    within 5 % of the record's over the study's window (from 0.5 s to 2.0 s they were 24 % and
+    22 % lower: the tuned σ_e read 20 % better than the whole record's)."""
+    import numpy as np
+
+    from rig.trajectory import make_reference
+    from rig.tune.objective import REFERENCES, study_reference
+
+    tune = next(r for r in REFERENCES if r.key == "stochastic")
+    study = study_reference("stochastic")
+    params = dict(study.trajectory)
+    ref = make_reference(params.pop("kind"), **params)
+    t = np.arange(0.0, study.duration_s, 1e-3)
+    samples = np.array([ref.sample(x) for x in t])
+    whole = t >= study.start_s
+    window = (t >= tune.start_s) & (t < tune.duration_s)
+    for column in (2, 3):  # acceleration, jerk
+        ratio = samples[window, column].std() / samples[whole, column].std()
+        assert abs(ratio - 1.0) <= 0.05, (column, ratio)

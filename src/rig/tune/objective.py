@@ -3,10 +3,11 @@
 A candidate gain set runs every reference (`REFERENCES`, the study's signals at lengths the
 tuning budget allows) with `rig.host.run.run_experiment` in lockstep on the embedded rig, on each
 plant of a spread around the given one (`rig.tune.draws`). On one plant its score is the mean,
-over the paper's indices (Tables 2–5, Fig. 16 σ_e), of ours / the paper's published ABSMC figure,
-each capped at CAP; the candidate's score is the worst over the plants. Lower is better and
-1.0 means "as good as the paper's hardware ABSMC on average". `Scoring` keeps the running sums
-whose lower bound lets the study stop a candidate that can no longer become the best.
+over the paper's indices (Tables 2–5, Fig. 16 σ_e), of the charge of each ratio r = ours / the
+paper's published ABSMC figure (`charge`: r itself, plus a penalty when r > 1; r capped at
+CAP); the candidate's score is the worst over the plants. Lower is better, and 1.0 is every
+index at the paper's. `Scoring` keeps the running sums whose lower bound lets the study stop a
+candidate that can no longer become the best.
 """
 
 from __future__ import annotations
@@ -25,7 +26,22 @@ from rig.host.run import RunRequest, raise_if_interrupted, run_experiment
 from rig.margins.probe import lockstep_experiment
 
 CAP = 20.0  # a normalised index above this counts as this (a diverged run is no worse)
-SCORE = "worst plant; mean of index / paper ABSMC"
+# The goal is every index at or below the paper's, and a plain mean trades one ratio above 1 for
+# small others: on tools/identify_tune.py's fourth plant the best trial of the mean had the
+# stochastic record at 1.33 and El Centro at 0.71. So each unit of a ratio above 1 costs
+# OVER_WEIGHT more, the excess counted up to 1 (a ratio of 2 or a diverged run: +10).
+OVER_WEIGHT = 10.0
+SCORE = ("worst plant; mean over the indices of r = ours / the paper's ABSMC, "
+         f"r > 1 charged r + {OVER_WEIGHT:g}·min(1, r − 1)")
+
+
+def charge(ratio: float) -> float:
+    """What one index's ratio to the paper adds to a plant's score (`OVER_WEIGHT`)."""
+    return ratio + OVER_WEIGHT * min(1.0, ratio - 1.0) if ratio > 1.0 else ratio
+
+
+# An infeasible candidate's value: above every feasible score (at most charge(CAP)).
+INFEASIBLE = charge(CAP)
 
 
 @dataclass(frozen=True)
@@ -38,16 +54,19 @@ class TuneReference:
 
 # Short forms of the study's references: the metrics window starts after the ramp-in and
 # covers at least one period of each sine; the step is moved early so its 2 % band is reached.
-# The stochastic window (0.5–2.0 s) is quieter than the whole record (acceleration and jerk
-# 24 % and 22 % below 1–12 s; 1.0–3.5 s is within 4 %), so the tuner reads its σ_e ~20 % better
-# than the study does; El Centro's 1.0–2.5 s is its onset (jerk 42 % below the whole). Both are
-# the windows every table of the README was tuned on: see its identify → tune section.
+# The stochastic record is scored from 1.0 s to 3.5 s, as the study scores it from 1 s: its
+# acceleration and jerk there are within 4 % of the whole record's (1–12 s), where from 0.5 s
+# to 2.0 s they were 24 % and 22 % lower, and the σ_e of the tuned ABSMC of the fourth
+# identify→tune plant read 0.232 there against 0.290 on the whole record.
+# El Centro's 1.0–2.5 s is the earthquake's onset, quieter than the whole record (its jerk 42 %
+# lower; that ABSMC: 0.127 against 0.213), which is not stationary: no window as short stands
+# for it (1–6 s is 80 % above), so it stays the cheap one, and the tuner's El Centro is hopeful.
 REFERENCES = (
     TuneReference("sine", STUDY["sine"].trajectory, 1.5, 0.5),
     TuneReference("multisine", STUDY["multisine"].trajectory, 2.5, 0.5),
     TuneReference("quasi-sine-1hz", STUDY["quasi-sine-1hz"].trajectory, 1.5, 0.5),
     TuneReference("step", {**STUDY["step"].trajectory, "t_step_s": 0.3}, 2.0, 0.0),
-    TuneReference("stochastic", STUDY["stochastic"].trajectory, 2.0, 0.5),
+    TuneReference("stochastic", STUDY["stochastic"].trajectory, 3.5, 1.0),
     TuneReference("el-centro", STUDY["el-centro"].trajectory, 2.5, 1.0),
 )
 # --quick (tests, smoke runs): two references, short.
@@ -152,8 +171,8 @@ def run_reference(run_rig: RigProfile, controller: str, gains: dict[str, float],
 class Scoring:
     """A candidate's scores so far on each plant.
 
-    On one plant the score is the mean over all `n` indices of their normalised values, each
-    >= 0; so the sum of those measured so far over n, on any plant, is a lower bound on the
+    On one plant the score is the mean over all `n` indices of their charges, each >= 0;
+    so the sum of those measured so far over n, on any plant, is a lower bound on the
     candidate's final score (the worst plant's). A candidate whose bound reaches the best
     score can stop: it cannot become the best, whatever the references left show.
     """
@@ -174,7 +193,7 @@ class Scoring:
         self.cycles = [0] * self.plants
 
     def add(self, plant: int, run: RunScore) -> None:
-        self.sums[plant] += sum(run.normalised.values())
+        self.sums[plant] += sum(charge(r) for r in run.normalised.values())
         self.indices[plant].update(run.indices)
         self.saturated[plant] += run.saturated
         self.cycles[plant] += run.cycles

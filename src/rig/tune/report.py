@@ -115,9 +115,8 @@ def tune_md(spec, best, shipped, paper: dict[str, float], margins: dict[str, dic
              f"{spec.draws} (the model and {spec.draws - 1} draws, ±{spec.spread:.0%} or ±2 "
              f"standard errors per parameter; OUT/draws/); the controllers' model: "
              f"{_model(spec)}; seed {spec.seed}; storage `{spec.storage}`.",
-             "Score: on each plant the mean over the indices below of ours / the paper's "
-             f"published ABSMC figure (capped at {CAP:g}), worst over the plants; lower is "
-             "better.",
+             f"Score: {SCORE} (r capped at {CAP:g}, the indices below); lower is better, 1 "
+             "is every index at the paper's published ABSMC figure.",
              f"Constraints: no interlock trip, saturation <= {spec.max_saturation:.1%} of "
              f"cycles, gain margin >= {spec.min_gain_db:g} dB and delay margin >= "
              f"{spec.min_delay_ms:g} ms, and stable as it is, also without the plant's "

@@ -53,7 +53,7 @@ from rig.plant import PlantParams, load_plant
 from rig.plant.loader import is_name
 from rig.tune.draws import load_model, make_draws, write_draws
 from rig.tune.objective import (
-    CAP,
+    INFEASIBLE,
     QUICK,
     REFERENCES,
     Scoring,
@@ -244,7 +244,7 @@ class Objective:
     A candidate has its margins probed first, then meets the references in `ordered` order on
     one plant after the other (the best candidate's worst plant first, `_plant_order`). It
     stops at the first sign that it is infeasible (margins, an interlock trip or stop, more
-    saturated cycles than the limit allows: value CAP) or that it cannot become the best (the
+    saturated cycles than the limit allows: value INFEASIBLE) or that it cannot become the best (the
     lower bound of `Scoring` at or above the best feasible score so far: pruned, its bound
     reported as the intermediate value). With one worker this is deterministic: the best so
     far is.
@@ -338,7 +338,7 @@ class Objective:
 
     def _infeasible(self, trial, scoring: Scoring, plant: int, failed: str) -> float:
         """Stopped at the margins probe, a trip or more saturation than allowed, or refused as
-        the best for its linearised loop or its margins on the other draws: value CAP (at
+        the best for its linearised loop or its margins on the other draws: value INFEASIBLE (at
         least every feasible score), the failed constraint 1, those checked before it −1, the
         others 0 (CHECKED: the order they are checked in)."""
         self._record(trial, scoring, plant)
@@ -352,7 +352,7 @@ class Objective:
         # a trip's outcome is the trip's own text (a full-length one says so)
         trial.set_user_attr("outcome", scoring.trip if failed in ("interlock", "full_length")
                             else OUTCOMES[failed])
-        return CAP
+        return INFEASIBLE
 
     def _margins_hold(self, gains: dict[str, float]) -> bool:
         """Every candidate, first: draw 0 at the goals (4 probes)."""
