@@ -345,8 +345,8 @@ def test_a_best_candidate_under_its_margins_on_another_draw_is_refused(tmp_path)
     value, refused = _score_trial(tmp_path, [bench, heavy])
     assert value == INFEASIBLE and refused.user_attrs["feasible"] is False
     assert refused.user_attrs["outcome"] == OUTCOMES["spread"]
-    assert len(refused.user_attrs["plant_scores"]) == 2 and max(
-        refused.user_attrs["plant_scores"]) > 0  # both plants ran every reference
+    scores = refused.user_attrs["plant_scores"]
+    assert len(scores) == 2 and all(score > 0 for score in scores)  # both plants ran
     assert refused.system_attrs["constraints:spread"] == 1.0
     assert all(refused.system_attrs[f"constraints:{key}"] == -1.0
                for key in ("margins", "interlock", "saturation", "linear"))

@@ -144,8 +144,9 @@ def holds_at(loop: Loop, detector: Detector, gain_db: float, delay_s: float,
     A margin of at least the goal means stable over the whole of [0, goal], and the probes'
     verdict is not monotone near the boundary: the bench ABSMC on its own plant is stable at
     +4.5, +6 and +6.75 dB and limit-cycles at +5.25 dB (a 16 µm burst after the probe's step,
-    with the friction) and from +7.5 dB on. So the tuner checks its best set inside the
-    interval too (`WITHIN`), not only at the goal."""
+    with the friction) and from +7.5 dB on. So the tuner probes its best set at one more
+    point inside the interval (`WITHIN`), not only at the goal: a sample of the interval, not
+    a proof (at the 6 dB goal the point is 4.5 dB, and that hole at 5.25 dB stays unseen)."""
     return not any(is_unstable(run(loop, gain=10.0 ** (f * gain_db / 20.0)), detector)
                    or is_unstable(run(loop, extra_delay_s=f * delay_s), detector)
                    for f in fractions)

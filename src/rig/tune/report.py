@@ -45,7 +45,8 @@ def convergence_png(trials: list, path: Path) -> Path | None:
         return None
     fig, ax = plt.subplots(figsize=(8, 4.5))
     kinds = {"feasible": ("tab:green", "o"),
-             "infeasible: margins, trip, saturation, linear or spread": ("tab:gray", "x")}
+             "infeasible: margins, trip, saturation, linear, spread or full length":
+                 ("tab:gray", "x")}
     for label, (colour, marker) in kinds.items():
         pts = [(t.number, t.value) for t in trials if t.value is not None
                and t.state.name != "PRUNED"

@@ -11,10 +11,11 @@ attributes, and a run whose settings differ is refused in one line.
 Constraints (optuna's Trial.set_constraint, <= 0 is feasible): stable as it is, stable without
 the plant's Coulomb friction (a set that needs it to be stable is not safe), with +6 dB of
 gain and with +1 ms of dead time (`rig.margins.measure.passes`), no interlock trip or stop, the
-saturated fraction of cycles below the limit, and the loop linearised on every plant draw
-stable (`rig.margins.linear.small_signal_stable`): a sliding-mode law unstable inside its
-boundary layer runs a limit cycle of the valve command that the piston hardly follows and the
-probes do not see.
+saturated fraction of cycles below the limit, the loop linearised on every plant draw stable
+(`rig.margins.linear.small_signal_stable`: a sliding-mode law unstable inside its boundary
+layer runs a limit cycle of the valve command that the piston hardly follows and the probes
+do not see), the margin probes on every draw and at 3/4 of the goals (`spread`), and no trip
+in the study's records at full length (`full_length`).
 
 The margins are probed first, for every candidate, on draw 0 at the goals: four short runs,
 against 18 for the references. The best candidates lie on the margin boundary, and checked
@@ -56,6 +57,7 @@ from rig.tune.objective import (
     INFEASIBLE,
     QUICK,
     REFERENCES,
+    SCORE,
     Scoring,
     labels,
     ordered,
@@ -69,7 +71,8 @@ TUNE_EXTRA = "rig tune needs optuna: pip install -e '.[tune]'"
 # How a trial ended (its "outcome" user attribute; a trip's is the trip's own text), for the
 # report's account of what kept candidates from being feasible.
 QUEUE_WAIT_S = 30.0  # the longest a worker leaves the queued trial to the study's creator
-OUTCOMES = {"complete": "scored to the end, every constraint met",
+OUTCOMES = {"complete": "scored to the end, every constraint met (the best-only checks when "
+                         "it was the best so far)",
             "margins": "stopped first: unstable as it is, or without the plant's Coulomb "
                        "friction, or under the minimum gain or delay margin (probe runs)",
             "pruned": "stopped early: could no longer become the best",
@@ -116,7 +119,7 @@ class TuneSpec:
                 "max_saturation": self.max_saturation,
                 "min_gain_db": self.min_gain_db, "min_delay_ms": self.min_delay_ms,
                 "small_signal_stable": True, "margins_within": list(WITHIN),
-                "full_length": True,
+                "full_length": True, "score": SCORE,
                 "references": [[r.key, r.duration_s, r.start_s]
                                for r in (QUICK if self.quick else REFERENCES)],
                 "model": model_identity(self.model)}
@@ -244,10 +247,11 @@ class Objective:
     A candidate has its margins probed first, then meets the references in `ordered` order on
     one plant after the other (the best candidate's worst plant first, `_plant_order`). It
     stops at the first sign that it is infeasible (margins, an interlock trip or stop, more
-    saturated cycles than the limit allows: value INFEASIBLE) or that it cannot become the best (the
-    lower bound of `Scoring` at or above the best feasible score so far: pruned, its bound
-    reported as the intermediate value). With one worker this is deterministic: the best so
-    far is.
+    saturated cycles than the limit allows: value INFEASIBLE) or that it cannot become the best
+    (the lower bound of `Scoring` at or above the best feasible score so far: pruned, its bound
+    reported as the intermediate value). One that runs everything at or below the best is
+    checked last (linear, spread, full_length) and refused if one fails. With one worker this
+    is deterministic: the best so far is.
     """
 
     def __init__(self, spec: TuneSpec, study, rig, worker: int = 0) -> None:
@@ -338,7 +342,8 @@ class Objective:
 
     def _infeasible(self, trial, scoring: Scoring, plant: int, failed: str) -> float:
         """Stopped at the margins probe, a trip or more saturation than allowed, or refused as
-        the best for its linearised loop or its margins on the other draws: value INFEASIBLE (at
+        the best for its linearised loop, its margins on the other draws and inside the goals,
+        or a trip in the study's records at full length: value INFEASIBLE (at
         least every feasible score), the failed constraint 1, those checked before it −1, the
         others 0 (CHECKED: the order they are checked in)."""
         self._record(trial, scoring, plant)
