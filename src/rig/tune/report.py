@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import re
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -70,7 +71,7 @@ def convergence_png(trials: list, path: Path) -> Path | None:
     ax.axhline(1.0, c="tab:red", ls="--", lw=1, label="the paper's ABSMC (= 1)")
     ax.set_yscale("log")
     ax.set_xlabel("trial")
-    ax.set_ylabel(f"score: {SCORE}")
+    ax.set_ylabel(textwrap.fill(f"score: {SCORE}", 45), fontsize=8)  # fits the axis' height
     ax.legend(loc="best", fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
