@@ -223,7 +223,13 @@ def test_a_probe_passed_at_the_goal_is_not_a_margin_of_the_goal():
     probe's step that the plant's friction sets off; without it all three are quiet), so the
     tuner's last check probes inside the goal (`holds_at`). With 30 % more mass the same set
     is stable as it is and limit-cycles at +6 dB (the draw of tests/test_tune.py)."""
-    from rig.margins.measure import holds_at, is_unstable, limit_cycle_detector, passes
+    from rig.margins.measure import (
+        holds_at,
+        holds_goals,
+        is_unstable,
+        limit_cycle_detector,
+        passes,
+    )
     from rig.margins.probe import Loop, emulator_plant, probe
 
     rig = load_rig(None)
@@ -239,7 +245,11 @@ def test_a_probe_passed_at_the_goal_is_not_a_margin_of_the_goal():
     assert not is_unstable(probe(frictionless, gain=10.0 ** (5.25 / 20.0)), detector)
     heavy = dataclasses.replace(loop, plant=dataclasses.replace(bench, m=1.3 * bench.m))
     assert not is_unstable(probe(heavy), detector)
+    assert is_unstable(probe(heavy, gain=10.0 ** (6.0 / 20.0)), detector)  # the goal's probe
     assert not passes(heavy, detector, 6.0, 1e-3)
+    # the tuner's check of its best (and identify_tune's of a tuned set on the true plant)
+    assert holds_goals(loop, detector, 6.0, 1e-3)
+    assert not holds_goals(heavy, detector, 6.0, 1e-3)
 
 
 def test_a_loop_unstable_inside_the_boundary_layer_runs_a_limit_cycle_the_probes_miss(

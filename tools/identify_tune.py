@@ -43,7 +43,7 @@ from rig.compare.study import REFERENCES as STUDY
 from rig.config import load_rig
 from rig.control.gains import resolve_gains
 from rig.margins import loop_margins, margin_cells
-from rig.margins.measure import COARSE_STEPS, WITHIN, holds_at, limit_cycle_detector, passes
+from rig.margins.measure import COARSE_STEPS, holds_goals, limit_cycle_detector
 from rig.margins.probe import Loop, emulator_plant, lockstep_rig, plant_toml
 from rig.plant import load_plant
 from rig.tune.objective import INDICES, paper_figures, run_reference, study_reference
@@ -163,13 +163,12 @@ def run_case(name: str, changes: dict[str, float], args, paper: dict[str, float]
 
 
 def _meets_margin_goals(run_rig, controller: str, gain_set: str) -> bool:
-    """`rig tune`'s own check of its best set, made on the true plant: stable as it is, also
-    without the friction, at the goals and at WITHIN of them (its bisection's bracket, from
-    0 in coarse steps, cannot say whether 6 dB holds when 6 dB is inside it)."""
-    loop = Loop(run_rig, emulator_plant(run_rig), controller, gain_set)
-    detector = limit_cycle_detector(run_rig)
-    goals = (TuneSpec.min_gain_db, TuneSpec.min_delay_ms * 1e-3)
-    return passes(loop, detector, *goals) and holds_at(loop, detector, *goals, WITHIN)
+    """`rig tune`'s own check of its best set, made on the true plant (`holds_goals`): its
+    bisection's bracket, from 0 in coarse steps, cannot say whether 6 dB holds when 6 dB is
+    inside it."""
+    return holds_goals(Loop(run_rig, emulator_plant(run_rig), controller, gain_set),
+                       limit_cycle_detector(run_rig), TuneSpec.min_gain_db,
+                       TuneSpec.min_delay_ms * 1e-3)
 
 
 def _cell(value: float | None, paper: float) -> str:

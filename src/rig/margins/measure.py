@@ -152,6 +152,15 @@ def holds_at(loop: Loop, detector: Detector, gain_db: float, delay_s: float,
                    for f in fractions)
 
 
+def holds_goals(loop: Loop, detector: Detector, gain_db: float, delay_s: float,
+                passed: bool = False, run: Callable[..., Probe] = probe) -> bool:
+    """`rig tune`'s check of the set it would keep, on one loop: `passes` at the goals
+    (skipped when the caller has `passed` it already) and `holds_at` inside them (`WITHIN`).
+    The tuner makes it on every plant draw; tools/identify_tune.py on the true plant."""
+    return ((passed or passes(loop, detector, gain_db, delay_s, run))
+            and holds_at(loop, detector, gain_db, delay_s, WITHIN, run))
+
+
 def stable_without_friction(loop: Loop, detector: Detector, stable_as_is: bool,
                             run: Callable[..., Probe] = probe) -> bool:
     """The loop as it is, on its plant with the Coulomb friction taken away (`passes`).

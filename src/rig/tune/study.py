@@ -49,7 +49,7 @@ from typing import Any
 from rig.config import load_rig
 from rig.errors import ConfigError, Interrupted
 from rig.host.run import sigint_blocked_for_children, signals_noted
-from rig.margins.measure import WITHIN
+from rig.margins.measure import WITHIN, holds_goals, limit_cycle_detector, passes
 from rig.plant import PlantParams, load_plant
 from rig.plant.loader import is_name
 from rig.tune.draws import load_model, make_draws, write_draws
@@ -269,6 +269,8 @@ class Objective:
         self.fixed = fixed_gains(spec.controller, self.model)
         self.dead_times = [dead_time_s(r) for r in self.rigs]
         self.planned = sum(round(r.duration_s / rig.cycle.period_s) for r in self.references)
+        self.detector = limit_cycle_detector(rig)
+        self.goals = (spec.min_gain_db, spec.min_delay_ms * 1e-3)  # dB, s
 
     def __call__(self, trial) -> float:
         optuna = require_optuna()
@@ -361,22 +363,14 @@ class Objective:
 
     def _margins_hold(self, gains: dict[str, float]) -> bool:
         """Every candidate, first: draw 0 at the goals (4 probes)."""
-        from rig.margins.measure import limit_cycle_detector, passes
-
-        return passes(self._loop(0, gains), limit_cycle_detector(self.rig),
-                      self.spec.min_gain_db, self.spec.min_delay_ms * 1e-3)
+        return passes(self._loop(0, gains), self.detector, *self.goals)
 
     def _margins_hold_on_every_draw(self, gains: dict[str, float]) -> bool:
         """The set that would be the best, last: inside the goals' interval on draw 0
         (`WITHIN`), and all of the first check and that on every other draw (2 + 6 probes a
         draw). Checked on draw 0 alone at the goals, the best sets sat on that one point:
         scored on the true plant, a tuned ABSMC held 4.7 dB (README)."""
-        from rig.margins.measure import holds_at, limit_cycle_detector, passes
-
-        detector = limit_cycle_detector(self.rig)
-        goals = (self.spec.min_gain_db, self.spec.min_delay_ms * 1e-3)
-        return all((i == 0 or passes(self._loop(i, gains), detector, *goals))
-                   and holds_at(self._loop(i, gains), detector, *goals, WITHIN)
+        return all(holds_goals(self._loop(i, gains), self.detector, *self.goals, passed=i == 0)
                    for i in range(len(self.plants)))
 
     def _study_length_trip(self, gains: dict[str, float]) -> str | None:
