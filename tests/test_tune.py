@@ -16,6 +16,7 @@ from rig.cli import main
 from rig.config import load_rig, parse_experiment
 from rig.errors import Interrupted
 from rig.host.run import Run, RunRequest, run_experiment
+from rig.margins.measure import WITHIN
 from rig.margins.probe import plant_toml
 from rig.plant import load_plant
 from rig.tune.objective import RunScore, Scoring, raise_if_interrupted
@@ -92,6 +93,24 @@ def test_the_report_says_how_every_trial_ended(resumed):
     for t in trials:  # the margins are probed first: a candidate that failed ran nothing else
         if t.user_attrs["outcome"].startswith("stopped first:"):
             assert not t.intermediate_values and not t.user_attrs["indices"]
+
+
+def test_the_reports_rows_keep_the_studys_own_outcomes_whole():
+    """Trips that differ only in their numbers share a row; the study's own outcome texts
+    are kept as written (the spread check's names the fraction of the goals it probed)."""
+    from types import SimpleNamespace
+
+    from rig.tune.report import outcome_lines
+    from rig.tune.study import OUTCOMES
+
+    trips = [f"sine: stopped: oscillation (m rms): {v} beyond 0.0035 at t={t} s"
+             for v, t in ((0.004, 1.2), (0.005, 0.9))]
+    trials = [SimpleNamespace(user_attrs={"outcome": o})
+              for o in (*trips, OUTCOMES["spread"], OUTCOMES["spread"])]
+    rows = [line for line in outcome_lines(trials) if line.startswith("| ") and "---" not in line]
+    assert f"| 2 | {OUTCOMES['spread']} |" in rows
+    assert all(f"{f:g}" in OUTCOMES["spread"] for f in WITHIN)
+    assert "| 2 | sine: stopped: oscillation (m rms): … beyond … at t=… s |" in rows
 
 
 def test_the_lower_bound_rises_to_the_score_and_saturation_stops_early():
@@ -247,6 +266,7 @@ def test_a_study_is_not_resumed_with_other_controllers(resumed, tmp_path, capsys
     assert _exit([*argv, "--model", str(path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "model: made with None" in err[0] and "plant.toml" in err[0]
+    assert f"delete {(out / 'tune.db').resolve()}" in err[0]  # how to start afresh
     assert len(_trials(out)) == before
 
 

@@ -16,6 +16,7 @@ from typing import Any
 from rig.control.gains import GAIN_SPECS, load_gain_set
 from rig.margins.measure import WITHIN
 from rig.tune.objective import CAP, INDICES, SCORE
+from rig.tune.study import OUTCOMES
 
 
 def gains_toml(controller: str, gains: dict[str, float], header: list[str]) -> str:
@@ -171,11 +172,13 @@ def tune_md(spec, best, shipped, paper: dict[str, float], margins: dict[str, dic
 
 def outcome_lines(trials: list) -> list[str]:
     """How the trials ended, most frequent first: what kept candidates from being feasible
-    (a trip's text with its numbers taken out, so that one cause is one row)."""
+    (a trip's text with its numbers taken out, so that one cause is one row; the study's
+    own outcomes as they are)."""
     counts: dict[str, int] = {}
     for t in trials:
-        text = re.sub(r"[-+]?\d[\d.]*(e[-+]?\d+)?", "…", str(t.user_attrs.get("outcome",
-                                                                       "(not recorded)")))
+        text = str(t.user_attrs.get("outcome", "(not recorded)"))
+        if text not in OUTCOMES.values():
+            text = re.sub(r"[-+]?\d[\d.]*(e[-+]?\d+)?", "…", text)
         counts[text] = counts.get(text, 0) + 1
     lines = ["", "## How the trials ended", "", "| trials | outcome |", "|---:|---|"]
     lines += [f"| {n} | {text.replace('|', '/')} |"

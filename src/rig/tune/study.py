@@ -70,6 +70,7 @@ from rig.tune.space import fixed_gains, gains_from_params, shipped_params, sugge
 TUNE_EXTRA = "rig tune needs optuna: pip install -e '.[tune]'"
 # How a trial ended (its "outcome" user attribute; a trip's is the trip's own text), for the
 # report's account of what kept candidates from being feasible.
+SQLITE = "sqlite:///"
 QUEUE_WAIT_S = 30.0  # the longest a worker leaves the queued trial to the study's creator
 OUTCOMES = {"complete": "scored to the end, every constraint met (the best-only checks when "
                          "it was the best so far)",
@@ -80,7 +81,8 @@ OUTCOMES = {"complete": "scored to the end, every constraint met (the best-only 
                       "is unstable (a limit cycle inside the sliding-mode boundary layer, "
                       "which the probes do not see)",
             "spread": "scored best so far, then refused: unstable inside the margin goals "
-                      "(probes at 3/4 of them) or on another plant draw",
+                      f"(probes at {', '.join(f'{f:g}' for f in WITHIN)} of them) or on "
+                      "another plant draw",
             "saturation": "stopped: saturated longer than --max-saturation"}
 # How the outcome of a set refused for a trip after the tuner's window ends.
 FULL_LENGTH = "scored best so far, then refused: the study's record at full length"
@@ -217,10 +219,19 @@ def open_study(spec: TuneSpec, create: bool):
         key = next((k for k in ours if made.get(k) != ours[k]), None)
         if key is not None:
             raise ConfigError(f"--storage {spec.storage}: study {spec.study_name!r}: {key}: "
-                              f"made with {made.get(key)!r}, this run asks {ours[key]!r}")
+                              f"made with {made.get(key)!r}, this run asks {ours[key]!r}; "
+                              f"{_afresh(spec)}")
         if create and not _shipped_scored_or_queued(study):
             _queue_shipped(study, spec)  # a Ctrl-C or a kill during it left it failed
     return study, rig
+
+
+def _afresh(spec: TuneSpec) -> str:
+    """How to start a study afresh where one made with other settings is stored."""
+    if spec.storage.startswith(SQLITE):
+        return f"to start afresh use another --out or delete {spec.storage[len(SQLITE):]}"
+    return (f"to start afresh use another --storage or run optuna delete-study --study-name "
+            f"{spec.study_name} --storage {spec.storage}")
 
 
 def _queue_shipped(study, spec: TuneSpec) -> None:
