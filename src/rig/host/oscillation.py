@@ -75,6 +75,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
+from typing import Any
 
 # Accepted range of each parameter (inclusive); config.py reads [limits] oscillation with these.
 RANGES: dict[str, tuple[float, float]] = {
@@ -240,15 +241,20 @@ def _section(k: float, q: float) -> tuple[float, float, float]:
 
 
 def _run(error: Sequence[float], reference: Sequence[float], period: float,
-         params: OscillationParams, until_trip: bool) -> OscillationDetector:
+         params: OscillationParams, until_trip: bool,
+         each: Callable[[int, OscillationDetector], None] | None = None) -> OscillationDetector:
+    """The interlock's detector fed the arrays sample by sample, to its first trip or to the
+    end; `each(i, detector)` after each sample lets a caller watch its statistic."""
     if len(error) != len(reference):
         raise ValueError(f"error and reference differ in length: {len(error)} vs "
                          f"{len(reference)}")
     detector = OscillationDetector(params, period)
     update = detector.update
-    for e, x in zip(error, reference, strict=True):
+    for i, (e, x) in enumerate(zip(error, reference, strict=True)):
         if update(float(e), float(x)) and until_trip:
             break
+        if each is not None:
+            each(i, detector)
     return detector
 
 
@@ -269,13 +275,11 @@ def peak_with_index(error: Sequence[float], reference: Sequence[float], period: 
                     params: OscillationParams = OscillationParams()) -> tuple[float, int | None]:
     """The largest statistic [m rms] and the index of the sample it was reached at (None for
     empty arrays): a run's headroom to the interlock, and when it was least."""
-    if len(error) != len(reference):
-        raise ValueError(f"error and reference differ in length: {len(error)} vs "
-                         f"{len(reference)}")
-    detector = OscillationDetector(params, period)
-    update, peak, worst, at = detector.update, detector.peak, 0.0, None
-    for i, (e, x) in enumerate(zip(error, reference, strict=True)):
-        update(float(e), float(x))
-        if (now := peak()) > worst:
-            worst, at = now, i
-    return worst, at
+    worst: list[Any] = [0.0, None]
+
+    def note(i: int, detector: OscillationDetector) -> None:
+        if (now := detector.peak()) > worst[0]:
+            worst[:] = now, i
+
+    _run(error, reference, period, params, until_trip=False, each=note)
+    return worst[0], worst[1]
