@@ -301,7 +301,7 @@ def _classify(est: Estimate, active: int) -> None:
         est.identified, est.reason = False, f"ended on its bound ({bound:g} {spec.unit})"
     elif not est.rel_se <= REL_SE_MAX:
         est.identified = False
-        est.reason = f"relative standard error {_pct(est.rel_se)} > {_pct(REL_SE_MAX)}"
+        est.reason = f"relative standard error {pct(est.rel_se)} > {pct(REL_SE_MAX)}"
 
 
 def budget_note(result: FitResult) -> str | None:
@@ -324,8 +324,8 @@ def _failure(fit_nrmse: dict[str, float], nrmse_max: float) -> str | None:
                   else -fit_nrmse[c])
     worst = fit_nrmse[channel]
     if not worst <= nrmse_max:
-        return (f"the fit does not reproduce the recording ({channel} NRMSE {_pct(worst)} > "
-                f"{_pct(nrmse_max)} on the fitted window)")
+        return (f"the fit does not reproduce the recording ({channel} NRMSE {pct(worst)} > "
+                f"{pct(nrmse_max)} on the fitted window)")
     return None
 
 
@@ -338,8 +338,7 @@ def _uncertainty(jac: np.ndarray, fun: np.ndarray,
     nothing."""
     dof = max(1, len(fun) - len(names))
     s2 = float(fun @ fun) / dof
-    norms = np.linalg.norm(jac, axis=0)
-    norms = np.where(norms > 0, norms, 1.0)
+    norms = column_norms(jac)
     _, sv, vt = np.linalg.svd(jac / norms, full_matrices=False)
     inv = np.where(sv > sv[0] * 1e-12, 1.0 / np.maximum(sv, 1e-300) ** 2, 1e24)
     cov = (vt.T * inv) @ vt * s2
@@ -351,5 +350,14 @@ def _uncertainty(jac: np.ndarray, fun: np.ndarray,
     return se, condition, weakest
 
 
-def _pct(x: float) -> str:
-    return f"{100 * x:.3g} %" if math.isfinite(x) else "∞"
+def column_norms(columns: np.ndarray) -> np.ndarray:
+    """Each column's Euclidean norm, 1 for a zero column: the scale that makes a matrix's
+    columns unit vectors before its SVD or a least-squares solve (a column of zeros stays
+    zeros, rather than dividing by 0)."""
+    norms = np.linalg.norm(columns, axis=0)
+    return np.where(norms > 0.0, norms, 1.0)
+
+
+def pct(x: float, digits: int = 3) -> str:
+    """A fraction as a percentage to `digits` significant digits ('∞' when not finite)."""
+    return f"{100 * x:.{digits}g} %" if math.isfinite(x) else "∞"

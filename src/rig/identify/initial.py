@@ -34,7 +34,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from rig.identify.fit import BY_NAME, Recording
+from rig.identify.fit import BY_NAME, Recording, column_norms
 from rig.plant import PlantParams
 
 LOWPASS_FRACTION = 0.1  # the zero-phase low-pass's corner, as a fraction of the sample rate
@@ -179,7 +179,7 @@ def _bounded_fit(columns: np.ndarray, target: np.ndarray,
     their standard errors (unconstrained, s²·(XᵀX)⁻¹)."""
     from scipy.optimize import lsq_linear
 
-    norms = _norms(columns)
+    norms = column_norms(columns)
     scaled = columns / norms
     n = columns.shape[1]
     bounds = ([0.0] * nonnegative + [-np.inf] * (n - nonnegative), [np.inf] * n)
@@ -298,7 +298,7 @@ class _Regression:
     RIDGE = 1e-12  # on the unit diagonal of the scaled normal equations
 
     def __init__(self, fixed: np.ndarray, target: np.ndarray) -> None:
-        self.norms = _norms(fixed)
+        self.norms = column_norms(fixed)
         self.fixed = fixed / self.norms
         self.target = target
         self.gram = self.fixed.T @ self.fixed
@@ -307,7 +307,7 @@ class _Regression:
 
     def solve(self, candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Residual sums of squares and coefficients (fixed ones first), one per row."""
-        scale = _norms(candidates.T)[:, None]
+        scale = column_norms(candidates.T)[:, None]
         c = candidates / scale
         n, k = len(c), self.fixed.shape[1]
         normal = np.empty((n, k + 1, k + 1))
@@ -333,8 +333,3 @@ def _command_grid(u: np.ndarray, actuation_s: float, period: float, u_max: float
     for j in range(min(SUBSTEPS, round(actuation_s / period * SUBSTEPS))):
         fine[j::SUBSTEPS] = before
     return fine
-
-
-def _norms(columns: np.ndarray) -> np.ndarray:
-    norms = np.linalg.norm(columns, axis=0)
-    return np.where(norms > 0.0, norms, 1.0)

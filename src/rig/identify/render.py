@@ -18,7 +18,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from rig.identify.fit import BY_NAME, CHANNELS, Estimate, FitResult, budget_note
+from rig.identify.fit import BY_NAME, CHANNELS, Estimate, FitResult, budget_note, pct
 from rig.plant import PlantParams
 from rig.tune import SE_WIDTH, SPREAD
 
@@ -149,7 +149,7 @@ def _table(result: FitResult, truth: PlantParams | None) -> list[str]:
     for e in result.estimates:
         p = BY_NAME[e.name]
         row = (f"| {p.label} `{e.name}` [{p.unit}] | {_num(e.value)} | {e.se:.2g} | "
-               f"{_pct(e.rel_se)} | {_num(e.start)} |")
+               f"{pct(e.rel_se, 2)} | {_num(e.start)} |")
         if truth:
             t = getattr(truth, e.name)
             err = error(e.value, t)
@@ -163,10 +163,6 @@ def _table(result: FitResult, truth: PlantParams | None) -> list[str]:
                  "Cd, ksv and ρ, which the fit takes as known (rig.identify.runner."
                  "in_prior_terms): the fit can tell the product, not the split."]
     return rows
-
-
-def _pct(x: float) -> str:
-    return f"{100 * x:.2g} %" if math.isfinite(x) else "∞"
 
 
 def goal_line(result: FitResult, truth: PlantParams) -> str:
@@ -246,7 +242,7 @@ def write_plots(out: Path, result: FitResult, period: float) -> list[str]:
                                             ("mm", "bar", "bar"), strict=True):
             ax.plot(t, m[keep] * scale, lw=1.0, label="measured")
             ax.plot(t, s[keep] * scale, lw=1.0, ls="--", label="simulated (fitted model)")
-            ax.set_ylabel(f"{c} [{unit}]\nNRMSE {_pct(nrmses[c])}")
+            ax.set_ylabel(f"{c} [{unit}]\nNRMSE {pct(nrmses[c], 2)}")
             ax.grid(alpha=0.3)
         axes[0].legend(loc="upper right")
         axes[0].set_title(f"rig identify: measured vs simulated, {title}{verdict}")
