@@ -248,7 +248,17 @@ def test_a_probe_passed_at_the_goal_is_not_a_margin_of_the_goal():
     assert is_unstable(probe(heavy, gain=10.0 ** (6.0 / 20.0)), detector)  # the goal's probe
     assert not passes(heavy, detector, 6.0, 1e-3)
     # the tuner's check of its best (and identify_tune's of a tuned set on the true plant)
-    assert holds_goals(loop, detector, 6.0, 1e-3)
+    probes: list[dict] = []
+
+    def counted(*args, **kwargs):
+        probes.append(kwargs)
+        return probe(*args, **kwargs)
+
+    assert holds_goals(loop, detector, 6.0, 1e-3, run=counted)
+    assert len(probes) == 6  # the 4 of `passes`, then 3/4 of the gain and of the delay goal
+    del probes[:]
+    assert holds_goals(heavy, detector, 6.0, 1e-3, passed=True, run=counted)  # inside: holds
+    assert len(probes) == 2  # `passes` already made by the caller: not again
     assert not holds_goals(heavy, detector, 6.0, 1e-3)
 
 

@@ -231,6 +231,23 @@ def test_with_a_model_the_controllers_believe_it_as_the_emulator_runs_it(tmp_pat
     assert objective.fixed == {"valve_inverse": 1}  # the model has a 100 Hz valve to invert
 
 
+@pytest.mark.parametrize("url", ["sqlite:///{tmp}/shared.db", "sqlite:///{tmp}/shared.db?timeout=5"])
+def test_a_study_in_the_users_own_storage_is_not_deleted_by_another_out(tmp_path, url):
+    """A study refused for other settings in a --storage the user gave: another --out would
+    open the same database, so the line names the database's file, not --out."""
+    from rig.errors import ConfigError
+
+    storage = url.format(tmp=tmp_path)
+    spec = TuneSpec(rig=None, model=None, controller="pid", trials=1, draws=1, spread=0.2,
+                    seed=3, max_saturation=0.02, out=str(tmp_path / "a"), storage=storage,
+                    quick=True)
+    open_study(spec, create=True)
+    other = dataclasses.replace(spec, max_saturation=0.05, out=str(tmp_path / "b"))
+    with pytest.raises(ConfigError) as refused:
+        open_study(other, create=True)
+    assert str(refused.value).endswith(f"another --storage or delete {tmp_path / 'shared.db'}")
+
+
 def test_a_shipped_trial_that_failed_is_queued_again_on_resume(tmp_path):
     # A Ctrl-C (or a kill) while the shipped set is scored leaves it failed: a resumed study
     # would never score it, and tune.md would have no shipped line to compare with.
@@ -266,7 +283,7 @@ def test_a_study_is_not_resumed_with_other_controllers(resumed, tmp_path, capsys
     assert _exit([*argv, "--model", str(path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "model: made with None" in err[0] and "plant.toml" in err[0]
-    assert f"delete {(out / 'tune.db').resolve()}" in err[0]  # how to start afresh
+    assert err[0].endswith(f"use another --out or delete {out / 'tune.db'}")  # start afresh
     assert len(_trials(out)) == before
 
 

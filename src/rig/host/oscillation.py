@@ -75,7 +75,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
-from typing import Any
 
 # Accepted range of each parameter (inclusive); config.py reads [limits] oscillation with these.
 RANGES: dict[str, tuple[float, float]] = {
@@ -244,7 +243,8 @@ def _run(error: Sequence[float], reference: Sequence[float], period: float,
          params: OscillationParams, until_trip: bool,
          each: Callable[[int, OscillationDetector], None] | None = None) -> OscillationDetector:
     """The interlock's detector fed the arrays sample by sample, to its first trip or to the
-    end; `each(i, detector)` after each sample lets a caller watch its statistic."""
+    end; `each(i, detector)` after each sample lets a caller watch its statistic (with
+    until_trip, not after the sample that trips it)."""
     if len(error) != len(reference):
         raise ValueError(f"error and reference differ in length: {len(error)} vs "
                          f"{len(reference)}")
@@ -275,11 +275,12 @@ def peak_with_index(error: Sequence[float], reference: Sequence[float], period: 
                     params: OscillationParams = OscillationParams()) -> tuple[float, int | None]:
     """The largest statistic [m rms] and the index of the sample it was reached at (None for
     empty arrays): a run's headroom to the interlock, and when it was least."""
-    worst: list[Any] = [0.0, None]
+    worst, at = 0.0, None
 
     def note(i: int, detector: OscillationDetector) -> None:
-        if (now := detector.peak()) > worst[0]:
-            worst[:] = now, i
+        nonlocal worst, at
+        if (now := detector.peak()) > worst:
+            worst, at = now, i
 
     _run(error, reference, period, params, until_trip=False, each=note)
-    return worst[0], worst[1]
+    return worst, at

@@ -28,6 +28,7 @@ STEPS = 6  # 30 dB / 2^6 = 0.47 dB, 20 ms / 2^6 = 0.31 ms
 COARSE_STEPS = 4  # rig compare: 1.9 dB, 1.25 ms
 # Where inside [0, goal] the tuner probes the set it would keep as the best (`holds_at`).
 WITHIN = (0.75,)
+WITHIN_TEXT = ", ".join(f"{f:g}" for f in WITHIN)  # as the tuner's texts name them
 MARGIN_THRESHOLD_M = 1.0e-5  # detector threshold [m rms] for a probe (limit_cycle_detector)
 
 

@@ -20,6 +20,11 @@ SE_WIDTH = 2.0  # draws within ±2 standard errors of an identified plant
 SPREAD = 0.2  # the default ± fraction of each parameter, for a plant nobody identified
 
 
+def default_storage(out: Path) -> str:
+    """The study's storage when --storage is not given: SQLite in the out folder."""
+    return f"sqlite:///{(out / 'tune.db').resolve()}"
+
+
 def _int(minimum: int):
     def parse(text: str) -> int:
         try:
@@ -56,7 +61,7 @@ def _spec(args: argparse.Namespace):
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError(f"--out {out}: cannot create ({exc.strerror})") from None
-    storage = args.storage or f"sqlite:///{(out / 'tune.db').resolve()}"
+    storage = args.storage or default_storage(out)
     return TuneSpec(rig=args.rig, model=args.model, controller=args.controller,
                     trials=args.trials, draws=args.draws, spread=args.spread, seed=args.seed,
                     max_saturation=args.max_saturation, out=str(out), storage=storage,

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from rig.control.gains import GAIN_SPECS, load_gain_set
-from rig.margins.measure import WITHIN
+from rig.margins.measure import WITHIN_TEXT
 from rig.tune.objective import CAP, INDICES, SCORE
 from rig.tune.study import OUTCOMES
 
@@ -125,7 +125,7 @@ def tune_md(spec, best, shipped, paper: dict[str, float], margins: dict[str, dic
              f"{spec.min_delay_ms:g} ms, and stable as it is, also without the plant's "
              "Coulomb friction (stack probes on the model, before the references); the best "
              "so far, its loop linearised on every plant stable, the same probes on every "
-             f"plant and at {', '.join(f'{f:g}' for f in WITHIN)} of the margin goals, and "
+             f"plant and at {WITHIN_TEXT} of the margin goals, and "
              "no trip in the study's records at full length on the model.", ""]
     if best is None:
         lines += ["**No feasible candidate yet**: no gains.toml written.", ""]

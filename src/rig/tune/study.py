@@ -40,6 +40,7 @@ import dataclasses
 import hashlib
 import math
 import multiprocessing
+import shlex
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -49,9 +50,10 @@ from typing import Any
 from rig.config import load_rig
 from rig.errors import ConfigError, Interrupted
 from rig.host.run import sigint_blocked_for_children, signals_noted
-from rig.margins.measure import WITHIN, holds_goals, limit_cycle_detector, passes
+from rig.margins.measure import WITHIN, WITHIN_TEXT, holds_goals, limit_cycle_detector, passes
 from rig.plant import PlantParams, load_plant
 from rig.plant.loader import is_name
+from rig.tune import default_storage
 from rig.tune.draws import load_model, make_draws, write_draws
 from rig.tune.objective import (
     INFEASIBLE,
@@ -68,10 +70,9 @@ from rig.tune.objective import (
 from rig.tune.space import fixed_gains, gains_from_params, shipped_params, suggest
 
 TUNE_EXTRA = "rig tune needs optuna: pip install -e '.[tune]'"
+QUEUE_WAIT_S = 30.0  # the longest a worker leaves the queued trial to the study's creator
 # How a trial ended (its "outcome" user attribute; a trip's is the trip's own text), for the
 # report's account of what kept candidates from being feasible.
-SQLITE = "sqlite:///"
-QUEUE_WAIT_S = 30.0  # the longest a worker leaves the queued trial to the study's creator
 OUTCOMES = {"complete": "scored to the end, every constraint met (the best-only checks when "
                          "it was the best so far)",
             "margins": "stopped first: unstable as it is, or without the plant's Coulomb "
@@ -81,8 +82,7 @@ OUTCOMES = {"complete": "scored to the end, every constraint met (the best-only 
                       "is unstable (a limit cycle inside the sliding-mode boundary layer, "
                       "which the probes do not see)",
             "spread": "scored best so far, then refused: unstable inside the margin goals "
-                      f"(probes at {', '.join(f'{f:g}' for f in WITHIN)} of them) or on "
-                      "another plant draw",
+                      f"(probes at {WITHIN_TEXT} of them) or on another plant draw",
             "saturation": "stopped: saturated longer than --max-saturation"}
 # How the outcome of a set refused for a trip after the tuner's window ends.
 FULL_LENGTH = "scored best so far, then refused: the study's record at full length"
@@ -227,11 +227,17 @@ def open_study(spec: TuneSpec, create: bool):
 
 
 def _afresh(spec: TuneSpec) -> str:
-    """How to start a study afresh where one made with other settings is stored."""
-    if spec.storage.startswith(SQLITE):
-        return f"to start afresh use another --out or delete {spec.storage[len(SQLITE):]}"
-    return (f"to start afresh use another --storage or run optuna delete-study --study-name "
-            f"{spec.study_name} --storage {spec.storage}")
+    """How to start afresh where a study made with other settings is stored: the default
+    SQLite file is the out folder's, any other storage is the user's own URL."""
+    if spec.storage == default_storage(Path(spec.out)):
+        return f"to start afresh use another --out or delete {Path(spec.out) / 'tune.db'}"
+    from sqlalchemy.engine import make_url  # optuna's own dependency
+
+    url = make_url(spec.storage)
+    if url.get_backend_name() == "sqlite" and url.database:
+        return f"to start afresh use another --storage or delete {url.database}"
+    return ("to start afresh use another --storage or run optuna delete-study --study-name "
+            f"{shlex.quote(spec.study_name)} --storage {shlex.quote(spec.storage)}")
 
 
 def _queue_shipped(study, spec: TuneSpec) -> None:
