@@ -14,7 +14,7 @@ gain and with +1 ms of dead time (`rig.margins.measure.passes`), no interlock tr
 saturated fraction of cycles below the limit, the loop linearised on every plant draw stable
 (`rig.margins.linear.small_signal_stable`: a sliding-mode law unstable inside its boundary
 layer runs a limit cycle of the valve command that the piston hardly follows and the probes
-do not see), the margin probes on every draw and at 3/4 of the goals (`spread`), and no trip
+do not see), the margin probes on every draw and inside the goals (`spread`, `WITHIN`), and no trip
 in the study's records at full length (`full_length`).
 
 The margins are probed first, for every candidate, on draw 0 at the goals: four short runs,
@@ -48,9 +48,12 @@ from pathlib import Path
 from typing import Any
 
 from rig.config import load_rig
-from rig.errors import ConfigError, Interrupted
+from rig.errors import ConfigError, Interrupted, RigError
 from rig.host.run import sigint_blocked_for_children, signals_noted
+from rig.margins import dead_time_s
+from rig.margins.linear import small_signal_stable
 from rig.margins.measure import WITHIN, WITHIN_TEXT, holds_goals, limit_cycle_detector, passes
+from rig.margins.probe import Loop, lockstep_rig
 from rig.plant import PlantParams, load_plant
 from rig.plant.loader import is_name
 from rig.tune import default_storage
@@ -142,8 +145,6 @@ def require_optuna():
     try:
         import optuna
     except ImportError:
-        from rig.errors import RigError
-
         raise RigError(TUNE_EXTRA) from None
     # ERROR, for the whole process: optuna warns, with a traceback, of every trial that
     # raised, and the one trial that raises here is the one a Ctrl-C or SIGTERM ends
@@ -272,9 +273,6 @@ class Objective:
     """
 
     def __init__(self, spec: TuneSpec, study, rig, worker: int = 0) -> None:
-        from rig.margins import dead_time_s
-        from rig.margins.probe import lockstep_rig
-
         self.spec, self.study, self.rig = spec, study, rig
         self.plants = [PlantParams(**p) for p in study.user_attrs["plants"]]
         folder = Path(spec.out) / "draws"
@@ -404,14 +402,10 @@ class Objective:
         return None
 
     def _loop(self, draw: int, gains: dict[str, float]):
-        from rig.margins.probe import Loop
-
         return Loop(self.rig, self.plants[draw], self.spec.controller, "bench", gains)
 
     def _small_signal_stable(self, gains: dict[str, float]) -> bool:
         """The loop linearised on every plant draw, the controllers believing their model."""
-        from rig.margins.linear import small_signal_stable
-
         return all(small_signal_stable(plant, self.model, self.spec.controller, "bench",
                                        dead, self.rig.cycle.period_s, gains=gains)
                    for plant, dead in zip(self.plants, self.dead_times, strict=True))
