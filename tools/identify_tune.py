@@ -228,7 +228,7 @@ def markdown(results: dict[str, dict], paper: dict[str, float], args) -> str:
         lines.append(f"| tuned {c.upper()}'s margins | " + " | ".join(
             _margin_cell(row[n]["margins"][c]) if c in row[n]["margins"] else NO_GAINS
             for n in names) + " |")
-    goals = (f"{TuneSpec.min_gain_db:g} dB, {TuneSpec.min_delay_ms:g} ms")
+    goals = f"{TuneSpec.min_gain_db:g} dB, {TuneSpec.min_delay_ms:g} ms"
     for c in CONTROLLERS:
         lines.append(f"| tuned {c.upper()} holds {goals} (the tuner's check) | " + " | ".join(
             ("✓" if row[n]["margin_goals"][c] else "✗") if c in row[n]["margins"] else NO_GAINS
