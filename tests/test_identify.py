@@ -32,9 +32,9 @@ from rig.identify.fit import (
     fit,
     simulate_segment,
 )
-from rig.identify.render import Context, goal_line, write_json, write_plant
+from rig.identify.render import Context, goal_line, write_json, write_markdown, write_plant
 from rig.identify.runner import in_prior_terms, load_recording, read_summary
-from rig.plant import load_plant, load_plant_file
+from rig.plant import PlantParams, load_plant, load_plant_file
 from rig.tune import SE_WIDTH, SPREAD
 from test_identify_support import synthetic_recording
 
@@ -451,3 +451,98 @@ def test_an_excitation_stopped_by_an_interlock_says_to_lower_the_amplitude(tmp_p
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert code == 1 and "oscillation (m rms)" in err and "nothing fitted" in err
     assert err.endswith("try a smaller [identify] amplitude_v than 3 V")
+
+
+def _fit_valve_and_delay(band: tuple[float, float], names: tuple[str, ...] = (
+        "valve_bw_hz", "delay_s")) -> tuple[PlantParams, fit_module.FitResult]:
+    # the bench plant's 100 Hz valve with 0.2 ms; the search starts off the truth on both
+    truth = load_plant("bench")
+    rec = synthetic_recording(truth, 1.2, seed=7, band=band)
+    prior = dataclasses.replace(truth, delay_s=1.5 * truth.delay_s,
+                                valve_bw_hz=0.8 * truth.valve_bw_hz)
+    return truth, fit(rec, prior, list(names), (100, 1100), (1100, 1199), 500, 100,
+                      f_max_hz=band[1])
+
+
+def test_the_valve_and_the_delay_are_searched_from_three_points_of_their_ridge(tmp_path):
+    # Broadband, the three searches (from the start, and from the delay 0.2 ms less and more
+    # at the same total lag) meet at the truth; the lowest end is the one reported, and
+    # identify.md and identify.json list all three.
+    truth, result = _fit_valve_and_delay((2.0, 100.0))
+    starts = sorted(e.start_delay_s for e in result.ends)
+    assert starts == pytest.approx([1e-4, 3e-4, 5e-4])
+    assert [e.kept for e in result.ends].count(True) == 1
+    kept = min(result.ends, key=lambda e: e.cost)
+    assert kept.kept and result.plant.delay_s == kept.delay_s
+    for e in result.ends:
+        assert e.delay_s == pytest.approx(truth.delay_s, rel=0.05)
+        assert e.valve_bw_hz == pytest.approx(truth.valve_bw_hz, rel=0.05)
+    assert all(e.identified for e in result.estimates), result.estimates
+    # the start column stays the search's own start (here the prior's), not a neighbour's
+    assert [e.start for e in result.estimates] == pytest.approx([80.0, 3e-4])
+    context = Context(rig="t", experiment="t", run_dir=tmp_path, mode="lockstep", prior="bench",
+                      actuation_s=3e-4, ps_measured=result.plant.Ps, fit_s=(0.1, 1.1),
+                      validate_s=(1.1, 1.2), truth=truth, elapsed_s=0.0)
+    write_json(tmp_path / "identify.json", result, context)
+    ends = json.loads((tmp_path / "identify.json").read_text())["ends"]
+    assert sorted(e["start_delay_s"] for e in ends) == pytest.approx(starts)
+    write_markdown(tmp_path / "identify.md", result, context, [], None)
+    md = " ".join((tmp_path / "identify.md").read_text().split())
+    assert "over 3 searches" in md
+    assert md.count("above the kept") + md.count("the kept one's cost to 0.01 %") == 2
+    assert "from a delay of 0.100 ms to 0.2032 ms" in md
+
+
+def test_the_ridge_starts_keep_the_total_lag_and_stay_in_bounds():
+    # From 0.1 ms only the neighbour 0.2 ms later is a delay; the valve keeps the total lag
+    # τ + 2ζ/ω. With the delay or the valve not fitted there is no ridge to move along.
+    truth = load_plant("bench")
+    rec = synthetic_recording(truth, 0.3, seed=1)
+    start = dataclasses.replace(truth, delay_s=1e-4)
+    lag = start.delay_s + start.valve_zeta / (math.pi * start.valve_bw_hz)
+    for names, count in ((["valve_bw_hz", "delay_s"], 1), (["delay_s"], 0), (["B"], 0)):
+        problem = fit_module.Problem(rec, start, names, [(50, 250)], 50)
+        bounds = [np.array([getattr(fit_module.BY_NAME[n], side) for n in names])
+                  / problem.scale for side in ("lower", "upper")]
+        moved = fit_module._ridge_starts(problem, problem.theta(start), *bounds)
+        assert len(moved) == count, names
+        for theta in moved:
+            p = problem.params(theta)
+            assert p.delay_s == pytest.approx(3e-4)
+            assert p.delay_s + p.valve_zeta / (math.pi * p.valve_bw_hz) == pytest.approx(lag)
+
+
+def test_a_band_far_below_the_valve_leaves_its_lag_and_the_delay_unidentified():
+    # Excited to 8 Hz only, the 100 Hz valve's lag and the delay are one dead time to the
+    # data: the searches end apart (0.1 and 0.5 ms) at costs that differ by more than TIE,
+    # with relative standard errors that look fine, so it is the band that says they are
+    # not identified, and what to change. The valve's damping goes with them.
+    _, result = _fit_valve_and_delay((0.5, 8.0), ("valve_bw_hz", "valve_zeta", "delay_s"))
+    delays = [e.delay_s for e in result.ends]
+    assert max(delays) - min(delays) > 2e-4
+    for est in result.estimates:
+        assert not est.identified and "stops at 8 Hz" in est.reason, est
+        assert "excite to at least" in est.reason and "f_max_hz" in est.reason
+
+
+def test_ends_that_fit_alike_but_lie_apart_are_not_identified():
+    # Seed 18's p1 of tools/identify_sweep.py: ends 15 % apart on the delay (from the kept
+    # one) within 6 % of each other's cost. What lies within SPREAD_MAX of the other end,
+    # or an end well above the best's cost, changes nothing.
+    def estimates():
+        return [fit_module.Estimate("delay_s", 1.68e-3, 1e-6, 1.6e-3, True),
+                fit_module.Estimate("B", 1000.0, 5.0, 1000.0, True)]
+
+    tied = estimates()
+    fit_module._mark_spread(tied, 0.0282, [(np.array([1.43e-3, 1030.0]), 0.0298)])
+    assert not tied[0].identified and "ridge" in tied[0].reason and tied[1].identified
+    assert "(15 % away)" in tied[0].reason and "5.7 % higher" in tied[0].reason
+    worse = estimates()
+    fit_module._mark_spread(worse, 0.0282, [(np.array([1.43e-3, 1030.0]), 0.0282 * 1.2)])
+    assert all(e.identified for e in worse)
+    # seed 15's p2 (no delay): tied ends at 9 and 15 µs are both none, below the 50 µs floor
+    none = [fit_module.Estimate("delay_s", 9e-6, 1e-7, 5e-5, True)]
+    fit_module._mark_spread(none, 0.0206, [(np.array([15e-6]), 0.02065)])
+    assert none[0].identified
+    fit_module._mark_spread(none, 0.0206, [(np.array([60e-6]), 0.02065)])
+    assert not none[0].identified

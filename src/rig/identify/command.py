@@ -124,7 +124,7 @@ def identify(opts: Options) -> tuple[FitResult, Path]:
         _say(opts, f"rig identify: {no_guess}: the fit starts from the prior")
     result = fit(rec, base, names, (i0, i1), (v0, v1), round(settings.segment_s / period),
                  round(BURN_S / period), nrmse_max=settings.nrmse_fit_max,
-                 guesses=guess.plants if guess is not None else ())
+                 guesses=guess.plants if guess is not None else (), f_max_hz=settings.f_max_hz)
     if result.failure and "m" not in names:  # the commonest cause: a mass given wrong
         result.failure += (f"; the mass is held at {base.m:g} kg (from "
                            f"{'--mass' if opts.mass is not None else f'prior {prior.name!r}'})"

@@ -20,6 +20,17 @@ columns scaled to unit norm, so a near-singular direction gives a huge, not a fa
 error, whatever the units of θ). A parameter whose relative standard error exceeds REL_SE_MAX,
 or that ends on a bound, is reported as not identifiable from this data. The residuals are
 coloured (model error, friction switches), so these standard errors are lower bounds.
+
+The valve's low-frequency lag 2ζ/ω and the transport delay trade along a ridge of the cost,
+narrow across (a fraction of a percent of the friction or the damping) and nearly flat along:
+the search stops near where it meets it, and the Jacobian's standard errors, local, do not
+show how far along it the truth may be. Where both are fitted the search also runs from two
+neighbours of its start on that ridge (the delay RIDGE_STEP_S less and more at the same total
+lag) and the lowest end is kept; a parameter on which an end that fits the recording about as
+well (its cost within TIE) lies more than SPREAD_MAX away is not identified from this data.
+Nor are the valve and the delay when the perturbation stopped below BAND_SEES_VALVE of the
+valve's bandwidth: there the two are one dead time to the data, and the ends and their
+standard errors can look as good as anywhere.
 """
 
 from __future__ import annotations
@@ -29,12 +40,15 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
 from rig.identify.simulate import FIT_PLANT_DT, chamber_pressures, simulate
 from rig.plant import PlantParams
+
+if TYPE_CHECKING:  # scipy is the [identify] extra: rig.identify.command says so if it is absent
+    from scipy.optimize import OptimizeResult
 
 REL_SE_MAX = 0.10  # relative standard error above which a parameter is not identified
 # NRMSE on the fitted window (any channel) above which the fit did not reproduce the data, and
@@ -48,6 +62,16 @@ REL_SE_MAX = 0.10  # relative standard error above which a parameter is not iden
 NRMSE_FIT_MAX = 0.015
 DIFF_STEP = 1e-3  # relative step of the finite-difference Jacobian (friction is not smooth)
 MAX_NFEV = 60  # residual evaluations of least_squares (Jacobian columns not counted)
+RIDGE_STEP_S = 2e-4  # the delay moved each way on the lag/delay ridge for the other starts
+# Ends whose costs differ by less than this fraction of the lowest fit the recording alike: on
+# the 33 random plants of tools/identify_sweep.py (seeds 15-19) ends within 1.4-8.3 % of each
+# other lay 15-25 % apart on the delay or the valve's bandwidth (the README's figures).
+TIE = 0.10
+SPREAD_MAX = 0.10  # relative distance between tied ends above which a value is not identified
+# Excited only below this fraction of the valve's bandwidth, its second-order lag is a dead
+# time to within 3° of phase and 2.5 % of gain (ζ 0.7 at half the bandwidth; 0.4° at a
+# quarter): the data cannot split it from the transport delay, whatever the costs say.
+BAND_SEES_VALVE = 0.5
 CHANNELS = ("position", "pA", "pB")
 Start = Literal["first guess", "prior"]
 
@@ -112,6 +136,17 @@ class Estimate:
         return self.se / max(abs(self.value), BY_NAME[self.name].floor)
 
 
+@dataclass(frozen=True)
+class RidgeEnd:
+    """Where one search started and ended on the valve-lag/delay ridge, and its cost."""
+
+    start_delay_s: float
+    delay_s: float
+    valve_bw_hz: float
+    cost: float  # Σ r² of the residuals, each channel divided by its measured std
+    kept: bool
+
+
 @dataclass
 class FitResult:
     plant: PlantParams
@@ -130,6 +165,8 @@ class FitResult:
     #: Where the search started: the equation-error first guess (rig.identify.initial) or
     #: the prior's values.
     started_from: Start = "prior"
+    #: Every search's start and end (one, unless the delay and the valve were both fitted).
+    ends: list[RidgeEnd] = field(default_factory=list)
     #: Per window ('fit', 'validation'): sample indices, simulated and measured channels.
     traces: dict[str, tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]] = field(
         default_factory=dict)
@@ -235,29 +272,25 @@ def nrmse(sim: list[np.ndarray], measured: list[np.ndarray]) -> dict[str, float]
 def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[int, int],
         validate_range: tuple[int, int], segment_n: int, burn: int,
         dt: float = FIT_PLANT_DT, nrmse_max: float = NRMSE_FIT_MAX,
-        guesses: Sequence[PlantParams] = ()) -> FitResult:
+        guesses: Sequence[PlantParams] = (), f_max_hz: float = math.inf) -> FitResult:
     """Fit `names` of `base` on the samples of fit_range; validate on validate_range. Each
     simulated piece starts `burn` samples before the samples it is scored on. The search
     starts from `base` or from one of `guesses` (rig.identify.initial), whichever's model is
     closest to the recording: the search is local, and the prior of an unknown bench can be
-    far."""
-    from scipy.optimize import least_squares
-
+    far. f_max_hz: the highest frequency the recording's perturbation excited."""
     problem = Problem(rec, base, names, segments(*fit_range, segment_n), burn, dt)
     lower = np.array([BY_NAME[n].lower for n in names]) / problem.scale
     upper = np.array([BY_NAME[n].upper for n in names]) / problem.scale
     theta0, started_from = _starting_point(problem, guesses, lower, upper)
-    res = least_squares(problem.residual, theta0, jac=lambda t: problem.jacobian(t, upper),
-                        bounds=(lower, upper), method="trf", x_scale="jac", max_nfev=MAX_NFEV)
+    starts = [theta0, *_ridge_starts(problem, theta0, lower, upper)]
+    runs = [_search(problem, start, lower, upper) for start in starts]
+    kept = min(range(len(runs)), key=lambda i: runs[i].cost)
+    res = runs[kept]
     plant = problem.params(res.x)
-    se, condition, weakest = _uncertainty(res.jac, res.fun, names)
-    estimates = []
-    for i, name in enumerate(names):
-        value = float(getattr(plant, name))
-        est = Estimate(name, value, float(se[i] * problem.scale[i]),
-                       float(theta0[i] * problem.scale[i]), True)
-        _classify(est, int(res.active_mask[i]))
-        estimates.append(est)
+    estimates, condition, weakest = _estimates(problem, theta0, res)
+    _mark_spread(estimates, res.cost, [(r.x * problem.scale, r.cost) for r in runs
+                                       if r is not res])
+    _mark_band(estimates, f_max_hz)
     fit_sim = problem.simulated(res.x)
     fit_nrmse = nrmse(fit_sim, problem.measured)
     failure = _failure(fit_nrmse, nrmse_max)
@@ -268,11 +301,107 @@ def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[in
     v_meas = [rec.y[i0 + 1:i1 + 1], rec.pa[i0 + 1:i1 + 1], rec.pb[i0 + 1:i1 + 1]]
     return FitResult(
         plant=plant, estimates=estimates, nrmse_fit=fit_nrmse,
-        nrmse_validation=nrmse(list(v_sim), v_meas), iterations=int(res.njev or 0),
-        evaluations=int(res.nfev), status=str(res.message), condition=condition,
-        weakest=weakest, failure=failure, converged=res.status != 0, started_from=started_from,
+        nrmse_validation=nrmse(list(v_sim), v_meas),
+        iterations=sum(int(r.njev or 0) for r in runs),
+        evaluations=sum(int(r.nfev) for r in runs), status=str(res.message),
+        condition=condition, weakest=weakest, failure=failure, converged=res.status != 0,
+        started_from=started_from,
+        ends=[_end(problem, start, r, r is res) for start, r in zip(starts, runs, strict=True)],
         traces={"fit": (problem.index, fit_sim, problem.measured),
                 "validation": (np.arange(i0 + 1, i1 + 1), list(v_sim), v_meas)})
+
+
+def _estimates(problem: Problem, start: np.ndarray,
+               res: OptimizeResult) -> tuple[list[Estimate], float, str]:
+    """Each fitted value with its standard error, the start of the search (the prior or the
+    first guess, whichever end was kept: the ends' own starts are in FitResult.ends) and its
+    classification; J's condition number and weakest direction."""
+    se, condition, weakest = _uncertainty(res.jac, res.fun, problem.names)
+    estimates = []
+    for i, name in enumerate(problem.names):
+        est = Estimate(name, float(res.x[i] * problem.scale[i]), float(se[i] * problem.scale[i]),
+                       float(start[i] * problem.scale[i]), True)
+        _classify(est, int(res.active_mask[i]))
+        estimates.append(est)
+    return estimates, condition, weakest
+
+
+def _search(problem: Problem, theta0: np.ndarray, lower: np.ndarray,
+            upper: np.ndarray) -> OptimizeResult:
+    """least_squares from θ0 within the bounds (trust region reflective, MAX_NFEV)."""
+    from scipy.optimize import least_squares
+
+    return least_squares(problem.residual, theta0, jac=lambda t: problem.jacobian(t, upper),
+                         bounds=(lower, upper), method="trf", x_scale="jac",
+                         max_nfev=MAX_NFEV)
+
+
+def _ridge_starts(problem: Problem, theta: np.ndarray, lower: np.ndarray,
+                  upper: np.ndarray) -> list[np.ndarray]:
+    """θ with the delay RIDGE_STEP_S less and more and the valve's bandwidth set to keep the
+    total lag τ + 2ζ/ω, those within the bounds (clipped, a point is off the ridge) and with a
+    finite cost; none unless the delay and the bandwidth are both fitted (else there is no
+    ridge to move along)."""
+    if not {"delay_s", "valve_bw_hz"} <= set(problem.names):
+        return []
+    p = problem.params(theta)
+    lag = p.delay_s + p.valve_zeta / (math.pi * p.valve_bw_hz)
+    starts = []
+    for delay in (p.delay_s - RIDGE_STEP_S, p.delay_s + RIDGE_STEP_S):
+        if not 0.0 <= delay < lag:
+            continue
+        moved = problem.theta(dataclasses.replace(
+            p, delay_s=delay, valve_bw_hz=p.valve_zeta / (math.pi * (lag - delay))))
+        theta = np.clip(moved, lower + 1e-9, upper - 1e-9)  # off a bound, as every start
+        if np.all((moved >= lower) & (moved <= upper)) and math.isfinite(problem.cost(theta)):
+            starts.append(theta)
+    return starts
+
+
+def _mark_spread(estimates: list[Estimate], best_cost: float,
+                 others: list[tuple[np.ndarray, float]]) -> None:
+    """Not identified: a value that another end (its values and cost), fitting the recording
+    about as well (its cost within TIE of the best's), puts more than SPREAD_MAX away. Both
+    are optima the data cannot choose between, so a standard error at one says nothing of it.
+    Two values below the parameter's floor are both none (a delay of 9 µs and one of 15 µs)."""
+    for values, cost in others:
+        gap = 0.0 if cost <= best_cost else cost / best_cost - 1.0
+        if not gap <= TIE:
+            continue
+        for est, other in zip(estimates, values, strict=True):
+            floor = BY_NAME[est.name].floor
+            apart = abs(other - est.value) / max(abs(est.value), floor)
+            nil = max(abs(other), abs(est.value)) < floor  # both 0 to the parameter's floor
+            if est.identified and apart > SPREAD_MAX and not nil:
+                est.identified = False
+                est.reason = (f"a search from another start on the valve-lag/delay ridge "
+                              f"ended at {other:.4g} {BY_NAME[est.name].unit} ({pct(apart, 2)} "
+                              f"away) with a cost only {pct(gap, 2)} higher")
+
+
+def _mark_band(estimates: list[Estimate], f_max_hz: float) -> None:
+    """Not identified: the valve's bandwidth and damping and the delay, when both the valve and
+    the delay are fitted and the excitation stopped below BAND_SEES_VALVE of the valve's
+    bandwidth (there the data see only their total lag)."""
+    found = {e.name: e for e in estimates}
+    if not {"delay_s", "valve_bw_hz"} <= set(found):
+        return
+    seen = BAND_SEES_VALVE * found["valve_bw_hz"].value
+    if f_max_hz >= seen:
+        return
+    why = (f"the excitation stops at {f_max_hz:g} Hz, below {BAND_SEES_VALVE:g} of the fitted "
+           f"valve bandwidth of {found['valve_bw_hz'].value:.3g} Hz: the data see the "
+           f"valve's lag and the delay as one (excite to at least {seen:.2g} Hz: f_max_hz)")
+    for name in ("valve_bw_hz", "valve_zeta", "delay_s"):
+        if (est := found.get(name)) is not None:
+            est.reason = why if est.identified or not est.reason else f"{est.reason}; {why}"
+            est.identified = False
+
+
+def _end(problem: Problem, start: np.ndarray, run: OptimizeResult, kept: bool) -> RidgeEnd:
+    """One search's start and end on the ridge, for identify.md and identify.json."""
+    begin, end = problem.params(start), problem.params(run.x)
+    return RidgeEnd(begin.delay_s, end.delay_s, end.valve_bw_hz, 2.0 * float(run.cost), kept)
 
 
 def _starting_point(problem: Problem, guesses: Sequence[PlantParams], lower: np.ndarray,

@@ -14,11 +14,22 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, fields
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from rig.identify.fit import BY_NAME, CHANNELS, Estimate, FitResult, budget_note, pct
+from rig.identify.fit import (
+    BY_NAME,
+    CHANNELS,
+    RIDGE_STEP_S,
+    SPREAD_MAX,
+    TIE,
+    Estimate,
+    FitResult,
+    RidgeEnd,
+    budget_note,
+    pct,
+)
 from rig.plant import PlantParams
 from rig.tune import SE_WIDTH, SPREAD
 
@@ -113,6 +124,7 @@ def write_json(path: Path, result: FitResult, ctx: Context) -> None:
         "evaluations": result.evaluations, "status": result.status,
         "converged": result.converged, "failure": result.failure,
         "started_from": result.started_from,
+        "ends": [asdict(end) for end in result.ends],
         "actuation_s": ctx.actuation_s, "Ps_measured": ctx.ps_measured,
         "fit_window_s": list(ctx.fit_s), "validation_window_s": list(ctx.validate_s),
         "run_dir": str(ctx.run_dir), "prior": ctx.prior, "mode": ctx.mode,
@@ -193,7 +205,8 @@ def write_markdown(path: Path, result: FitResult, ctx: Context, plots: list[str]
              f"{ctx.ps_measured / 1e5:.2f} bar; sample-to-D/A time {ctx.actuation_s * 1e3:.3f} "
              f"ms (not part of `delay_s`). Fitted on {ctx.fit_s[0]:.2f}–{ctx.fit_s[1]:.2f} s, "
              f"validated on the held-out {ctx.validate_s[0]:.2f}–{ctx.validate_s[1]:.2f} s; "
-             f"{result.evaluations} model evaluations, {ctx.elapsed_s:.0f} s; {result.status}",
+             f"{result.evaluations} model evaluations over {len(result.ends)} searches, "
+             f"{ctx.elapsed_s:.0f} s; the kept one: {result.status}",
              "", "## Estimates", "", *_table(result, ctx.truth), ""]
     if ctx.truth:
         lines += [goal_line(result, ctx.truth), ""]
@@ -207,7 +220,7 @@ def write_markdown(path: Path, result: FitResult, ctx: Context, plots: list[str]
     for e in bad if not result.failure else ():
         lines.append(f"- **warning**: `{e.name}` is not identifiable from this data: "
                      f"{e.reason}; its value in plant.toml is the fit's, not a measurement.")
-    lines += ([""] if bad or not result.converged else []) + [
+    lines += ([""] if bad or not result.converged else []) + _ends_lines(result) + [
         f"Standard errors: s²·(JᵀJ)⁻¹ at the optimum; condition number of the column-scaled "
         f"Jacobian {result.condition:.3g}, weakest direction {result.weakest or '–'}. The "
         "residuals are coloured (friction switches, unmodelled dynamics on a real bench), so "
@@ -219,6 +232,28 @@ def write_markdown(path: Path, result: FitResult, ctx: Context, plots: list[str]
     lines += ["", "## Plots", ""]
     lines += [f"![{p}]({p})" for p in plots] or [plot_note or ""]
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def _ends_lines(result: FitResult) -> list[str]:
+    """Where the searches on the valve-lag/delay ridge started and ended, each end's cost
+    against the kept one's (the test is relative); nothing when one search ran."""
+    if len(result.ends) < 2:
+        return []
+    kept = next(e for e in result.ends if e.kept)
+
+    def said(e: RidgeEnd) -> str:
+        gap = e.cost / kept.cost - 1.0
+        cost = ("kept" if e.kept else "the kept one's cost to 0.01 %" if gap < 1e-4
+                else f"cost {pct(gap)} above the kept")
+        return (f"from a delay of {e.start_delay_s * 1e3:.3f} ms to {e.delay_s * 1e3:.4f} ms "
+                f"and {e.valve_bw_hz:.4g} Hz ({cost})")
+
+    return [f"The valve's lag and the delay trade along a ridge of the cost, on which the "
+            f"search hardly moves: it also ran from its start's neighbours on it that lie in "
+            f"the bounds (the delay {RIDGE_STEP_S * 1e3:g} ms less and more at the same total "
+            f"lag), and the lowest end is kept. The searches went "
+            f"{'; '.join(said(e) for e in result.ends)}. A value another end puts more than "
+            f"{pct(SPREAD_MAX, 2)} away at a cost within {pct(TIE, 2)} is not identified.", ""]
 
 
 def write_plots(out: Path, result: FitResult, period: float) -> list[str]:
