@@ -326,8 +326,8 @@ def test_a_spring_at_zero_gets_the_same_estimate_and_error_from_any_prior(tmp_pa
 
 def test_a_fit_that_does_not_reproduce_the_data_identifies_nothing(tmp_path):
     # A fit that ends far from the data (here: the flow gain held 30 % off, as a stalled
-    # fit leaves a parameter) has standard errors as small as a good one's; what tells it
-    # apart is that it does not reproduce the recording.
+    # fit leaves a parameter) has standard errors of a few percent, as an identified one
+    # may; what tells it apart is that it does not reproduce the recording.
     truth = load_plant("bench")
     rec = synthetic_recording(truth, 1.2, seed=5)
     prior = dataclasses.replace(truth, w=0.7 * truth.w)
@@ -346,10 +346,10 @@ def test_a_fit_that_does_not_reproduce_the_data_identifies_nothing(tmp_path):
                       validate_s=(1.1, 1.2), truth=None, elapsed_s=0.0)
     write_plant(tmp_path / "plant.toml", result, context)
     plant, errors = load_plant_file(str(tmp_path / "plant.toml"))
+    spreads = {e.name: SPREAD / SE_WIDTH * getattr(plant, e.name) for e in result.estimates}
     for est in result.estimates:
-        assert est.se < 0.05 * est.value  # the fit's own: small, as a good fit's are
-        assert SE_WIDTH * errors[est.name] == pytest.approx(SPREAD * getattr(plant, est.name),
-                                                            rel=1e-5)
+        assert errors[est.name] == pytest.approx(max(est.se, spreads[est.name]), rel=1e-5)
+    assert any(est.se < spreads[est.name] for est in result.estimates)  # one was raised to it
     # identify.json gives the same standard error as plant.toml, beside the fit's own
     write_json(tmp_path / "identify.json", result, context)
     doc = json.loads((tmp_path / "identify.json").read_text())["parameters"]
@@ -361,7 +361,7 @@ def test_a_fit_that_does_not_reproduce_the_data_identifies_nothing(tmp_path):
                                                    for est in result.estimates])
     write_plant(tmp_path / "blind.toml", blind, context)
     _, blind_errors = load_plant_file(str(tmp_path / "blind.toml"))
-    assert blind_errors == pytest.approx(errors, rel=1e-5)
+    assert blind_errors == pytest.approx(spreads, rel=1e-5)
 
 
 def test_the_fit_is_judged_at_nrmse_fit_max_not_at_the_old_five_percent():
@@ -546,3 +546,59 @@ def test_ends_that_fit_alike_but_lie_apart_are_not_identified():
     assert none[0].identified
     fit_module._mark_spread(none, 0.0206, [(np.array([60e-6]), 0.02065)])
     assert not none[0].identified
+
+
+def _ar1(rng: np.random.Generator, rho: float, lengths: list[int]) -> np.ndarray:
+    """AR(1) noise of unit innovations, started afresh (stationary) in each piece."""
+    out = []
+    for n in lengths:
+        x = np.empty(n)
+        x[0] = rng.normal() / math.sqrt(1.0 - rho ** 2)
+        for k in range(1, n):
+            x[k] = rho * x[k - 1] + rng.normal()
+        out.append(x)
+    return np.concatenate(out)
+
+
+@pytest.mark.parametrize("rho", [0.0, 0.9])
+def test_the_standard_errors_count_the_residuals_correlation(rho):
+    # The mean of three channels of AR(1) noise, fitted as one parameter: its standard
+    # error is sqrt(σ²/(1−ρ)² / N) (the long-run variance), where the white-noise formula
+    # s²·(JᵀJ)⁻¹ gives sqrt(σ²/(1−ρ²) / N), 4.4 times less at ρ = 0.9.
+    rng = np.random.default_rng(7)
+    lengths = [500] * 12
+    fun = np.concatenate([_ar1(rng, rho, lengths) for _ in fit_module.CHANNELS])
+    jac = np.ones((len(fun), 1))
+    spread = fit_module._uncertainty(jac, fun - fun.mean(), ["B"], lengths)
+    truth = 1.0 / (1.0 - rho) / math.sqrt(len(fun))
+    white = float(np.std(fun)) / math.sqrt(len(fun))
+    assert spread.se[0] == pytest.approx(truth, rel=0.2)
+    if rho:
+        assert spread.se[0] > 3.0 * white and spread.width > 20.0
+    else:
+        assert spread.se[0] == pytest.approx(white, rel=0.1) and spread.width < 5.0
+
+
+def test_the_long_run_covariance_pairs_no_samples_of_two_segments():
+    # Each segment is simulated from its own measured start: its errors are not the last
+    # segment's, and the lagged products stop at its edges.
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(400, 2)), rng.normal(size=(400, 2))
+    both = np.concatenate([a, b])
+    apart = fit_module.long_run(both, [400, 400], 30.0)
+    np.testing.assert_allclose(apart, fit_module.long_run(a, [400], 30.0)
+                               + fit_module.long_run(b, [400], 30.0))
+    assert not np.allclose(apart, fit_module.long_run(both, [800], 30.0))
+    assert fit_module.bandwidth(np.cumsum(both, axis=0), [400, 400]) <= 400.0
+
+
+def test_a_spring_at_zero_is_none_only_when_its_error_is_small():
+    # A bound of 0 is a finding when the data put the value there to within a tenth of its
+    # floor (100 N/m for K); with a larger error they do not say there is no spring.
+    small = fit_module.Estimate("K", 0.0, 5.0, 1e3, True)
+    fit_module._classify(small, -1)
+    assert small.identified and small.reason == "at its lower bound 0: none in the data"
+    large = fit_module.Estimate("K", 0.0, 30.0, 1e3, True)
+    fit_module._classify(large, -1)
+    assert not large.identified and "± 30 N/m" in large.reason and "not say" in large.reason
+

@@ -15,11 +15,15 @@ a spring, leakage or friction at ~0 (the prior's, or where the fit took it) got 
 the fit could not move it again, and its standard error came out ~1e12 (beyond what a plant
 file accepts) or, with the cut-off of the SVD, ~0.
 
-Uncertainty: cov = s²·(JᵀJ)⁻¹ with s² the residual variance (through the SVD of J with its
-columns scaled to unit norm, so a near-singular direction gives a huge, not a failed, standard
-error, whatever the units of θ). A parameter whose relative standard error exceeds REL_SE_MAX,
-or that ends on a bound, is reported as not identifiable from this data. The residuals are
-coloured (model error, friction switches), so these standard errors are lower bounds.
+Uncertainty: the residuals are coloured (a segment's error in its start state decays over
+tens of milliseconds, friction switches, model error), so cov = s²·(JᵀJ)⁻¹, which takes them as
+white, is too small by up to 20× on the emulated plants of tools/identify_sweep.py, and once
+reported a delay 62 % off at 9 % relative error. The covariance is the sandwich
+(JᵀJ)⁻¹ Ω (JᵀJ)⁻¹ instead, Ω the long-run covariance of the scores Jᵀr (Newey–West: Bartlett
+weights within each segment, the lag from Andrews' AR(1) rule), all through the SVD of J with
+its columns scaled to unit norm, so a near-singular direction gives a huge, not a failed,
+standard error, whatever the units of θ. A parameter whose relative standard error exceeds
+REL_SE_MAX, or that ends on a bound, is reported as not identifiable from this data.
 
 The valve's low-frequency lag 2ζ/ω and the transport delay trade along a ridge of the cost,
 narrow across (a fraction of a percent of the friction or the damping) and nearly flat along:
@@ -73,6 +77,8 @@ SPREAD_MAX = 0.10  # relative distance between tied ends above which a value is 
 # quarter): the data cannot split it from the transport delay, whatever the costs say.
 BAND_SEES_VALVE = 0.5
 CHANNELS = ("position", "pA", "pB")
+# Fitted together, the valve's lag and the delay trade along a ridge of the cost (above).
+RIDGE = frozenset({"delay_s", "valve_bw_hz"})
 Start = Literal["first guess", "prior"]
 
 
@@ -147,6 +153,17 @@ class RidgeEnd:
     kept: bool
 
 
+@dataclass(frozen=True)
+class Uncertainty:
+    """θ's standard errors, J's condition number, its weakest direction written as a combination
+    of the parameters, and the kernel width (samples) over which the residuals were correlated."""
+
+    se: np.ndarray
+    condition: float
+    weakest: str
+    width: float
+
+
 @dataclass
 class FitResult:
     plant: PlantParams
@@ -158,6 +175,8 @@ class FitResult:
     status: str
     condition: float
     weakest: str
+    #: The width of the Bartlett kernel of the standard errors (the residuals' correlation).
+    correlation_s: float
     #: Why no estimate is identified when the fit as a whole failed (else None).
     failure: str | None = None
     #: False when least_squares ran out of evaluations (MAX_NFEV) before a stopping test held.
@@ -287,7 +306,7 @@ def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[in
     kept = min(range(len(runs)), key=lambda i: runs[i].cost)
     res = runs[kept]
     plant = problem.params(res.x)
-    estimates, condition, weakest = _estimates(problem, theta0, res)
+    estimates, spread = _estimates(problem, theta0, res)
     _mark_spread(estimates, res.cost, [(r.x * problem.scale, r.cost) for r in runs
                                        if r is not res])
     _mark_band(estimates, f_max_hz)
@@ -304,7 +323,8 @@ def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[in
         nrmse_validation=nrmse(list(v_sim), v_meas),
         iterations=sum(int(r.njev or 0) for r in runs),
         evaluations=sum(int(r.nfev) for r in runs), status=str(res.message),
-        condition=condition, weakest=weakest, failure=failure, converged=res.status != 0,
+        condition=spread.condition, weakest=spread.weakest,
+        correlation_s=spread.width * rec.period, failure=failure, converged=res.status != 0,
         started_from=started_from,
         ends=[_end(problem, start, r, r is res) for start, r in zip(starts, runs, strict=True)],
         traces={"fit": (problem.index, fit_sim, problem.measured),
@@ -312,18 +332,20 @@ def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[in
 
 
 def _estimates(problem: Problem, start: np.ndarray,
-               res: OptimizeResult) -> tuple[list[Estimate], float, str]:
+               res: OptimizeResult) -> tuple[list[Estimate], Uncertainty]:
     """Each fitted value with its standard error, the start of the search (the prior or the
     first guess, whichever end was kept: the ends' own starts are in FitResult.ends) and its
-    classification; J's condition number and weakest direction."""
-    se, condition, weakest = _uncertainty(res.jac, res.fun, problem.names)
+    classification; and the uncertainty they come from."""
+    spread = _uncertainty(res.jac, res.fun, problem.names,
+                          [i1 - i0 for i0, i1 in problem.pieces])
     estimates = []
     for i, name in enumerate(problem.names):
-        est = Estimate(name, float(res.x[i] * problem.scale[i]), float(se[i] * problem.scale[i]),
-                       float(start[i] * problem.scale[i]), True)
+        est = Estimate(name, float(res.x[i] * problem.scale[i]),
+                       float(spread.se[i] * problem.scale[i]), float(start[i] * problem.scale[i]),
+                       True)
         _classify(est, int(res.active_mask[i]))
         estimates.append(est)
-    return estimates, condition, weakest
+    return estimates, spread
 
 
 def _search(problem: Problem, theta0: np.ndarray, lower: np.ndarray,
@@ -342,7 +364,7 @@ def _ridge_starts(problem: Problem, theta: np.ndarray, lower: np.ndarray,
     total lag τ + 2ζ/ω, those within the bounds (clipped, a point is off the ridge) and with a
     finite cost; none unless the delay and the bandwidth are both fitted (else there is no
     ridge to move along)."""
-    if not {"delay_s", "valve_bw_hz"} <= set(problem.names):
+    if not RIDGE.issubset(problem.names):
         return []
     p = problem.params(theta)
     lag = p.delay_s + p.valve_zeta / (math.pi * p.valve_bw_hz)
@@ -384,7 +406,7 @@ def _mark_band(estimates: list[Estimate], f_max_hz: float) -> None:
     the delay are fitted and the excitation stopped below BAND_SEES_VALVE of the valve's
     bandwidth (there the data see only their total lag)."""
     found = {e.name: e for e in estimates}
-    if not {"delay_s", "valve_bw_hz"} <= set(found):
+    if not RIDGE.issubset(found):
         return
     seen = BAND_SEES_VALVE * found["valve_bw_hz"].value
     if f_max_hz >= seen:
@@ -419,12 +441,19 @@ def _starting_point(problem: Problem, guesses: Sequence[PlantParams], lower: np.
 def _classify(est: Estimate, active: int) -> None:
     """Mark an estimate not identified (with the reason) if the data did not determine it.
 
-    A lower bound of 0 reached with a small standard error is a finding (no load spring, no
-    friction), not a failure; any other bound means the data could not place the value.
+    A lower bound of 0 reached with a standard error under REL_SE_MAX of the parameter's floor
+    is a finding (no load spring, no friction), not a failure; any other bound means the data
+    could not place the value.
     """
     spec = BY_NAME[est.name]
-    if active < 0 and spec.lower == 0.0 and est.se <= REL_SE_MAX * spec.floor:
-        est.reason = "at its lower bound 0: none in the data"
+    if active < 0 and spec.lower == 0.0:
+        if est.se <= REL_SE_MAX * spec.floor:
+            est.reason = "at its lower bound 0: none in the data"
+        else:
+            est.identified, est.reason = False, (
+                f"at its lower bound 0, but ± {est.se:.2g} {spec.unit} is more than "
+                f"{pct(REL_SE_MAX, 2)} of {spec.floor:g} {spec.unit}: the data do not say it "
+                "is none")
     elif active != 0:
         bound = spec.lower if active < 0 else spec.upper
         est.identified, est.reason = False, f"ended on its bound ({bound:g} {spec.unit})"
@@ -458,25 +487,57 @@ def _failure(fit_nrmse: dict[str, float], nrmse_max: float) -> str | None:
     return None
 
 
-def _uncertainty(jac: np.ndarray, fun: np.ndarray,
-                 names: list[str]) -> tuple[np.ndarray, float, str]:
-    """Standard errors of θ from s²·(JᵀJ)⁻¹, J's condition number and the weakest direction
-    written as a combination of the parameters, all from J with its columns scaled to unit
-    norm: θ's units differ by many orders (a value near 0 has a tiny scale as its
-    unit), and a cut-off on J's own singular values would cap such a column's error at
-    nothing."""
-    dof = max(1, len(fun) - len(names))
-    s2 = float(fun @ fun) / dof
+def _uncertainty(jac: np.ndarray, fun: np.ndarray, names: list[str],
+                 lengths: Sequence[int]) -> Uncertainty:
+    """Standard errors of θ from the sandwich (JᵀJ)⁻¹ Ω (JᵀJ)⁻¹. With J = U·S·Vᵀ (columns
+    scaled to unit norm: θ's units differ by many orders, and a cut-off on J's own singular
+    values would cap a small value's error at nothing) the sandwich is V·S⁻¹·Ω_U·S⁻¹·Vᵀ, Ω_U
+    the long-run covariance of the scores Uᵀr of the residual `fun` (three channels, each the
+    pieces of `lengths` one after the other): a near-zero singular value gives a huge error."""
     norms = column_norms(jac)
-    _, sv, vt = np.linalg.svd(jac / norms, full_matrices=False)
-    inv = np.where(sv > sv[0] * 1e-12, 1.0 / np.maximum(sv, 1e-300) ** 2, 1e24)
-    cov = (vt.T * inv) @ vt * s2
-    se = np.sqrt(np.maximum(np.diag(cov), 0.0)) / norms
+    u, sv, vt = np.linalg.svd(jac / norms, full_matrices=False)
+    inverse = np.where(sv > sv[0] * 1e-12, 1.0 / np.maximum(sv, 1e-300), 1e12)
+    scores = (u.reshape(len(CHANNELS), -1, len(names))
+              * fun.reshape(len(CHANNELS), -1, 1)).sum(axis=0)
+    dof = max(1, len(fun) - len(names))
+    width = bandwidth(scores, lengths)
+    omega = long_run(scores, lengths, width) * len(fun) / dof
+    root = vt.T * inverse
+    se = np.sqrt(np.maximum(np.diag(root @ omega @ root.T), 0.0)) / norms
     condition = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
     weak = vt[-1]
     order = np.argsort(-np.abs(weak))[:3]
     weakest = " ".join(f"{weak[i]:+.2f}·{names[i]}" for i in order if abs(weak[i]) > 0.1)
-    return se, condition, weakest
+    return Uncertainty(se, condition, weakest, width)
+
+
+def long_run(scores: np.ndarray, lengths: Sequence[int], width: float) -> np.ndarray:
+    """Σ_t h_t·h_tᵀ plus the Bartlett-weighted (1 − l/width) lagged products h_t·h_{t−l}ᵀ for
+    l < width, within each piece of `lengths` only: each segment is simulated from its own
+    measured start, so its errors are not those of the one before it (Newey–West)."""
+    total = np.zeros((scores.shape[1], scores.shape[1]))
+    for stop, n in zip(itertools.accumulate(lengths), lengths, strict=True):
+        x = scores[stop - n:stop]
+        total += x.T @ x
+        for lag in range(1, min(math.ceil(width), n)):
+            lagged = x[lag:].T @ x[:-lag]
+            total += (1.0 - lag / width) * (lagged + lagged.T)
+    return total
+
+
+def bandwidth(scores: np.ndarray, lengths: Sequence[int]) -> float:
+    """The Bartlett kernel's width by Andrews' (1991) AR(1) plug-in rule, 1.1447·(α·T)^(1/3),
+    each score's AR(1) fitted within the pieces; at most the shortest piece (the rule grows
+    without bound as the residuals near a random walk, and no lag spans two pieces)."""
+    ends = list(itertools.accumulate(lengths))
+    now = np.concatenate([scores[e - n + 1:e] for e, n in zip(ends, lengths, strict=True)])
+    before = np.concatenate([scores[e - n:e - 1] for e, n in zip(ends, lengths, strict=True)])
+    rho = np.clip((now * before).sum(axis=0) / np.maximum((before ** 2).sum(axis=0), 1e-300),
+                  -0.99, 0.99)
+    var = np.var(now - rho * before, axis=0)
+    alpha = (float(np.sum(4.0 * rho ** 2 * var ** 2 / ((1 - rho) ** 6 * (1 + rho) ** 2)))
+             / max(float(np.sum(var ** 2 / (1 - rho) ** 4)), 1e-300))
+    return float(min(max(1.1447 * (alpha * len(scores)) ** (1 / 3), 1.0), min(lengths)))
 
 
 def column_norms(columns: np.ndarray) -> np.ndarray:

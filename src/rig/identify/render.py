@@ -66,7 +66,8 @@ def write_plant(path: Path, result: FitResult, ctx: Context) -> None:
     """plant.toml: every PlantParams field, fitted ones commented with their SE."""
     est = {e.name: e for e in result.estimates}
     lines = [f"# Identified by `rig identify` on rig {ctx.rig!r}, run {ctx.run_dir}.",
-             "# Fitted values: ± one standard error (a lower bound: the residuals are coloured).",
+             "# Fitted values: ± one standard error (Newey–West: the residuals' correlation "
+             "counted, the model's bias not).",
              f"# Fixed (known geometry, from plant {ctx.prior!r}): the uncommented ones; Ps is "
              "the measured pA + pB."]
     for f in fields(PlantParams):
@@ -121,6 +122,7 @@ def write_json(path: Path, result: FitResult, ctx: Context) -> None:
         } for e in result.estimates},
         "nrmse_fit": result.nrmse_fit, "nrmse_validation": result.nrmse_validation,
         "condition": _finite(result.condition), "weakest_direction": result.weakest,
+        "correlation_s": result.correlation_s,
         "evaluations": result.evaluations, "status": result.status,
         "converged": result.converged, "failure": result.failure,
         "started_from": result.started_from,
@@ -221,10 +223,12 @@ def write_markdown(path: Path, result: FitResult, ctx: Context, plots: list[str]
         lines.append(f"- **warning**: `{e.name}` is not identifiable from this data: "
                      f"{e.reason}; its value in plant.toml is the fit's, not a measurement.")
     lines += ([""] if bad or not result.converged else []) + _ends_lines(result) + [
-        f"Standard errors: s²·(JᵀJ)⁻¹ at the optimum; condition number of the column-scaled "
-        f"Jacobian {result.condition:.3g}, weakest direction {result.weakest or '–'}. The "
-        "residuals are coloured (friction switches, unmodelled dynamics on a real bench), so "
-        "they are lower bounds.", "", "## Fit quality (NRMSE = rms(simulated − measured) / "
+        f"Standard errors: the sandwich (JᵀJ)⁻¹·Ω·(JᵀJ)⁻¹ at the optimum, Ω the residuals' "
+        f"long-run covariance (Newey–West, correlated over {1e3 * result.correlation_s:.3g} ms "
+        f"by Andrews' rule); condition number of the column-scaled Jacobian "
+        f"{result.condition:.3g}, weakest direction {result.weakest or '–'}. They count the "
+        "noise and its correlation, not the bias of a model that lacks some of the bench's "
+        "dynamics.", "", "## Fit quality (NRMSE = rms(simulated − measured) / "
         "std(measured))", "", "| channel | fit window | held-out window |", "|---|---:|---:|"]
     for c in CHANNELS:
         lines.append(f"| {c} | {100 * result.nrmse_fit[c]:.2f} % | "
