@@ -23,6 +23,7 @@ import pytest
 import rig.identify.fit as fit_module
 from rig.cli import main
 from rig.control.pid import PID
+from rig.errors import ConfigError
 from rig.identify.excitation import ExcitedController, excitation_buffer, multisine, prbs
 from rig.identify.fit import (
     NRMSE_FIT_MAX,
@@ -34,6 +35,7 @@ from rig.identify.fit import (
 )
 from rig.identify.render import Context, goal_line, write_json, write_markdown, write_plant
 from rig.identify.runner import in_prior_terms, load_recording, read_summary
+from rig.identify.settings import IdentifySettings, recorded_excitation
 from rig.plant import PlantParams, load_plant, load_plant_file
 from rig.tune import SE_WIDTH, SPREAD
 from test_identify_support import synthetic_recording
@@ -379,7 +381,9 @@ def test_a_failed_fit_exits_1_says_once_why_and_writes_no_plant(bench_fit, tmp_p
     # The bench recording refitted with the mass given 30 % wrong: nothing is identified; one
     # stderr line names the held mass and the two ways to fix it; there is no plant.toml to
     # reach a rig's model or `rig tune --model`, and a refit in place removes the one before.
-    exp = _write(tmp_path / "identify.toml", EXPERIMENT.format(amplitude=0.6))
+    # The experiment given now has another band: the recording's is used, and said so.
+    exp = _write(tmp_path / "identify.toml",
+                 EXPERIMENT.format(amplitude=0.6) + "f_max_hz = 20.0\n")
     out = tmp_path / "refit"
     out.mkdir()
     (out / "plant.toml").write_text((bench_fit / "plant.toml").read_text())  # an earlier fit's
@@ -397,6 +401,8 @@ def test_a_failed_fit_exits_1_says_once_why_and_writes_no_plant(bench_fit, tmp_p
     assert rest.split(" %)", 1)[1].startswith(": give the right one with --mass KG, or fit it "
                                               "with --unknown-mass")
     assert "not identifiable from this data" not in captured.err  # not ten more lines of it
+    assert (f"{exp}: identify.f_max_hz: 20.0 is not the recording's 150.0 "
+            f"({bench_fit / 'config.json'}): the recording's is used") in captured.err
     assert "no plant.toml: nothing was identified" in " ".join(captured.out.split())
     assert not (out / "plant.toml").exists()
     doc = json.loads((out / "identify.json").read_text())
@@ -602,3 +608,26 @@ def test_a_spring_at_zero_is_none_only_when_its_error_is_small():
     fit_module._classify(large, -1)
     assert not large.identified and "± 30 N/m" in large.reason and "not say" in large.reason
 
+
+def test_a_refit_takes_the_excitation_from_the_recordings_config(bench_fit, tmp_path):
+    # --from-run refits with what the recording had (config.json), not what the experiment
+    # file says now: a band edited to 20 Hz since must not pass the band check on 150 Hz
+    # data, nor the reverse. The fit's own settings (its windows) are the file's.
+    config = bench_fit / "config.json"
+    given = dataclasses.replace(IdentifySettings(), f_max_hz=20.0, start_s=0.7, fit_s=0.8)
+    used, warnings = recorded_excitation(config, given, "x.toml", PERIOD, 24.0)
+    assert (used.f_max_hz, used.start_s, used.fit_s) == (150.0, 1.0, 0.8)
+    assert [w.split(":")[1] for w in warnings] == [" identify.f_max_hz", " identify.start_s"]
+    doc = json.loads(config.read_text())
+    for value, needle in ((None, "records no excitation"), ({**doc["identify"], "f_max_hz": "x"},
+                                                          "identify.f_max_hz")):
+        edited = tmp_path / "config.json"
+        edited.write_text(json.dumps({**doc, "identify": value}))
+        if value is None:
+            kept, said = recorded_excitation(edited, given, "x.toml", PERIOD, 24.0)
+            assert kept == given and said == [f"{edited} {needle}: signal, amplitude_v, "
+                                              "f_min_hz, f_max_hz, period_s, start_s, "
+                                              "position_min_m, position_max_m are x.toml's"]
+        else:
+            with pytest.raises(ConfigError, match=f"^{edited}: {needle}: "):
+                recorded_excitation(edited, given, "x.toml", PERIOD, 24.0)

@@ -89,6 +89,9 @@ class RunRequest:
     # The default folder's name after its time stamp (default: <experiment>-<controller>).
     out_label: str | None = None
     extra_meta: dict[str, Any] = field(default_factory=dict)
+    # What the run's maker adds to config.json, beside the rig and the experiment (identify's
+    # perturbation: what a refit of the recording must know of it).
+    extra_config: dict[str, Any] = field(default_factory=dict)
     # Test seam (fault injection at the interface): wraps the host's bus after it is opened,
     # e.g. a can.BusABC whose send raises ENOBUFS or whose recv returns error frames, which
     # python-can's virtual bus cannot produce. None on every real run.
@@ -652,7 +655,8 @@ class Run:
                 doc["source"] = Path(doc["source"]).absolute()
         return summary.clean({"rig": rig, "experiment": exp, "lockstep": self.lockstep,
                        "controller": self.controller_name, "duration_s": self.duration_s,
-                       "calibration": self.calibration.as_dict()})
+                       "calibration": self.calibration.as_dict(),
+                       **self.request.extra_config})
 
     def _write_json(self, name: str, doc: dict[str, Any]) -> None:
         error = self.folder.write_json(name, doc)

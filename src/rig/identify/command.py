@@ -2,8 +2,9 @@
 
 Everything the operator gave is checked before the bus opens (profile, experiment, [identify]
 table, prior plant, scipy present); the run is an ordinary one (its own summary.json,
-cycles.npy, frames.log in the run folder); the fit reads the recording back from that folder,
-so `--from-run` refits a recording without running again.
+cycles.npy, frames.log in the run folder, and the perturbation in its config.json); the fit
+reads the recording back from that folder, so `--from-run` refits a recording without running
+again, with the perturbation it had.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import numpy as np
 
 from rig.config import load_rig
 from rig.errors import ConfigError
+from rig.host.rundir import RunFolder
 from rig.identify.fit import PARAMS, FitResult, Recording, budget_note, fit
 from rig.identify.initial import FirstGuess, first_guess
 from rig.identify.render import Context, write_json, write_markdown, write_plant, write_plots
@@ -30,7 +32,7 @@ from rig.identify.runner import (
     prior_plant,
     read_summary,
 )
-from rig.identify.settings import load_identify_experiment
+from rig.identify.settings import load_identify_experiment, recorded_excitation
 from rig.plant import PlantParams
 
 PLANT_FILE = "plant.toml"  # what a fit that identified something writes
@@ -84,6 +86,11 @@ def identify(opts: Options) -> tuple[FitResult, Path]:
     if opts.from_run is not None:
         out = opts.from_run
         summary = read_summary(out)
+        settings, notes = recorded_excitation(out / RunFolder.CONFIG, settings,
+                                              str(experiment.source), rig.cycle.period_s,
+                                              rig.limits.u_max_v)
+        for note in notes:
+            _say(opts, f"rig: warning: {note}")
     else:
         run = build_run(rig, experiment, settings, True if opts.lockstep else None, opts.out,
                         opts.dashboard, opts.quiet)

@@ -59,7 +59,9 @@ def build_run(rig: RigProfile, experiment: Experiment, settings: IdentifySetting
     return Run(RunRequest(rig=windowed(rig, settings, str(experiment.source)),
                           experiment=experiment, lockstep=lockstep,
                           out_dir=out_dir, dashboard=dashboard, quiet=quiet,
-                          extra_meta={"identify": settings.signal}, controller_wrapper=excited))
+                          extra_meta={"identify": settings.signal},
+                          extra_config={"identify": dataclasses.asdict(settings)},
+                          controller_wrapper=excited))
 
 
 def prior_plant(rig: RigProfile, experiment: Experiment, settings: IdentifySettings,

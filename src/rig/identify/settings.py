@@ -15,6 +15,7 @@ from pathlib import Path
 
 from rig.config import Experiment, parse_experiment
 from rig.errors import ConfigError
+from rig.host.rundir import RunFileError, read_json_object
 from rig.identify.excitation import FADE_S
 from rig.identify.fit import NRMSE_FIT_MAX
 from rig.plant.loader import plant_reference
@@ -84,6 +85,36 @@ def load_identify_experiment(path: str | Path | None, period_s: float,
         raise ConfigError(f"{source}: duration_s: {experiment.duration_s:g} s is shorter than "
                           f"start + fade + fit + validate = {settings.needed_s:g} s")
     return experiment, settings
+
+
+# What the recording holds and a refit cannot change: the perturbation, its start and the window.
+# The rest of [identify] (the windows of the fit, its limit, the mass, the prior) is the fit's.
+EXCITATION = ("signal", "amplitude_v", "f_min_hz", "f_max_hz", "period_s", "start_s",
+              "position_min_m", "position_max_m")
+
+
+def recorded_excitation(config_path: Path, given: IdentifySettings, given_source: str,
+                        period_s: float, u_max: float) -> tuple[IdentifySettings, list[str]]:
+    """The settings to refit a recording with: the excitation the run's config.json records
+    (checked as an [identify] table is), the fit's own from `given`; and a warning for each
+    excitation value that `given` has otherwise (an operator who edited f_max_hz since must
+    not pass the fit's band check on data that never had that band). A run folder without
+    it keeps `given`'s, with a warning that says so."""
+    try:
+        raw = read_json_object(config_path).get("identify")
+    except (FileNotFoundError, RunFileError):
+        raw = None
+    if not isinstance(raw, dict):
+        return given, [f"{config_path} records no excitation: {', '.join(EXCITATION)} are "
+                       f"{given_source}'s"]
+    if missing := [k for k in EXCITATION if k not in raw]:
+        raise ConfigError(f"{config_path}: identify.{missing[0]}: missing (a config.json that "
+                          "rig identify did not write?)")
+    run = parse_settings({k: raw[k] for k in EXCITATION}, str(config_path), period_s, u_max)
+    warnings = [f"{given_source}: identify.{k}: {getattr(given, k)!r} is not the recording's "
+                f"{getattr(run, k)!r} ({config_path}): the recording's is used"
+                for k in EXCITATION if getattr(given, k) != getattr(run, k)]
+    return dataclasses.replace(given, **{k: getattr(run, k) for k in EXCITATION}), warnings
 
 
 FIELDS = register("identify", section(
