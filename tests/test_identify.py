@@ -24,6 +24,7 @@ import rig.identify.fit as fit_module
 from rig.cli import main
 from rig.control.pid import PID
 from rig.errors import ConfigError
+from rig.host.rundir import RunFileError
 from rig.identify.excitation import ExcitedController, excitation_buffer, multisine, prbs
 from rig.identify.fit import (
     NRMSE_FIT_MAX,
@@ -596,6 +597,9 @@ def test_the_long_run_covariance_pairs_no_samples_of_two_segments():
                                + fit_module.long_run(b, [400], 30.0))
     assert not np.allclose(apart, fit_module.long_run(both, [800], 30.0))
     assert fit_module.bandwidth(np.cumsum(both, axis=0), [400, 400]) <= 400.0
+    assert fit_module.bandwidth(both[:3], [1, 1, 1]) == 1.0  # no lag within a piece
+    with pytest.raises(ValueError, match="not 3 channels of 8 samples"):
+        fit_module._uncertainty(np.ones((10, 1)), np.ones(10), ["B"], [4, 4])
 
 
 def test_a_spring_at_zero_is_none_only_when_its_error_is_small():
@@ -619,15 +623,18 @@ def test_a_refit_takes_the_excitation_from_the_recordings_config(bench_fit, tmp_
     assert (used.f_max_hz, used.start_s, used.fit_s) == (150.0, 1.0, 0.8)
     assert [w.split(":")[1] for w in warnings] == [" identify.f_max_hz", " identify.start_s"]
     doc = json.loads(config.read_text())
-    for value, needle in ((None, "records no excitation"), ({**doc["identify"], "f_max_hz": "x"},
-                                                          "identify.f_max_hz")):
-        edited = tmp_path / "config.json"
+    edited = tmp_path / "config.json"
+    edited.write_text(json.dumps({**doc, "identify": None}))  # a run from before
+    kept, said = recorded_excitation(edited, given, "x.toml", PERIOD, 24.0)
+    assert kept == given and said == [f"{edited} records no excitation: signal, amplitude_v, "
+                                      "f_min_hz, f_max_hz, period_s, start_s, position_min_m, "
+                                      "position_max_m are x.toml's"]
+    for value, needle in (({**doc["identify"], "f_max_hz": "x"}, "identify.f_max_hz: "),
+                          ("multisine", "identify: expected a table"),
+                          ({"signal": "prbs"}, "identify.amplitude_v: missing")):
         edited.write_text(json.dumps({**doc, "identify": value}))
-        if value is None:
-            kept, said = recorded_excitation(edited, given, "x.toml", PERIOD, 24.0)
-            assert kept == given and said == [f"{edited} {needle}: signal, amplitude_v, "
-                                              "f_min_hz, f_max_hz, period_s, start_s, "
-                                              "position_min_m, position_max_m are x.toml's"]
-        else:
-            with pytest.raises(ConfigError, match=f"^{edited}: {needle}: "):
-                recorded_excitation(edited, given, "x.toml", PERIOD, 24.0)
+        with pytest.raises(ConfigError, match=f"^{edited}: {needle}"):
+            recorded_excitation(edited, given, "x.toml", PERIOD, 24.0)
+    edited.write_text("{")  # not JSON: not a config.json rig wrote, and not ignored
+    with pytest.raises(RunFileError, match=f"^{edited}: "):
+        recorded_excitation(edited, given, "x.toml", PERIOD, 24.0)

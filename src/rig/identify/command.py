@@ -86,11 +86,6 @@ def identify(opts: Options) -> tuple[FitResult, Path]:
     if opts.from_run is not None:
         out = opts.from_run
         summary = read_summary(out)
-        settings, notes = recorded_excitation(out / RunFolder.CONFIG, settings,
-                                              str(experiment.source), rig.cycle.period_s,
-                                              rig.limits.u_max_v)
-        for note in notes:
-            _say(opts, f"rig: warning: {note}")
     else:
         run = build_run(rig, experiment, settings, True if opts.lockstep else None, opts.out,
                         opts.dashboard, opts.quiet)
@@ -103,6 +98,11 @@ def identify(opts: Options) -> tuple[FitResult, Path]:
         _say(opts, f"rig: warning: the excitation run ended early: {summary.get('exit')}")
     rec = load_recording(out, summary, truth[1] if truth else None)
     period = rec.period
+    if opts.from_run is not None:
+        settings, notes = recorded_excitation(out / RunFolder.CONFIG, settings,
+                                              str(experiment.source), period, rig.limits.u_max_v)
+        for note in notes:
+            _say(opts, f"rig: warning: {note}")
     need = round(settings.needed_s / period)
     if len(rec.u) < need:
         safety = summary.get("safety") or {}

@@ -15,12 +15,12 @@ a spring, leakage or friction at ~0 (the prior's, or where the fit took it) got 
 the fit could not move it again, and its standard error came out ~1e12 (beyond what a plant
 file accepts) or, with the cut-off of the SVD, ~0.
 
-Uncertainty: the residuals are coloured (a segment's error in its start state decays over
-tens of milliseconds, friction switches, model error), so cov = s²·(JᵀJ)⁻¹, which takes them as
-white, is too small by up to 20× on the emulated plants of tools/identify_sweep.py, and once
+Uncertainty: the residuals are coloured (friction switches, model error, what is left of a
+segment's error in its start state after the burn-in), so cov = s²·(JᵀJ)⁻¹, which takes them
+as white, is too small by up to 23× on the emulated plants of tools/identify_sweep.py, and once
 reported a delay 62 % off at 9 % relative error. The covariance is the sandwich
 (JᵀJ)⁻¹ Ω (JᵀJ)⁻¹ instead, Ω the long-run covariance of the scores Jᵀr (Newey–West: Bartlett
-weights within each segment, the lag from Andrews' AR(1) rule), all through the SVD of J with
+weights within each segment, the width from Andrews' AR(1) rule), all through the SVD of J with
 its columns scaled to unit norm, so a near-singular direction gives a huge, not a failed,
 standard error, whatever the units of θ. A parameter whose relative standard error exceeds
 REL_SE_MAX, or that ends on a bound, is reported as not identifiable from this data.
@@ -175,8 +175,10 @@ class FitResult:
     status: str
     condition: float
     weakest: str
-    #: The width of the Bartlett kernel of the standard errors (the residuals' correlation).
+    #: The width of the Bartlett kernel of the standard errors (the residuals' correlation),
+    #: and whether it is the cap, a segment (the correlation then lasts longer still).
     correlation_s: float
+    correlation_capped: bool
     #: Why no estimate is identified when the fit as a whole failed (else None).
     failure: str | None = None
     #: False when least_squares ran out of evaluations (MAX_NFEV) before a stopping test held.
@@ -306,7 +308,7 @@ def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[in
     kept = min(range(len(runs)), key=lambda i: runs[i].cost)
     res = runs[kept]
     plant = problem.params(res.x)
-    estimates, spread = _estimates(problem, theta0, res)
+    estimates, uncertainty = _estimates(problem, theta0, res)
     _mark_spread(estimates, res.cost, [(r.x * problem.scale, r.cost) for r in runs
                                        if r is not res])
     _mark_band(estimates, f_max_hz)
@@ -323,8 +325,10 @@ def fit(rec: Recording, base: PlantParams, names: list[str], fit_range: tuple[in
         nrmse_validation=nrmse(list(v_sim), v_meas),
         iterations=sum(int(r.njev or 0) for r in runs),
         evaluations=sum(int(r.nfev) for r in runs), status=str(res.message),
-        condition=spread.condition, weakest=spread.weakest,
-        correlation_s=spread.width * rec.period, failure=failure, converged=res.status != 0,
+        condition=uncertainty.condition, weakest=uncertainty.weakest,
+        correlation_s=uncertainty.width * rec.period,
+        correlation_capped=uncertainty.width >= min(i1 - i0 for i0, i1 in problem.pieces),
+        failure=failure, converged=res.status != 0,
         started_from=started_from,
         ends=[_end(problem, start, r, r is res) for start, r in zip(starts, runs, strict=True)],
         traces={"fit": (problem.index, fit_sim, problem.measured),
@@ -336,16 +340,17 @@ def _estimates(problem: Problem, start: np.ndarray,
     """Each fitted value with its standard error, the start of the search (the prior or the
     first guess, whichever end was kept: the ends' own starts are in FitResult.ends) and its
     classification; and the uncertainty they come from."""
-    spread = _uncertainty(res.jac, res.fun, problem.names,
-                          [i1 - i0 for i0, i1 in problem.pieces])
+    uncertainty = _uncertainty(res.jac, res.fun, problem.names,
+                               [i1 - i0 for i0, i1 in problem.pieces])
     estimates = []
     for i, name in enumerate(problem.names):
         est = Estimate(name, float(res.x[i] * problem.scale[i]),
-                       float(spread.se[i] * problem.scale[i]), float(start[i] * problem.scale[i]),
+                       float(uncertainty.se[i] * problem.scale[i]),
+                       float(start[i] * problem.scale[i]),
                        True)
         _classify(est, int(res.active_mask[i]))
         estimates.append(est)
-    return estimates, spread
+    return estimates, uncertainty
 
 
 def _search(problem: Problem, theta0: np.ndarray, lower: np.ndarray,
@@ -441,7 +446,7 @@ def _starting_point(problem: Problem, guesses: Sequence[PlantParams], lower: np.
 def _classify(est: Estimate, active: int) -> None:
     """Mark an estimate not identified (with the reason) if the data did not determine it.
 
-    A lower bound of 0 reached with a standard error under REL_SE_MAX of the parameter's floor
+    A lower bound of 0 reached with a standard error at most REL_SE_MAX of the parameter's floor
     is a finding (no load spring, no friction), not a failure; any other bound means the data
     could not place the value.
     """
@@ -494,6 +499,9 @@ def _uncertainty(jac: np.ndarray, fun: np.ndarray, names: list[str],
     values would cap a small value's error at nothing) the sandwich is V·S⁻¹·Ω_U·S⁻¹·Vᵀ, Ω_U
     the long-run covariance of the scores Uᵀr of the residual `fun` (three channels, each the
     pieces of `lengths` one after the other): a near-zero singular value gives a huge error."""
+    if len(fun) != len(CHANNELS) * sum(lengths):
+        raise ValueError(f"{len(fun)} residuals are not {len(CHANNELS)} channels of "
+                         f"{sum(lengths)} samples")
     norms = column_norms(jac)
     u, sv, vt = np.linalg.svd(jac / norms, full_matrices=False)
     inverse = np.where(sv > sv[0] * 1e-12, 1.0 / np.maximum(sv, 1e-300), 1e12)
@@ -513,8 +521,10 @@ def _uncertainty(jac: np.ndarray, fun: np.ndarray, names: list[str],
 
 def long_run(scores: np.ndarray, lengths: Sequence[int], width: float) -> np.ndarray:
     """Σ_t h_t·h_tᵀ plus the Bartlett-weighted (1 − l/width) lagged products h_t·h_{t−l}ᵀ for
-    l < width, within each piece of `lengths` only: each segment is simulated from its own
-    measured start, so its errors are not those of the one before it (Newey–West)."""
+    l < width (Newey–West), within each piece of `lengths` only: each segment is a simulation
+    of its own, from its own measured start. (Dropping the lags across two costs little: on
+    AR(1) noise running on across 500-sample pieces, 10 % of the standard error at ρ 0.9, as
+    much as the kernel's own downward bias.)"""
     total = np.zeros((scores.shape[1], scores.shape[1]))
     for stop, n in zip(itertools.accumulate(lengths), lengths, strict=True):
         x = scores[stop - n:stop]
@@ -526,17 +536,21 @@ def long_run(scores: np.ndarray, lengths: Sequence[int], width: float) -> np.nda
 
 
 def bandwidth(scores: np.ndarray, lengths: Sequence[int]) -> float:
-    """The Bartlett kernel's width by Andrews' (1991) AR(1) plug-in rule, 1.1447·(α·T)^(1/3),
-    each score's AR(1) fitted within the pieces; at most the shortest piece (the rule grows
-    without bound as the residuals near a random walk, and no lag spans two pieces)."""
+    """The Bartlett kernel's width by Andrews' (1991) AR(1) plug-in rule, 1.1447·(α·T)^(1/3)
+    with T all the samples, each score's AR(1) fitted within the pieces. At least 1 (no lag:
+    the heteroskedasticity-robust form), at most the shortest piece: the rule grows without
+    bound as the residuals near a random walk, and no lag spans two pieces."""
     ends = list(itertools.accumulate(lengths))
     now = np.concatenate([scores[e - n + 1:e] for e, n in zip(ends, lengths, strict=True)])
     before = np.concatenate([scores[e - n:e - 1] for e, n in zip(ends, lengths, strict=True)])
+    if len(now) == 0:  # pieces of one sample: no lag to estimate
+        return 1.0
     rho = np.clip((now * before).sum(axis=0) / np.maximum((before ** 2).sum(axis=0), 1e-300),
                   -0.99, 0.99)
-    var = np.var(now - rho * before, axis=0)
-    alpha = (float(np.sum(4.0 * rho ** 2 * var ** 2 / ((1 - rho) ** 6 * (1 + rho) ** 2)))
-             / max(float(np.sum(var ** 2 / (1 - rho) ** 4)), 1e-300))
+    var = np.var(now - rho * before, axis=0)  # the innovations' variance, σ²
+    lagged = 4.0 * rho ** 2 * var ** 2 / ((1 - rho) ** 6 * (1 + rho) ** 2)
+    level = var ** 2 / (1 - rho) ** 4
+    alpha = float(np.sum(lagged)) / max(float(np.sum(level)), 1e-300)
     return float(min(max(1.1447 * (alpha * len(scores)) ** (1 / 3), 1.0), min(lengths)))
 
 

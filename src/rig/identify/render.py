@@ -108,6 +108,15 @@ def _se(e: Estimate) -> float:
     return max(e.se, unidentified_se(e)) if math.isfinite(e.se) else unidentified_se(e)
 
 
+def _correlation(result: FitResult) -> str:
+    """Over how long the standard errors took the residuals as correlated, and by what rule."""
+    ms = f"{1e3 * result.correlation_s:.3g} ms"
+    if result.correlation_capped:
+        return (f"correlated over {ms}, a segment: Andrews' rule asked for more, so they may "
+                "still be low")
+    return f"correlated over {ms} by Andrews' rule"
+
+
 def write_json(path: Path, result: FitResult, ctx: Context) -> None:
     truth = ctx.truth
     doc: dict[str, Any] = {
@@ -122,7 +131,7 @@ def write_json(path: Path, result: FitResult, ctx: Context) -> None:
         } for e in result.estimates},
         "nrmse_fit": result.nrmse_fit, "nrmse_validation": result.nrmse_validation,
         "condition": _finite(result.condition), "weakest_direction": result.weakest,
-        "correlation_s": result.correlation_s,
+        "correlation_s": result.correlation_s, "correlation_capped": result.correlation_capped,
         "evaluations": result.evaluations, "status": result.status,
         "converged": result.converged, "failure": result.failure,
         "started_from": result.started_from,
@@ -224,12 +233,12 @@ def write_markdown(path: Path, result: FitResult, ctx: Context, plots: list[str]
                      f"{e.reason}; its value in plant.toml is the fit's, not a measurement.")
     lines += ([""] if bad or not result.converged else []) + _ends_lines(result) + [
         f"Standard errors: the sandwich (JᵀJ)⁻¹·Ω·(JᵀJ)⁻¹ at the optimum, Ω the residuals' "
-        f"long-run covariance (Newey–West, correlated over {1e3 * result.correlation_s:.3g} ms "
-        f"by Andrews' rule); condition number of the column-scaled Jacobian "
-        f"{result.condition:.3g}, weakest direction {result.weakest or '–'}. They count the "
-        "noise and its correlation, not the bias of a model that lacks some of the bench's "
-        "dynamics.", "", "## Fit quality (NRMSE = rms(simulated − measured) / "
-        "std(measured))", "", "| channel | fit window | held-out window |", "|---|---:|---:|"]
+        f"long-run covariance (Newey–West, {_correlation(result)}); condition number of the "
+        f"column-scaled Jacobian {result.condition:.3g}, weakest direction "
+        f"{result.weakest or '–'}. They count the noise and its correlation, not the bias of a "
+        "model that lacks some of the bench's dynamics.", "",
+        "## Fit quality (NRMSE = rms(simulated − measured) / std(measured))", "",
+        "| channel | fit window | held-out window |", "|---|---:|---:|"]
     for c in CHANNELS:
         lines.append(f"| {c} | {100 * result.nrmse_fit[c]:.2f} % | "
                      f"{100 * result.nrmse_validation[c]:.2f} % |")

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from rig.config import Experiment, parse_experiment
 from rig.errors import ConfigError
-from rig.host.rundir import RunFileError, read_json_object
+from rig.host.rundir import read_json_object
 from rig.identify.excitation import FADE_S
 from rig.identify.fit import NRMSE_FIT_MAX
 from rig.plant.loader import plant_reference
@@ -99,14 +99,19 @@ def recorded_excitation(config_path: Path, given: IdentifySettings, given_source
     (checked as an [identify] table is), the fit's own from `given`; and a warning for each
     excitation value that `given` has otherwise (an operator who edited f_max_hz since must
     not pass the fit's band check on data that never had that band). A run folder without
-    it keeps `given`'s, with a warning that says so."""
+    it keeps `given`'s, with a warning that says so; a config.json that is not one rig wrote
+    is a RunFileError. period_s: the recording's sampling period (its band is checked
+    against it, not against the cycle of the rig given now)."""
     try:
         raw = read_json_object(config_path).get("identify")
-    except (FileNotFoundError, RunFileError):
+    except FileNotFoundError:
         raw = None
-    if not isinstance(raw, dict):
+    if raw is None:
         return given, [f"{config_path} records no excitation: {', '.join(EXCITATION)} are "
                        f"{given_source}'s"]
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{config_path}: identify: expected a table of the [identify] "
+                          f"settings, got {type(raw).__name__}")
     if missing := [k for k in EXCITATION if k not in raw]:
         raise ConfigError(f"{config_path}: identify.{missing[0]}: missing (a config.json that "
                           "rig identify did not write?)")
