@@ -346,8 +346,7 @@ def _estimates(problem: Problem, start: np.ndarray,
     for i, name in enumerate(problem.names):
         est = Estimate(name, float(res.x[i] * problem.scale[i]),
                        float(uncertainty.se[i] * problem.scale[i]),
-                       float(start[i] * problem.scale[i]),
-                       True)
+                       float(start[i] * problem.scale[i]), True)
         _classify(est, int(res.active_mask[i]))
         estimates.append(est)
     return estimates, uncertainty
